@@ -1,0 +1,109 @@
+"""SparsePoseDataManager: all training pixels in memory, rays mixed with low-frequency depth patches."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Callable, Dict, List, Literal, Optional, Tuple, Type, Union
+
+import torch
+from nerfstudio.cameras.rays import RayBundle
+from nerfstudio.data.datamanagers.base_datamanager import VanillaDataManager, VanillaDataManagerConfig
+from nerfstudio.data.utils.dataloaders import FixedIndicesEvalDataloader, RandIndicesEvalDataloader
+from nerfstudio.configs.dataparser_configs import AnnotatedDataParserUnion
+from nerfstudio.engine.callbacks import TrainingCallback, TrainingCallbackAttributes
+from nerfstudio.model_components.ray_generators import RayGenerator
+from nerfstudio.utils.rich_utils import CONSOLE
+
+from sparsepose_method.data.dataparser import SparsePoseDataParserConfig
+from sparsepose_method.data.dataset import SparsePoseDataset
+from sparsepose_method.data.ray_sampler import PixelPool
+
+
+@dataclass
+class SparsePoseDataManagerConfig(VanillaDataManagerConfig):
+    """Ray batches for sparsepose: random rays plus contiguous patches from textureless regions."""
+
+    _target: Type = field(default_factory=lambda: SparsePoseDataManager)
+    dataparser: AnnotatedDataParserUnion = field(default_factory=SparsePoseDataParserConfig)
+    """Scene reader (sparsepose-data by default; any nerfstudio dataparser subcommand works)."""
+    train_num_rays_per_batch: int = 4096
+    """Rays per training step (patch rays included)."""
+    eval_num_rays_per_batch: int = 4096
+    """Rays per evaluation batch."""
+    depth_patch_size: int = 8
+    """Side P of the P x P patches used by the Pearson depth loss."""
+    depth_patches_per_batch: int = 16
+    """Patches per training batch while the low-frequency phase is on."""
+    low_frequency_threshold: float = 0.02
+    """Smoothed gradient magnitude below which a pixel counts as low-frequency (textureless)."""
+    seed: int = 0
+    """Seed of the ray sampler (offset by the process rank, so each rank draws its own rays)."""
+
+
+class SparsePoseDataManager(VanillaDataManager[SparsePoseDataset]):
+    """Keeps every training pixel in a :class:`PixelPool` (any image sizes) and asks the model whether
+    the low-frequency phase is on to decide if a batch carries depth patches."""
+
+    config: SparsePoseDataManagerConfig
+
+    def __init__(
+        self,
+        config: SparsePoseDataManagerConfig,
+        device: Union[torch.device, str] = "cpu",
+        test_mode: Literal["test", "val", "inference"] = "val",
+        world_size: int = 1,
+        local_rank: int = 0,
+        **kwargs,
+    ):
+        self._phase_fn: Optional[Callable[[int], bool]] = None
+        self._generator = torch.Generator().manual_seed(config.seed + local_rank)
+        super().__init__(config, device, test_mode, world_size, local_rank, **kwargs)
+
+    def create_train_dataset(self) -> SparsePoseDataset:
+        dataset = super().create_train_dataset()
+        dataset.low_frequency_threshold = self.config.low_frequency_threshold
+        return dataset
+
+    def _pool(self, dataset: SparsePoseDataset) -> PixelPool:
+        images = [dataset[i] for i in range(len(dataset))]
+        return PixelPool(images, camera_indices=range(len(dataset)), patch_size=self.config.depth_patch_size)
+
+    def setup_train(self) -> None:
+        CONSOLE.print("Setting up training dataset...")
+        self.train_pool = self._pool(self.train_dataset)
+        self.train_ray_generator = RayGenerator(self.train_dataset.cameras.to(self.device))
+        if "depth" in self.train_pool.values and not self.train_pool.can_sample_patches:
+            CONSOLE.print(
+                "[yellow]sparsepose: no textureless region fits a depth patch in the training images; "
+                "the Pearson depth loss has nothing to sample."
+            )
+
+    def setup_eval(self) -> None:
+        CONSOLE.print("Setting up evaluation dataset...")
+        self.eval_pool = self._pool(self.eval_dataset)
+        self.eval_ray_generator = RayGenerator(self.eval_dataset.cameras.to(self.device))
+        self.fixed_indices_eval_dataloader = FixedIndicesEvalDataloader(input_dataset=self.eval_dataset, device=self.device)
+        self.eval_dataloader = RandIndicesEvalDataloader(input_dataset=self.eval_dataset, device=self.device)
+
+    def get_training_callbacks(self, training_callback_attributes: TrainingCallbackAttributes) -> List[TrainingCallback]:
+        pipeline = training_callback_attributes.pipeline
+        model = getattr(pipeline, "model", None) if pipeline is not None else None
+        model = getattr(model, "module", model)  # unwrap DistributedDataParallel
+        self._phase_fn = getattr(model, "low_frequency_phase_active", None)
+        return []
+
+    def _to_device(self, batch: Dict[str, torch.Tensor]) -> Dict[str, torch.Tensor]:
+        return {key: value.to(self.device) for key, value in batch.items()}
+
+    def next_train(self, step: int) -> Tuple[RayBundle, Dict]:
+        self.train_count += 1
+        patches = self.config.depth_patches_per_batch if (self._phase_fn is not None and self._phase_fn(step)) else 0
+        patches = min(patches, self.config.train_num_rays_per_batch // self.config.depth_patch_size**2)
+        batch = self.train_pool.sample(self.config.train_num_rays_per_batch, patches, self._generator)
+        batch = self._to_device(batch)
+        return self.train_ray_generator(batch["indices"]), batch
+
+    def next_eval(self, step: int) -> Tuple[RayBundle, Dict]:
+        self.eval_count += 1
+        batch = self._to_device(self.eval_pool.sample(self.config.eval_num_rays_per_batch, 0, self._generator))
+        return self.eval_ray_generator(batch["indices"]), batch

@@ -1,0 +1,269 @@
+"""``sparsepose-data``: scenes with or without poses, plus the scene prior, as nerfstudio inputs."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Dict, List, Literal, Optional, Tuple, Type
+
+import numpy as np
+import torch
+from nerfstudio.cameras.cameras import Cameras, CameraType
+from nerfstudio.data.dataparsers.base_dataparser import DataParser, DataParserConfig, DataparserOutputs
+from nerfstudio.data.scene_box import SceneBox
+from nerfstudio.utils.rich_utils import CONSOLE
+
+from sparsepose_method.data.normalization import SceneNormalization, normalize_scene
+from sparsepose_method.data.scene_readers import (
+    OPENGL_TO_OPENCV,
+    PosedViews,
+    SceneFormat,
+    detect_scene_format,
+    read_posed_views,
+)
+from sparsepose_method.data.view_selection import split_views
+from sparsepose_method.errors import SparsePoseInputError
+from sparsepose_method.frontend.bounds import near_far_from_points
+from sparsepose_method.frontend.scene_prior import ScenePrior, load_prior
+
+# Formats whose files describe one calibration for all images: mixed sizes there mean a wrong pose file.
+_SHARED_CALIBRATION_FORMATS = ("llff", "dtu")
+
+
+@dataclass
+class SparsePoseDataParserConfig(DataParserConfig):
+    """Scene folder (photos, a posed dataset, or a scene prior) for ``sparsepose``."""
+
+    _target: Type = field(default_factory=lambda: SparsePoseDataParser)
+    data: Path = Path()
+    """Scene folder: plain photos, a posed scene (LLFF, Blender, transforms.json, COLMAP sparse/0, DTU
+    cameras.npz, Middlebury *_par.txt) or a prior folder written by sparsepose-estimate."""
+    scene_format: Literal["auto", "prior", "blender", "nerfstudio", "llff", "colmap", "dtu", "middlebury"] = "auto"
+    """Layout of --data; auto detects it from the files present."""
+    train_views: Tuple[str, ...] = ("3",)
+    """Training views: a count spread evenly over the non-test views (e.g. 3), indices into the image
+    list sorted by name (e.g. 25 22 28; a single index as 7,), image file names, or all."""
+    test_every: int = 8
+    """Hold out every N-th image for testing (LLFF convention); ignored when the scene defines a test
+    split (Blender) or --test-views is given. 0 holds out nothing."""
+    test_views: Tuple[int, ...] = ()
+    """Explicit held-out test view indices (overrides --test-every)."""
+    images_subdir: Optional[str] = None
+    """LLFF: images folder to use (default: the largest images* folder with sides <= 1600 px)."""
+    depth_prior: str = "auto"
+    """Depth prior: auto (the prior folder given as --data, else none), none, or a prior folder path."""
+    near_far_margin: float = 0.05
+    """Margin xi added to the cloud's depth range on both sides for near/far (paper: 5%)."""
+    max_image_side: int = 1600
+    """Images with a longer side are downscaled to this (with a message); the prior is resized alike."""
+    alpha_color: Literal["white", "black"] = "white"
+    """Colour that transparent pixels of RGBA images are composited onto."""
+    orient_up: bool = True
+    """Rotate the scene so that the mean camera up vector is +z (the viewer's up)."""
+
+
+@dataclass
+class _SceneInputs:
+    """Everything read from disk, before splitting and normalization."""
+
+    views: PosedViews
+    prior: Optional[ScenePrior]
+    scene_format: SceneFormat
+
+
+class SparsePoseDataParser(DataParser):
+    """Reads any supported scene folder into nerfstudio :class:`DataparserOutputs`.
+
+    Cameras are normalized by :func:`normalize_scene` (region of interest into [-1, 1]^3); the prior's
+    depth maps are scaled by the same factor, so depth, near/far and poses share units. Metadata:
+
+    - ``depth_maps`` / ``confidence_maps``: per-image float32 ``(H, W)`` z-depth / [0, 1] (train split
+      only, when a prior exists),
+    - ``near_far``: ``(N, 2)`` z-depth bounds per camera (also in ``cameras.metadata``),
+    - ``prior_points``: ``(M, 3)`` normalized fused cloud or None, ``prior_backend``: its source,
+    - ``scene_format``, ``view_names``.
+    """
+
+    config: SparsePoseDataParserConfig
+
+    def __init__(self, config: SparsePoseDataParserConfig):
+        super().__init__(config=config)
+        self._inputs: Optional[_SceneInputs] = None
+
+    # ------------------------------------------------------------------------------------ reading
+    def _read_inputs(self) -> _SceneInputs:
+        if self._inputs is not None:
+            return self._inputs
+        data = Path(self.config.data)
+        scene_format = detect_scene_format(data) if self.config.scene_format == "auto" else self.config.scene_format
+        if scene_format == "images":
+            raise SparsePoseInputError(
+                f"The folder {data} holds photos without camera poses, and this build of sparsepose-data "
+                "cannot estimate poses inside ns-train.",
+                f"Run `sparsepose-estimate {data} -o PRIOR_DIR` and pass --data PRIOR_DIR.",
+            )
+        prior: Optional[ScenePrior] = None
+        if scene_format == "prior":
+            prior = load_prior(data)
+            views = prior.as_posed_views()
+        else:
+            kwargs = {"images_subdir": self.config.images_subdir} if scene_format == "llff" else {}
+            views = read_posed_views(data, scene_format, **kwargs)
+        if self.config.depth_prior not in ("auto", "none") and prior is None:
+            prior = load_prior(Path(self.config.depth_prior))
+        if self.config.depth_prior == "none":
+            prior = None
+        self._inputs = _SceneInputs(views=views, prior=prior, scene_format=scene_format)
+        return self._inputs
+
+    def _check_sizes(self, inputs: _SceneInputs, indices: List[int]) -> None:
+        sizes = inputs.views.image_sizes[indices]
+        if inputs.scene_format in _SHARED_CALIBRATION_FORMATS and len(np.unique(sizes, axis=0)) > 1:
+            described = tuple(sizes[0])
+            odd = [inputs.views.names[i] for i, s in zip(indices, sizes) if tuple(s) != described]
+            raise SparsePoseInputError(
+                f"The {inputs.scene_format} calibration describes {described[0]}x{described[1]} images but "
+                f"{', '.join(odd)} {'has' if len(odd) == 1 else 'have'} another size.",
+                "Use the images the poses were computed for (same resolution for all), or re-run the pose "
+                "estimation on the current images.",
+            )
+
+    def _prior_for_views(self, prior: ScenePrior, names: List[str]) -> Dict[str, int]:
+        lookup = {n: i for i, n in enumerate(prior.names)}
+        lookup.update({Path(n).name: i for i, n in enumerate(prior.names)})
+        missing = [n for n in names if n not in lookup and Path(n).name not in lookup]
+        if missing:
+            raise SparsePoseInputError(
+                f"The depth prior has no view for training image(s) {', '.join(missing)}.",
+                "Compute the prior for the same training views (sparsepose-estimate --views ...), or pass "
+                "--pipeline.datamanager.dataparser.depth-prior none.",
+            )
+        return {n: lookup.get(n, lookup.get(Path(n).name)) for n in names}
+
+    # ------------------------------------------------------------------------------------ outputs
+    def _generate_dataparser_outputs(self, split: str = "train", **kwargs) -> DataparserOutputs:
+        inputs = self._read_inputs()
+        views = inputs.views
+        splits = split_views(
+            views.names,
+            self.config.train_views,
+            test_every=self.config.test_every,
+            test_indices=self.config.test_views,
+            predefined=views.splits,
+        )
+        if split not in splits:
+            raise ValueError(f"unknown split {split!r}; expected one of {sorted(splits)}")
+        train_idx, split_idx = splits["train"], splits[split]
+        if split == "train" and splits["test"] == splits["train"]:
+            CONSOLE.print(
+                "[yellow]sparsepose: no held-out views in this scene; evaluation metrics are computed on the "
+                "training views."
+            )
+        self._check_sizes(inputs, sorted(set(train_idx) | set(split_idx)))
+
+        prior = inputs.prior
+        prior_index: Dict[str, int] = {}
+        prior_to_data_scale = 1.0
+        points_world: Optional[np.ndarray] = None
+        if prior is not None:
+            prior_index = self._prior_for_views(prior, [views.names[i] for i in train_idx])
+            if inputs.scene_format == "prior":
+                points_world = prior.points
+            else:
+                # The prior lives in its own normalized frame: x_prior = s * (x_data - c).
+                scale = float(prior.normalization.get("scale", 1.0))
+                center = np.asarray(prior.normalization.get("center", [0.0, 0.0, 0.0]), dtype=np.float64)
+                prior_to_data_scale = 1.0 / scale
+                points_world = prior.points / scale + center
+
+        train_c2w = views.cam_to_world[train_idx]
+        bounds = views.depth_bounds[train_idx] if views.depth_bounds is not None else None
+        norm = normalize_scene(train_c2w, points_world, bounds, orient=self.config.orient_up)
+
+        c2w_split = norm.apply_to_poses(views.cam_to_world[split_idx])
+        intrinsics = views.intrinsics[split_idx].copy()
+        sizes = views.image_sizes[split_idx].copy()
+        downscale = np.ones(len(split_idx))
+        for k, (width, height) in enumerate(sizes):
+            longest = max(width, height)
+            if longest > self.config.max_image_side:
+                downscale[k] = self.config.max_image_side / longest
+        if (downscale < 1).any() and split == "train":
+            CONSOLE.print(
+                f"[yellow]sparsepose: images larger than {self.config.max_image_side} px are downscaled on load "
+                "(set --pipeline.datamanager.dataparser.max-image-side to change this)."
+            )
+        new_sizes = np.maximum(1, np.round(sizes * downscale[:, None])).astype(np.int64)
+        ratio = new_sizes / np.maximum(sizes, 1)
+        intrinsics[:, 0, :] *= ratio[:, :1]
+        intrinsics[:, 1, :] *= ratio[:, 1:2]
+
+        points_norm = norm.apply_to_points(points_world) if points_world is not None else None
+        near_far = self._near_far(views, norm, points_norm, c2w_split, intrinsics, new_sizes, split_idx)
+
+        c2w_gl = c2w_split @ OPENGL_TO_OPENCV  # OpenCV -> OpenGL axes (the flip is its own inverse)
+        cameras = Cameras(
+            camera_to_worlds=torch.from_numpy(c2w_gl[:, :3, :4]).float(),
+            fx=torch.from_numpy(intrinsics[:, 0, 0]).float()[:, None],
+            fy=torch.from_numpy(intrinsics[:, 1, 1]).float()[:, None],
+            cx=torch.from_numpy(intrinsics[:, 0, 2]).float()[:, None],
+            cy=torch.from_numpy(intrinsics[:, 1, 2]).float()[:, None],
+            width=torch.from_numpy(new_sizes[:, 0]).long()[:, None],
+            height=torch.from_numpy(new_sizes[:, 1]).long()[:, None],
+            camera_type=CameraType.PERSPECTIVE,
+            metadata={"near_far": torch.from_numpy(near_far).float()},
+        )
+
+        depth_maps: Optional[List[np.ndarray]] = None
+        confidence_maps: Optional[List[np.ndarray]] = None
+        if prior is not None and split == "train":
+            depth_maps, confidence_maps = [], []
+            for i in split_idx:
+                j = prior_index[views.names[i]]
+                depth_maps.append(prior.depths[j] * np.float32(prior_to_data_scale * norm.scale))
+                confidence_maps.append(prior.confidences[j])
+
+        aabb = torch.tensor([[-1.0, -1.0, -1.0], [1.0, 1.0, 1.0]])
+        alpha = torch.tensor([1.0, 1.0, 1.0]) if self.config.alpha_color == "white" else torch.zeros(3)
+        metadata = {
+            "depth_maps": depth_maps,
+            "confidence_maps": confidence_maps,
+            "near_far": near_far,
+            "prior_points": None if points_norm is None else points_norm.astype(np.float32),
+            "prior_backend": None if prior is None else prior.backend,
+            "scene_format": inputs.scene_format,
+            "view_names": [views.names[i] for i in split_idx],
+            "image_sizes": new_sizes,
+        }
+        return DataparserOutputs(
+            image_filenames=[views.image_paths[i] for i in split_idx],
+            cameras=cameras,
+            alpha_color=alpha,
+            scene_box=SceneBox(aabb=aabb),
+            metadata=metadata,
+            dataparser_transform=torch.from_numpy(norm.transform).float(),
+            dataparser_scale=float(norm.scale),
+        )
+
+    def _near_far(
+        self,
+        views: PosedViews,
+        norm: SceneNormalization,
+        points_norm: Optional[np.ndarray],
+        c2w_norm: np.ndarray,
+        intrinsics: np.ndarray,
+        sizes: np.ndarray,
+        split_idx: List[int],
+    ) -> np.ndarray:
+        """``(N, 2)`` near/far z-depths in normalized units for the cameras of a split."""
+        if points_norm is not None and len(points_norm) > 0:
+            return near_far_from_points(points_norm, c2w_norm, intrinsics, sizes, margin=self.config.near_far_margin)
+        if views.depth_bounds is not None:
+            bounds = views.depth_bounds[split_idx] * norm.scale
+            spread = bounds[:, 1] - bounds[:, 0]
+            near = np.maximum(bounds[:, 0] - self.config.near_far_margin * spread, 1e-3 * bounds[:, 1])
+            return np.stack([near, bounds[:, 1] + self.config.near_far_margin * spread], axis=1)
+        # No cloud, no bounds: from just in front of each camera to the far side of the cube [-1, 1]^3.
+        corners = np.array(np.meshgrid([-1, 1], [-1, 1], [-1, 1])).reshape(3, -1).T.astype(np.float64)
+        far = near_far_from_points(corners, c2w_norm, margin=0.0)[:, 1]
+        return np.stack([0.01 * far, far], axis=1)

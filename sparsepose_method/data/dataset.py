@@ -1,0 +1,50 @@
+"""SparsePoseDataset: images read robustly, plus the prior's depth, confidence and low-frequency map."""
+
+from __future__ import annotations
+
+from typing import Dict
+
+import numpy as np
+import numpy.typing as npt
+import torch
+import torch.nn.functional as F
+from nerfstudio.data.datasets.base_dataset import InputDataset
+
+from sparsepose_method.data.images import load_image_uint8
+from sparsepose_method.data.low_frequency import low_frequency_map
+
+
+def resize_map_nearest(values: np.ndarray, height: int, width: int) -> np.ndarray:
+    """``(h, w)`` map to ``(height, width)`` by nearest neighbour (NaN holes stay holes)."""
+    if values.shape == (height, width):
+        return values
+    tensor = torch.from_numpy(np.ascontiguousarray(values, dtype=np.float32))[None, None]
+    return F.interpolate(tensor, size=(height, width), mode="nearest")[0, 0].numpy()
+
+
+class SparsePoseDataset(InputDataset):
+    """Per image: ``image`` ``(H, W, 3)`` float; with a prior also ``depth`` ``(H, W, 1)`` (normalized
+    z-depth, NaN where unknown), ``confidence`` ``(H, W, 1)`` and ``low_frequency`` ``(H, W, 1)`` bool."""
+
+    low_frequency_threshold: float = 0.02
+
+    def get_numpy_image(self, image_idx: int) -> npt.NDArray[np.uint8]:
+        width = int(self.cameras.width[image_idx, 0])
+        height = int(self.cameras.height[image_idx, 0])
+        return load_image_uint8(self._dataparser_outputs.image_filenames[image_idx], size=(width, height))
+
+    def get_metadata(self, data: Dict) -> Dict:
+        depth_maps = self.metadata.get("depth_maps")
+        if depth_maps is None:
+            return {}
+        idx = data["image_idx"]
+        height, width = data["image"].shape[:2]
+        depth = resize_map_nearest(depth_maps[idx], height, width)
+        confidence = resize_map_nearest(self.metadata["confidence_maps"][idx], height, width)
+        confidence = np.where(np.isfinite(depth), confidence, 0.0).astype(np.float32)
+        region = low_frequency_map(data["image"], threshold=self.low_frequency_threshold)
+        return {
+            "depth": torch.from_numpy(depth.astype(np.float32))[..., None],
+            "confidence": torch.from_numpy(confidence)[..., None],
+            "low_frequency": region[..., None],
+        }

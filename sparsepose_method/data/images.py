@@ -1,0 +1,54 @@
+"""Reading user photos the same way everywhere: EXIF rotation, any bit depth or mode, clear errors."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Optional, Tuple
+
+import numpy as np
+
+from sparsepose_method.errors import SparsePoseInputError
+
+
+def load_image_uint8(path: Path, size: Optional[Tuple[int, int]] = None, keep_alpha: bool = True) -> np.ndarray:
+    """Decode an image file to ``(H, W, 3)`` or ``(H, W, 4)`` uint8.
+
+    EXIF orientation is applied; grayscale and palette images become RGB; 16-bit and float images are
+    rescaled to 8 bits by their type's range; an alpha channel is kept when ``keep_alpha``.
+
+    Args:
+        path: image file.
+        size: optional ``(width, height)`` to resize to (area filter when shrinking).
+        keep_alpha: return RGBA for images that have transparency.
+
+    Raises:
+        SparsePoseInputError: the file cannot be decoded.
+    """
+    from PIL import Image, ImageOps
+
+    try:
+        with Image.open(path) as img:
+            img = ImageOps.exif_transpose(img)
+            img.load()
+    except Exception as exc:  # PIL raises many types for unreadable files
+        raise SparsePoseInputError(
+            f"The image {path} cannot be decoded ({type(exc).__name__}: {exc}).",
+            "Replace or remove that file; every file with an image extension must be a readable image.",
+        ) from exc
+    has_alpha = img.mode in ("RGBA", "LA", "PA") or (img.mode == "P" and "transparency" in img.info)
+    if img.mode in ("I;16", "I;16B", "I;16L", "I", "F"):
+        array = np.asarray(img, dtype=np.float64)
+        top = 65535.0 if img.mode.startswith("I;16") or array.max(initial=0) > 255 else 255.0
+        if img.mode == "F":
+            top = 1.0 if array.max(initial=0) <= 1.0 else 255.0
+        array = np.clip(array / top * 255.0 + 0.5, 0, 255).astype(np.uint8)
+        array = np.repeat(array[:, :, None], 3, axis=2)
+        img = Image.fromarray(array, "RGB")
+    elif keep_alpha and has_alpha:
+        img = img.convert("RGBA")
+    else:
+        img = img.convert("RGB")
+    if size is not None and tuple(img.size) != tuple(size):
+        shrinking = size[0] < img.size[0]
+        img = img.resize(tuple(size), resample=Image.Resampling.BOX if shrinking else Image.Resampling.BILINEAR)
+    return np.asarray(img, dtype=np.uint8).copy()

@@ -1,0 +1,1 @@
+"""Evaluation: pose metrics against ground truth, Sim(3) alignment, report glue."""

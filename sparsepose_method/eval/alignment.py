@@ -1,0 +1,99 @@
+"""Similarity (Sim(3)) alignment of point sets, used to compare estimated and ground-truth cameras."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+class DegenerateAlignmentError(ValueError):
+    """The point sets do not determine a unique similarity transform (too few, coincident or collinear)."""
+
+
+@dataclass(frozen=True)
+class Sim3:
+    """``x -> scale * rotation @ x + translation``.
+
+    Attributes:
+        scale: positive float.
+        rotation: ``(3, 3)`` proper rotation (det = +1).
+        translation: ``(3,)``.
+    """
+
+    scale: float
+    rotation: np.ndarray
+    translation: np.ndarray
+
+    def apply(self, points: np.ndarray) -> np.ndarray:
+        """``(..., 3)`` points -> ``(..., 3)`` transformed points."""
+        return self.scale * np.asarray(points, dtype=np.float64) @ self.rotation.T + self.translation
+
+    def apply_to_poses(self, cam_to_world: np.ndarray) -> np.ndarray:
+        """``(N, 4, 4)`` camera-to-world -> ``(N, 4, 4)`` in the target frame (rotations stay orthonormal)."""
+        out = np.array(cam_to_world, dtype=np.float64, copy=True)
+        out[:, :3, :3] = self.rotation @ out[:, :3, :3]
+        out[:, :3, 3] = self.apply(out[:, :3, 3])
+        return out
+
+    def matrix(self) -> np.ndarray:
+        """``(4, 4)`` homogeneous matrix."""
+        mat = np.eye(4)
+        mat[:3, :3] = self.scale * self.rotation
+        mat[:3, 3] = self.translation
+        return mat
+
+
+def umeyama_sim3(source: np.ndarray, target: np.ndarray, rank_tolerance: float = 1e-6) -> Sim3:
+    r"""Least-squares similarity that maps ``source`` onto ``target`` (Umeyama 1991).
+
+    Minimizes :math:`\sum_i \| t_i - (s R x_i + \tau) \|^2` over :math:`s > 0`, :math:`R \in SO(3)`,
+    :math:`\tau`. With :math:`\Sigma = \frac{1}{n} \sum (t_i - \bar t)(x_i - \bar x)^T = U D V^T`:
+    :math:`R = U S V^T` (:math:`S = diag(1, 1, \pm 1)` keeps :math:`\det R = 1`),
+    :math:`s = tr(D S) / \sigma_x^2`, :math:`\tau = \bar t - s R \bar x`.
+
+    Args:
+        source: ``(N, 3)`` points (e.g. estimated camera centres).
+        target: ``(N, 3)`` corresponding points (e.g. ground-truth camera centres).
+        rank_tolerance: a set whose second singular value of the centred points is below this
+            fraction of the first is treated as collinear.
+
+    Returns:
+        :class:`Sim3` with ``target ≈ result.apply(source)``.
+
+    Convention:
+        Never returns NaN: fewer than 3 points, non-finite values, coincident points (zero spread)
+        or collinear points (rotation about the line undetermined), in either set, raise
+        :class:`DegenerateAlignmentError` saying which.
+    """
+    source = np.asarray(source, dtype=np.float64)
+    target = np.asarray(target, dtype=np.float64)
+    if source.ndim != 2 or source.shape[1] != 3 or source.shape != target.shape:
+        raise ValueError(f"source and target must both be (N, 3), got {source.shape} and {target.shape}")
+    n = source.shape[0]
+    if n < 3:
+        raise DegenerateAlignmentError(f"Sim(3) alignment needs at least 3 point pairs, got {n}")
+    if not (np.isfinite(source).all() and np.isfinite(target).all()):
+        raise DegenerateAlignmentError("Sim(3) alignment got non-finite coordinates")
+    for label, pts in (("source", source), ("target", target)):
+        centred = pts - pts.mean(axis=0)
+        sv = np.linalg.svd(centred, compute_uv=False)
+        scale_ref = max(np.abs(pts).max(), 1.0)
+        if sv[0] <= 1e-12 * scale_ref:
+            raise DegenerateAlignmentError(f"the {label} points are coincident: their spread is zero")
+        if sv[1] <= rank_tolerance * sv[0]:
+            raise DegenerateAlignmentError(
+                f"the {label} points are collinear, so the rotation about their line is undetermined"
+            )
+    mu_s, mu_t = source.mean(axis=0), target.mean(axis=0)
+    xs, xt = source - mu_s, target - mu_t
+    var_s = (xs**2).sum() / n
+    cov = xt.T @ xs / n
+    u, d, vt = np.linalg.svd(cov)
+    sign = np.eye(3)
+    if np.linalg.det(u) * np.linalg.det(vt) < 0:
+        sign[2, 2] = -1.0
+    rotation = u @ sign @ vt
+    scale = float(np.trace(np.diag(d) @ sign) / var_s)
+    translation = mu_t - scale * rotation @ mu_s
+    return Sim3(scale=scale, rotation=rotation, translation=translation)

@@ -1,0 +1,186 @@
+"""Camera-pose accuracy metrics against ground truth (pure numpy).
+
+All poses are ``(N, 4, 4)`` camera-to-world matrices in OpenCV axes. "Pairs" are the unordered pairs
+``(i, j), i < j`` of the ground-truth views; a view the estimate did not register makes every pair it
+belongs to count as a failure (error = +inf), so the relative metrics are over all views asked for.
+"""
+
+from __future__ import annotations
+
+from itertools import combinations
+from typing import Dict, Optional, Sequence
+
+import numpy as np
+
+from sparsepose_method.eval.alignment import DegenerateAlignmentError, umeyama_sim3
+
+
+def _check_poses(poses: np.ndarray, name: str) -> np.ndarray:
+    poses = np.asarray(poses, dtype=np.float64)
+    if poses.ndim != 3 or poses.shape[1:] != (4, 4):
+        raise ValueError(f"{name} must be (N, 4, 4) camera-to-world matrices, got {poses.shape}")
+    return poses
+
+
+def rotation_angle_deg(rotation: np.ndarray) -> np.ndarray:
+    """``(..., 3, 3)`` rotations -> ``(...)`` rotation angles in degrees, in [0, 180].
+
+    Convention: the trace is clipped to [-1, 3], so slightly non-orthonormal input gives a finite angle.
+    """
+    rotation = np.asarray(rotation, dtype=np.float64)
+    cos = (np.trace(rotation, axis1=-2, axis2=-1) - 1.0) / 2.0
+    return np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
+
+
+def vector_angle_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``(..., 3)`` x ``(..., 3)`` -> ``(...)`` angle between directions in degrees, in [0, 180].
+
+    Convention: if either vector has zero length the angle is 180 (a total failure), not NaN.
+    """
+    a = np.asarray(a, dtype=np.float64)
+    b = np.asarray(b, dtype=np.float64)
+    na, nb = np.linalg.norm(a, axis=-1), np.linalg.norm(b, axis=-1)
+    ok = (na > 0) & (nb > 0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        cos = np.where(ok, (a * b).sum(-1) / np.where(ok, na * nb, 1.0), -1.0)
+    return np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
+
+
+def relative_pose_errors(
+    est_cam_to_world: np.ndarray, gt_cam_to_world: np.ndarray, registered: Optional[np.ndarray] = None
+) -> Dict[str, np.ndarray]:
+    r"""Relative rotation and translation-direction errors over all view pairs.
+
+    With world-to-camera :math:`(R_i, t_i)`, the relative pose of pair :math:`(i, j)` is
+    :math:`R_{ij} = R_j R_i^T`, :math:`t_{ij} = t_j - R_{ij} t_i`. The rotation error is the angle
+    of :math:`\hat R_{ij}^T R_{ij}`, the translation error the angle between :math:`\hat t_{ij}` and
+    :math:`t_{ij}` (no sign ambiguity is forgiven; both are gauge-invariant, so no alignment is needed).
+
+    Args:
+        est_cam_to_world: ``(N, 4, 4)`` estimate, rows in the order of ``gt_cam_to_world``.
+        gt_cam_to_world: ``(N, 4, 4)`` ground truth.
+        registered: ``(N,)`` bool; rows of the estimate that are False are ignored (their pairs get +inf).
+
+    Returns:
+        ``{"pairs": (P, 2) int, "rotation_deg": (P,), "translation_deg": (P,)}`` with ``P = N(N-1)/2``.
+    """
+    est = _check_poses(est_cam_to_world, "est_cam_to_world")
+    gt = _check_poses(gt_cam_to_world, "gt_cam_to_world")
+    if est.shape != gt.shape:
+        raise ValueError(f"estimate {est.shape} and ground truth {gt.shape} must have the same shape")
+    n = gt.shape[0]
+    registered = np.ones(n, dtype=bool) if registered is None else np.asarray(registered, dtype=bool)
+    if registered.shape != (n,):
+        raise ValueError(f"registered must be ({n},), got {registered.shape}")
+    pairs = np.array(list(combinations(range(n), 2)), dtype=np.int64).reshape(-1, 2)
+    rot_err = np.full(len(pairs), np.inf)
+    trans_err = np.full(len(pairs), np.inf)
+    ok = registered[pairs[:, 0]] & registered[pairs[:, 1]]
+    if ok.any():
+        safe_est = np.where(registered[:, None, None], est, np.eye(4))
+        w2c_est, w2c_gt = np.linalg.inv(safe_est), np.linalg.inv(gt)
+        i, j = pairs[ok, 0], pairs[ok, 1]
+
+        def relative(w2c):
+            rel_r = w2c[j, :3, :3] @ np.swapaxes(w2c[i, :3, :3], -1, -2)
+            rel_t = w2c[j, :3, 3] - np.einsum("pab,pb->pa", rel_r, w2c[i, :3, 3])
+            return rel_r, rel_t
+
+        r_est, t_est = relative(w2c_est)
+        r_gt, t_gt = relative(w2c_gt)
+        rot_err[ok] = rotation_angle_deg(np.swapaxes(r_est, -1, -2) @ r_gt)
+        trans_err[ok] = vector_angle_deg(t_est, t_gt)
+    return {"pairs": pairs, "rotation_deg": rot_err, "translation_deg": trans_err}
+
+
+def accuracy_at(errors_deg: np.ndarray, threshold_deg: float) -> float:
+    """Fraction of ``(P,)`` errors strictly below ``threshold_deg``; 0.0 for no pairs."""
+    errors_deg = np.asarray(errors_deg, dtype=np.float64)
+    return float((errors_deg < threshold_deg).mean()) if errors_deg.size else 0.0
+
+
+def mean_average_accuracy(rotation_deg: np.ndarray, translation_deg: np.ndarray, max_threshold: int = 30) -> float:
+    r"""mAA(τ): :math:`\frac{1}{τ} \sum_{t=1}^{τ} \text{frac}(\max(e_R, e_t) < t)` (PoseDiffusion's AUC@τ).
+
+    Convention: 0.0 for no pairs.
+    """
+    worst = np.maximum(np.asarray(rotation_deg, dtype=np.float64), np.asarray(translation_deg, dtype=np.float64))
+    if worst.size == 0:
+        return 0.0
+    thresholds = np.arange(1, max_threshold + 1, dtype=np.float64)
+    return float((worst[None, :] < thresholds[:, None]).mean())
+
+
+def absolute_trajectory_error(
+    est_cam_to_world: np.ndarray, gt_cam_to_world: np.ndarray
+) -> Dict[str, float]:
+    r"""ATE: RMSE of camera centres after the least-squares Sim(3) alignment of estimate onto GT.
+
+    :math:`\text{ATE} = \sqrt{\frac{1}{N}\sum_i \|c_i - (s R \hat c_i + \tau)\|^2}` in ground-truth
+    units; ``ate_percent`` is 100 ATE / (rig extent), the rig extent being the largest distance
+    between two ground-truth camera centres.
+
+    Args:
+        est_cam_to_world: ``(N, 4, 4)`` registered views only, rows matching ``gt_cam_to_world``.
+        gt_cam_to_world: ``(N, 4, 4)``.
+
+    Returns:
+        ``{"ate", "ate_percent", "rig_extent", "scale"}``.
+
+    Raises:
+        DegenerateAlignmentError: fewer than 3 views, or coincident/collinear centres.
+    """
+    est = _check_poses(est_cam_to_world, "est_cam_to_world")
+    gt = _check_poses(gt_cam_to_world, "gt_cam_to_world")
+    if est.shape != gt.shape:
+        raise ValueError(f"estimate {est.shape} and ground truth {gt.shape} must have the same shape")
+    sim = umeyama_sim3(est[:, :3, 3], gt[:, :3, 3])
+    residual = sim.apply(est[:, :3, 3]) - gt[:, :3, 3]
+    ate = float(np.sqrt((residual**2).sum(axis=1).mean()))
+    centres = gt[:, :3, 3]
+    extent = float(np.linalg.norm(centres[:, None] - centres[None], axis=-1).max())
+    return {"ate": ate, "ate_percent": 100.0 * ate / extent, "rig_extent": extent, "scale": sim.scale}
+
+
+def pose_metrics(
+    est_cam_to_world: np.ndarray,
+    gt_cam_to_world: np.ndarray,
+    registered: Optional[Sequence[bool]] = None,
+) -> Dict[str, object]:
+    """Every pose metric of the evaluation JSON for ``N`` ground-truth views.
+
+    Args:
+        est_cam_to_world: ``(N, 4, 4)``; rows of unregistered views are ignored (any values).
+        gt_cam_to_world: ``(N, 4, 4)``.
+        registered: ``(N,)`` bool (default all True).
+
+    Returns:
+        ``registration_rate``, ``ate``, ``ate_percent`` (None with a reason in ``ate_error`` when the
+        registered views cannot be aligned: fewer than 3, or collinear), ``rra@5``, ``rta@5``,
+        ``rra@15``, ``rta@15``, ``maa@30`` (fractions in [0, 1]), ``num_views``, ``num_registered``,
+        ``pair_rotation_deg`` and ``pair_translation_deg`` (lists, inf as None).
+    """
+    gt = _check_poses(gt_cam_to_world, "gt_cam_to_world")
+    n = gt.shape[0]
+    reg = np.ones(n, dtype=bool) if registered is None else np.asarray(registered, dtype=bool)
+    rel = relative_pose_errors(est_cam_to_world, gt, reg)
+    out: Dict[str, object] = {
+        "num_views": int(n),
+        "num_registered": int(reg.sum()),
+        "registration_rate": float(reg.mean()) if n else 0.0,
+        "ate": None,
+        "ate_percent": None,
+    }
+    try:
+        ate = absolute_trajectory_error(np.asarray(est_cam_to_world)[reg], gt[reg])
+        out["ate"], out["ate_percent"] = ate["ate"], ate["ate_percent"]
+    except DegenerateAlignmentError as exc:
+        out["ate_error"] = str(exc)
+    for tau in (5, 15):
+        out[f"rra@{tau}"] = accuracy_at(rel["rotation_deg"], tau)
+        out[f"rta@{tau}"] = accuracy_at(rel["translation_deg"], tau)
+    out["maa@30"] = mean_average_accuracy(rel["rotation_deg"], rel["translation_deg"], 30)
+    finite = lambda v: [None if not np.isfinite(x) else float(x) for x in v]  # noqa: E731
+    out["pair_rotation_deg"] = finite(rel["rotation_deg"])
+    out["pair_translation_deg"] = finite(rel["translation_deg"])
+    return out

@@ -1,0 +1,98 @@
+"""Local features and matches for the classical front end (pycolmap SIFT, torch mutual-NN matching)."""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass
+from itertools import combinations
+from typing import Dict, List, Sequence, Tuple
+
+import numpy as np
+
+
+@dataclass
+class ImageFeatures:
+    """SIFT of one image.
+
+    Attributes:
+        keypoints: ``(K, 2)`` float64 pixel positions (x right, y down; pixel centres at +0.5).
+        descriptors: ``(K, 128)`` float32, unit L2 norm.
+    """
+
+    keypoints: np.ndarray
+    descriptors: np.ndarray
+
+
+def quiet_pycolmap() -> None:
+    """Silence pycolmap's glog INFO lines (progress is reported by the front end itself)."""
+    import pycolmap
+
+    pycolmap.logging.minloglevel = 2
+
+
+def extract_sift(
+    gray_images: Sequence[np.ndarray],
+    max_features: int = 8192,
+    peak_threshold: float = 0.004,
+    affine_shape: bool = False,
+    domain_size_pooling: bool = False,
+) -> List[ImageFeatures]:
+    """SIFT keypoints + descriptors with pycolmap (CPU) for ``(H, W)`` float32 images in [0, 1].
+
+    ``peak_threshold`` below COLMAP's default (0.0067) keeps more features on low-contrast objects;
+    ``affine_shape``/``domain_size_pooling`` trade time for invariance to strong viewpoint change.
+    """
+    import pycolmap
+
+    quiet_pycolmap()
+    options = pycolmap.FeatureExtractionOptions()
+    options.num_threads = -1
+    options.sift.max_num_features = int(max_features)
+    options.sift.peak_threshold = float(peak_threshold)
+    options.sift.estimate_affine_shape = bool(affine_shape)
+    options.sift.domain_size_pooling = bool(domain_size_pooling)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)
+        sift = pycolmap.Sift(options, device=pycolmap.Device.cpu)
+    out = []
+    for gray in gray_images:
+        kp, desc = sift.extract(np.ascontiguousarray(gray, dtype=np.float32))
+        desc = np.asarray(desc, dtype=np.float32)
+        desc /= np.maximum(np.linalg.norm(desc, axis=1, keepdims=True), 1e-12)
+        out.append(ImageFeatures(keypoints=np.asarray(kp[:, :2], dtype=np.float64), descriptors=desc))
+    return out
+
+
+def mutual_nn_ratio_matches(desc1: np.ndarray, desc2: np.ndarray, ratio: float = 0.85) -> np.ndarray:
+    r"""Mutual nearest neighbours passing Lowe's ratio test.
+
+    Args:
+        desc1: ``(K1, D)`` unit-norm descriptors; desc2: ``(K2, D)``.
+        ratio: keep ``i -> j`` when :math:`d_1 < \text{ratio} \cdot d_2` (first vs second neighbour).
+
+    Returns:
+        ``(M, 2)`` int64 index pairs ``(i, j)``.
+
+    Convention: fewer than 2 descriptors on either side gives an empty ``(0, 2)`` array.
+    """
+    import torch
+
+    if len(desc1) < 2 or len(desc2) < 2:
+        return np.zeros((0, 2), dtype=np.int64)
+    a = torch.from_numpy(np.ascontiguousarray(desc1, dtype=np.float32))
+    b = torch.from_numpy(np.ascontiguousarray(desc2, dtype=np.float32))
+    dist = torch.sqrt(torch.clamp(2.0 - 2.0 * (a @ b.T), min=0.0))
+    best2, idx2 = dist.topk(2, dim=1, largest=False)
+    forward = idx2[:, 0]
+    backward = dist.argmin(dim=0)
+    keep = (backward[forward] == torch.arange(len(forward))) & (best2[:, 0] < ratio * best2[:, 1])
+    rows = torch.nonzero(keep).ravel()
+    return torch.stack([rows, forward[rows]], dim=1).numpy().astype(np.int64)
+
+
+def match_all_pairs(features: Sequence[ImageFeatures], ratio: float = 0.85) -> Dict[Tuple[int, int], np.ndarray]:
+    """``{(i, j): (M, 2) matches}`` for every pair ``i < j`` (exhaustive: fine for few views)."""
+    return {
+        (i, j): mutual_nn_ratio_matches(features[i].descriptors, features[j].descriptors, ratio)
+        for i, j in combinations(range(len(features)), 2)
+    }

@@ -1,0 +1,131 @@
+"""Loading and checking the input photos of the front end."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Dict, List, Optional, Sequence, Union
+
+import numpy as np
+
+from sparsepose_method.errors import SparsePoseInputError
+from sparsepose_method.frontend.scene_prior import sha256_of_file
+
+MIN_VIEWS = 3
+
+
+def load_rgb(path: Path) -> np.ndarray:
+    """``(H, W, 3)`` uint8 RGB of an image file, EXIF orientation applied.
+
+    Convention: an alpha channel (e.g. NeRF-synthetic renders) is composited onto white, the
+    background NeRF methods train these scenes with.
+    """
+    from PIL import Image, ImageOps
+
+    try:
+        with Image.open(path) as img:
+            img = ImageOps.exif_transpose(img)
+            if img.mode in ("RGBA", "LA", "PA") or (img.mode == "P" and "transparency" in img.info):
+                rgba = img.convert("RGBA")
+                canvas = Image.new("RGBA", rgba.size, (255, 255, 255, 255))
+                canvas.alpha_composite(rgba)
+                img = canvas
+            return np.asarray(img.convert("RGB"), dtype=np.uint8).copy()
+    except SparsePoseInputError:
+        raise
+    except Exception as exc:  # PIL raises many types for unreadable files
+        raise SparsePoseInputError(
+            f"The image {path} cannot be read ({type(exc).__name__}: {exc}).",
+            "Replace or remove that file, or leave it out with --views.",
+        ) from exc
+
+
+def to_gray(rgb: np.ndarray) -> np.ndarray:
+    """``(H, W, 3)`` uint8 -> ``(H, W)`` float32 luminance in [0, 1] (ITU-R 601 weights)."""
+    return (rgb.astype(np.float32) @ np.array([0.299, 0.587, 0.114], dtype=np.float32)) / 255.0
+
+
+def texture_score(gray: np.ndarray) -> float:
+    """Median gradient magnitude (intensity units per pixel) over the 90% most textured pixels' range.
+
+    Convention: a constant image gives 0. Used to reject images without any texture to match.
+    """
+    gy, gx = np.gradient(gray.astype(np.float64))
+    mag = np.hypot(gx, gy)
+    return float(np.percentile(mag, 90))
+
+
+def resolve_views(images_dir: Path, views: Optional[Sequence[Union[str, int]]] = None) -> List[Path]:
+    """The image files to use: all images of ``images_dir`` (sorted), or those named by ``views``.
+
+    ``views`` items are file names (relative to ``images_dir``) or integer indices into the sorted
+    image list (strings of digits count as indices unless such a file exists).
+    """
+    from sparsepose_method.data.scene_readers import list_images
+
+    images_dir = Path(images_dir)
+    if not images_dir.is_dir():
+        raise SparsePoseInputError(
+            f"The image folder {images_dir} does not exist or is not a folder.",
+            "Pass the folder that holds your photos.",
+        )
+    available = list_images(images_dir)
+    if not views:
+        return available
+    chosen: List[Path] = []
+    for item in views:
+        text = str(item)
+        if isinstance(item, (int, np.integer)) or (text.isdigit() and not (images_dir / text).exists()):
+            index = int(text)
+            if not 0 <= index < len(available):
+                raise SparsePoseInputError(
+                    f"--views index {index} is out of range: {images_dir} has {len(available)} images (0-{len(available) - 1}).",
+                    "Use indices into the name-sorted image list, or file names.",
+                )
+            chosen.append(available[index])
+        else:
+            path = images_dir / text
+            if not path.is_file():
+                raise SparsePoseInputError(
+                    f"--views names {text}, which is not a file in {images_dir}.",
+                    "Give file names relative to the image folder, or indices into its name-sorted list.",
+                )
+            chosen.append(path)
+    if len(set(chosen)) != len(chosen):
+        raise SparsePoseInputError("--views names the same image more than once.", "List each view once.")
+    return chosen
+
+
+def check_input_images(
+    image_paths: Sequence[Path], min_texture: float = 0.004, hashes: Optional[List[str]] = None
+) -> Dict[str, object]:
+    """Reject inputs the front end cannot work with, naming the failing images.
+
+    Checks: at least 3 images; no two files with identical bytes; every image readable and with
+    some texture (90th-percentile gradient magnitude ``>= min_texture``, intensities in [0, 1]).
+
+    Returns ``{"sha256": [...], "images": [(H, W, 3) uint8, ...]}`` so files are read once.
+    """
+    paths = [Path(p) for p in image_paths]
+    if len(paths) < MIN_VIEWS:
+        names = ", ".join(p.name for p in paths) or "none"
+        raise SparsePoseInputError(
+            f"The front end needs at least {MIN_VIEWS} photos of the scene, got {len(paths)} ({names}).",
+            "Add photos of the same scene taken from different positions (3 or more), or pass more --views.",
+        )
+    digests = hashes if hashes is not None else [sha256_of_file(p) for p in paths]
+    seen: Dict[str, Path] = {}
+    for path, digest in zip(paths, digests):
+        if digest in seen:
+            raise SparsePoseInputError(
+                f"{path.name} and {seen[digest].name} are identical files (same bytes).",
+                "Each view must be a different photo; remove the duplicate or pick other --views.",
+            )
+        seen[digest] = path
+    images = [load_rgb(p) for p in paths]
+    flat = [p.name for p, img in zip(paths, images) if texture_score(to_gray(img)) < min_texture]
+    if flat:
+        raise SparsePoseInputError(
+            f"These images have no texture to match (nearly uniform): {', '.join(flat)}.",
+            "Replace them with photos showing the scene's detail, or leave them out with --views.",
+        )
+    return {"sha256": digests, "images": images}

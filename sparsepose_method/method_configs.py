@@ -1,0 +1,92 @@
+"""nerfstudio method registrations: ``sparsepose`` (our defaults) and ``sparsepose-paper``."""
+
+from __future__ import annotations
+
+import torch
+from nerfstudio.configs.base_config import MachineConfig, ViewerConfig
+from nerfstudio.engine.optimizers import AdamOptimizerConfig
+from nerfstudio.engine.schedulers import ExponentialDecaySchedulerConfig
+from nerfstudio.engine.trainer import TrainerConfig
+from nerfstudio.pipelines.base_pipeline import VanillaPipelineConfig
+from nerfstudio.plugins.types import MethodSpecification
+
+from sparsepose_method.data.datamanager import SparsePoseDataManagerConfig
+from sparsepose_method.data.dataparser import SparsePoseDataParserConfig
+from sparsepose_method.model.model import SparsePoseModelConfig
+
+
+def _optimizers(field_lr: float, field_lr_final: float, max_steps: int) -> dict:
+    return {
+        "proposal_networks": {
+            "optimizer": AdamOptimizerConfig(lr=1e-2, eps=1e-15),
+            "scheduler": ExponentialDecaySchedulerConfig(lr_final=1e-4, max_steps=max_steps),
+        },
+        "fields": {
+            "optimizer": AdamOptimizerConfig(lr=field_lr, eps=1e-15),
+            "scheduler": ExponentialDecaySchedulerConfig(lr_final=field_lr_final, max_steps=max_steps),
+        },
+        "camera_opt": {
+            "optimizer": AdamOptimizerConfig(lr=1e-3, eps=1e-15),
+            "scheduler": ExponentialDecaySchedulerConfig(lr_final=1e-4, max_steps=max_steps),
+        },
+    }
+
+
+def sparsepose_config() -> TrainerConfig:
+    """Our defaults: hash-grid field with annealed levels, proposal sampling inside the prior's near/far."""
+    max_steps = 5000
+    return TrainerConfig(
+        method_name="sparsepose",
+        steps_per_eval_batch=500,
+        steps_per_eval_image=500,
+        steps_per_eval_all_images=5000,
+        steps_per_save=1000,
+        max_num_iterations=max_steps,
+        mixed_precision=False,
+        pipeline=VanillaPipelineConfig(
+            datamanager=SparsePoseDataManagerConfig(dataparser=SparsePoseDataParserConfig()),
+            model=SparsePoseModelConfig(eval_num_rays_per_chunk=1 << 13),
+        ),
+        optimizers=_optimizers(field_lr=1e-2, field_lr_final=1e-4, max_steps=max_steps),
+        viewer=ViewerConfig(num_rays_per_chunk=1 << 13),
+        vis="viewer",
+        # nerfstudio assumes CUDA; fall back to the CPU so the method runs anywhere.
+        machine=MachineConfig(device_type="cuda" if torch.cuda.is_available() else "cpu"),
+    )
+
+
+def sparsepose_paper_config() -> TrainerConfig:
+    """The paper's setup: positional-encoding MLP, 200k iterations, lambda of L_M rising 0 -> 0.1."""
+    max_steps = 200_000
+    config = sparsepose_config()
+    config.method_name = "sparsepose-paper"
+    config.max_num_iterations = max_steps
+    config.steps_per_save = 10_000
+    config.steps_per_eval_all_images = 50_000
+    config.pipeline.datamanager.train_num_rays_per_batch = 1024
+    config.pipeline.model = SparsePoseModelConfig(
+        eval_num_rays_per_chunk=1 << 13,
+        encoding="positional",
+        num_frequencies=10,
+        hidden_dim=256,
+        num_layers=8,
+        hidden_dim_color=128,
+        num_layers_color=2,
+        annealing_window="linear",
+        annealing_fraction=0.9,
+        annealing_start_bands=0.0,
+        confidence_loss_max_mult=0.1,
+    )
+    config.optimizers = _optimizers(field_lr=5e-4, field_lr_final=5e-5, max_steps=max_steps)
+    return config
+
+
+sparsepose_method = MethodSpecification(
+    config=sparsepose_config(),
+    description="SparsePose-NeRF: 3+ unposed photos -> radiance field (annealed hash grid, depth-prior losses).",
+)
+
+sparsepose_paper_method = MethodSpecification(
+    config=sparsepose_paper_config(),
+    description="SparsePose-NeRF as in the paper (positional-encoding MLP, 200k iterations).",
+)

@@ -1,0 +1,173 @@
+"""Depth losses of SparsePose-NeRF: patch Pearson loss L_U and confidence-weighted loss L_M."""
+
+from __future__ import annotations
+
+from typing import Literal, Optional
+
+import torch
+from torch import nn
+
+
+def z_depth_to_ray_distance(z_depth: torch.Tensor, directions_norm: torch.Tensor) -> torch.Tensor:
+    r"""Distance along a unit ray direction of the point at camera z-depth ``z_depth``.
+
+    nerfstudio normalizes ray directions; ``directions_norm`` is the length the direction had when
+    its camera-axis component was 1, so :math:`t = z \cdot \|d\|`.
+
+    Args:
+        z_depth: ``(..., 1)`` depth along the camera axis.
+        directions_norm: ``(..., 1)`` from ``ray_bundle.metadata["directions_norm"]`` (>= 1).
+
+    Returns:
+        ``(..., 1)`` ray distance (NaN stays NaN).
+    """
+    if z_depth.shape != directions_norm.shape:
+        raise ValueError(
+            f"z_depth {tuple(z_depth.shape)} and directions_norm {tuple(directions_norm.shape)} must have the same shape"
+        )
+    return z_depth * directions_norm
+
+
+def ray_distance_to_z_depth(distance: torch.Tensor, directions_norm: torch.Tensor) -> torch.Tensor:
+    """Inverse of :func:`z_depth_to_ray_distance` (shapes ``(..., 1)``)."""
+    if distance.shape != directions_norm.shape:
+        raise ValueError(
+            f"distance {tuple(distance.shape)} and directions_norm {tuple(directions_norm.shape)} must have the same shape"
+        )
+    return distance / directions_norm
+
+
+def pearson_depth_loss(
+    pred_depth: torch.Tensor,
+    prior_depth: torch.Tensor,
+    valid: Optional[torch.Tensor] = None,
+    min_valid: int = 4,
+    relative_eps: float = 1e-6,
+) -> torch.Tensor:
+    r"""Scale- and shift-invariant patch depth loss :math:`L_U = \frac{1}{|V|}\sum_{p \in V} (1 - \rho_p)`.
+
+    For patch :math:`p` with rendered depths :math:`x` and prior depths :math:`y` over its valid pixels,
+
+    .. math::
+        \rho_p = \frac{\sum_i (x_i - \bar x)(y_i - \bar y)}
+                      {\sqrt{\sum_i (x_i - \bar x)^2 + \epsilon_x}\,\sqrt{\sum_i (y_i - \bar y)^2}},
+        \qquad \epsilon_x = n\,(\epsilon\,\bar x)^2
+
+    so :math:`L_U \in [0, 2]`; :math:`\epsilon_x` (relative to the patch's own depth) keeps the gradient
+    finite when the rendered patch is flat. Computed in float32 whatever the input precision.
+
+    Args:
+        pred_depth: ``(P, K)`` rendered depth of ``P`` patches of ``K`` pixels.
+        prior_depth: ``(P, K)`` prior depth; non-finite values are invalid.
+        valid: optional ``(P, K)`` bool mask of pixels to use (ANDed with finiteness of both inputs).
+        min_valid: patches with fewer valid pixels are skipped.
+        relative_eps: :math:`\epsilon`.
+
+    Returns:
+        0-d float32 tensor.
+
+    Convention:
+        A patch is skipped (not counted in :math:`|V|`) when it has fewer than ``min_valid`` valid
+        pixels or its prior depth is constant (zero variance up to ``relative_eps``). With no patch
+        left the loss is an exact 0 that still depends on ``pred_depth`` (zero gradient, never NaN).
+        ``P = 0`` gives 0.
+
+    Example:
+        >>> x = torch.tensor([[1.0, 2.0, 3.0, 4.0]])
+        >>> pearson_depth_loss(x, 10 * x + 5)
+        tensor(0.)
+    """
+    if pred_depth.ndim != 2 or pred_depth.shape != prior_depth.shape:
+        raise ValueError(
+            f"pred_depth and prior_depth must both be (P, K), got {tuple(pred_depth.shape)} and {tuple(prior_depth.shape)}"
+        )
+    if valid is not None and valid.shape != pred_depth.shape:
+        raise ValueError(f"valid must be (P, K) like the depths, got {tuple(valid.shape)}")
+    with torch.autocast(device_type=pred_depth.device.type, enabled=False):
+        x = pred_depth.float()
+        y = prior_depth.float()
+        mask = torch.isfinite(x) & torch.isfinite(y)
+        if valid is not None:
+            mask &= valid.bool()
+        weights = mask.float()
+        count = weights.sum(dim=1)
+        safe_count = count.clamp(min=1.0)
+        x0 = torch.where(mask, x, torch.zeros_like(x))
+        y0 = torch.where(mask, y, torch.zeros_like(y))
+        x_mean = x0.sum(dim=1) / safe_count
+        y_mean = y0.sum(dim=1) / safe_count
+        xc = (x0 - x_mean[:, None]) * weights
+        yc = (y0 - y_mean[:, None]) * weights
+        cov = (xc * yc).sum(dim=1)
+        var_x = (xc * xc).sum(dim=1) + count * (relative_eps * x_mean.detach()) ** 2 + torch.finfo(torch.float32).tiny
+        var_y = (yc * yc).sum(dim=1)
+        informative = (count >= min_valid) & (var_y > count * (relative_eps * y_mean) ** 2) & (var_y > 0)
+        safe_var_y = torch.where(informative, var_y, torch.ones_like(var_y))
+        rho = cov / (var_x.sqrt() * safe_var_y.sqrt())
+        per_patch = torch.where(informative, 1.0 - rho.clamp(-1.0, 1.0), torch.zeros_like(rho))
+        num_used = informative.float().sum()
+        total = per_patch.sum() + 0.0 * x0.sum()
+        return total / num_used.clamp(min=1.0)
+
+
+def confidence_depth_loss(
+    pred_depth: torch.Tensor,
+    prior_depth: torch.Tensor,
+    confidence: torch.Tensor,
+    kind: Literal["l1", "l2"] = "l1",
+) -> torch.Tensor:
+    r"""Confidence-weighted depth loss :math:`L_M = \sum_i c_i\,\ell(d_i - \hat d_i) / \sum_i c_i`.
+
+    Args:
+        pred_depth: ``(R, 1)`` or ``(R,)`` rendered depth (same units and kind as the prior: both ray
+            distances or both z-depths, see :func:`z_depth_to_ray_distance`).
+        prior_depth: same shape, prior depth; non-finite entries get weight 0.
+        confidence: same shape, weights :math:`c_i \in [0, 1]` (non-finite or negative -> 0).
+        kind: :math:`\ell(e) = |e|` (``"l1"``) or :math:`e^2` (``"l2"``).
+
+    Returns:
+        0-d float32 tensor, computed in float32.
+
+    Convention:
+        All-zero confidence (or no finite prior) gives an exact 0 that depends on ``pred_depth`` (zero
+        gradient, never NaN); ``R = 0`` gives 0.
+    """
+    if not (pred_depth.shape == prior_depth.shape == confidence.shape):
+        raise ValueError(
+            "pred_depth, prior_depth and confidence must have the same shape (R, 1) or (R,), got "
+            f"{tuple(pred_depth.shape)}, {tuple(prior_depth.shape)}, {tuple(confidence.shape)}"
+        )
+    if kind not in ("l1", "l2"):
+        raise ValueError(f"kind must be 'l1' or 'l2', got {kind!r}")
+    with torch.autocast(device_type=pred_depth.device.type, enabled=False):
+        pred = pred_depth.float()
+        prior = prior_depth.float()
+        conf = confidence.float()
+        usable = torch.isfinite(prior) & torch.isfinite(conf) & (conf > 0) & torch.isfinite(pred)
+        weight = torch.where(usable, conf, torch.zeros_like(conf))
+        error = torch.where(usable, pred - torch.where(usable, prior, torch.zeros_like(prior)), torch.zeros_like(pred))
+        penalty = error.abs() if kind == "l1" else error * error
+        return (weight * penalty).sum() / weight.sum().clamp(min=torch.finfo(torch.float32).tiny) + 0.0 * pred.sum()
+
+
+class PearsonDepthLoss(nn.Module):
+    """Module form of :func:`pearson_depth_loss`."""
+
+    def __init__(self, min_valid: int = 4, relative_eps: float = 1e-6):
+        super().__init__()
+        self.min_valid = min_valid
+        self.relative_eps = relative_eps
+
+    def forward(self, pred_depth: torch.Tensor, prior_depth: torch.Tensor, valid: Optional[torch.Tensor] = None):
+        return pearson_depth_loss(pred_depth, prior_depth, valid, self.min_valid, self.relative_eps)
+
+
+class ConfidenceDepthLoss(nn.Module):
+    """Module form of :func:`confidence_depth_loss`."""
+
+    def __init__(self, kind: Literal["l1", "l2"] = "l1"):
+        super().__init__()
+        self.kind = kind
+
+    def forward(self, pred_depth: torch.Tensor, prior_depth: torch.Tensor, confidence: torch.Tensor):
+        return confidence_depth_loss(pred_depth, prior_depth, confidence, self.kind)

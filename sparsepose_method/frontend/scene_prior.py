@@ -14,7 +14,10 @@ used), ``settings_hash``, ``created``, ``seconds`` (timings per stage), ``camera
 input frame maps to ``s * (x - c)`` in the prior frame; identity when the input had no frame),
 ``images_dir`` (absolute path of the image folder), ``num_points`` and ``views``: one entry per
 view with ``name``, ``sha256`` (of the image file's bytes), ``width``, ``height``, ``intrinsics``
-(3x3), ``cam_to_world`` (4x4), ``depth`` and ``confidence`` (paths relative to the folder).
+(3x3), ``cam_to_world`` (4x4), ``depth`` and ``confidence`` (paths relative to the folder), and,
+when known, ``near`` and ``far`` (z-depth sampling bounds of that camera in the prior's frame, paper
+eqs. 9-10). Optional top-level ``unregistered``: names of input images the front end could not place
+(present only when it was asked to keep going without them).
 
 Writing is atomic: everything goes to a hidden sibling folder that is renamed into place only once
 complete, so a killed or failed run never leaves a folder that :func:`load_prior` accepts. An
@@ -75,6 +78,8 @@ class ScenePrior:
         settings: the options it ran with (part of the cache key).
         seconds: wall time per stage.
         normalization: ``{"scale": s, "center": [3]}`` from the input frame to this one.
+        near_far: ``(N, 2)`` per-camera ``[near, far]`` z-depths (paper eqs. 9-10), or None.
+        unregistered: names of input images left out because they could not be registered.
     """
 
     names: List[str]
@@ -90,6 +95,8 @@ class ScenePrior:
     settings: Dict[str, Any] = field(default_factory=dict)
     seconds: Dict[str, float] = field(default_factory=dict)
     normalization: Dict[str, Any] = field(default_factory=lambda: {"scale": 1.0, "center": [0.0, 0.0, 0.0]})
+    near_far: Optional[np.ndarray] = None
+    unregistered: List[str] = field(default_factory=list)
 
     def __post_init__(self) -> None:
         self.validate()
@@ -116,12 +123,16 @@ class ScenePrior:
             finite = np.isfinite(conf)
             if not finite.all() or conf.min(initial=0.0) < 0.0 or conf.max(initial=0.0) > 1.0:
                 raise ValueError(f"{name}: confidence must be finite and in [0, 1]")
-        if self.points.ndim != 2 or self.points.shape[1] != 3:
-            raise ValueError(f"points must be (M, 3), got {self.points.shape}")
+        if self.points.ndim != 2 or self.points.shape[1] != 3 or len(self.points) == 0:
+            raise ValueError(f"points must be (M, 3) with M >= 1, got {self.points.shape}")
         if self.colors is not None and self.colors.shape != self.points.shape:
             raise ValueError(f"colors must be (M, 3) like points, got {self.colors.shape}")
         if self.image_sha256 and len(self.image_sha256) != n:
             raise ValueError(f"need {n} image hashes, got {len(self.image_sha256)}")
+        if self.near_far is not None:
+            nf = np.asarray(self.near_far)
+            if nf.shape != (n, 2) or not np.isfinite(nf).all() or (nf[:, 0] <= 0).any() or (nf[:, 1] <= nf[:, 0]).any():
+                raise ValueError(f"near_far must be (N, 2) with 0 < near < far, N={n}, got {nf.shape}")
 
     def image_sizes(self) -> np.ndarray:
         """``(N, 2)`` ``(width, height)`` of the depth maps (equal to the images')."""
@@ -206,6 +217,9 @@ def save_prior(prior: ScenePrior, out_dir: Path) -> Path:
                     "confidence": f"confidence/{file_name}",
                 }
             )
+            if prior.near_far is not None:
+                views[-1]["near"] = float(prior.near_far[i, 0])
+                views[-1]["far"] = float(prior.near_far[i, 1])
         _write_ply(staging / "points.ply", prior.points, prior.colors)
         manifest = {
             "format": PRIOR_FORMAT,
@@ -221,6 +235,8 @@ def save_prior(prior: ScenePrior, out_dir: Path) -> Path:
             "num_points": int(len(prior.points)),
             "views": views,
         }
+        if prior.unregistered:
+            manifest["unregistered"] = list(prior.unregistered)
         manifest_tmp = staging / (MANIFEST_NAME + ".tmp")
         with open(manifest_tmp, "w", encoding="utf-8") as handle:
             json.dump(manifest, handle, indent=1)
@@ -337,6 +353,12 @@ def load_prior(prior_dir: Path, images_dir: Optional[Path] = None, verify_images
         settings=manifest.get("settings", {}),
         seconds=manifest.get("seconds", {}),
         normalization=manifest.get("normalization", {"scale": 1.0, "center": [0.0, 0.0, 0.0]}),
+        near_far=(
+            np.array([[v["near"], v["far"]] for v in manifest["views"]], dtype=np.float64)
+            if all("near" in v and "far" in v for v in manifest["views"])
+            else None
+        ),
+        unregistered=list(manifest.get("unregistered", [])),
     )
 
 

@@ -23,8 +23,22 @@ from sparsepose_method.frontend.features import ImageFeatures, quiet_pycolmap
 class SfmSettings:
     """Options of :func:`reconstruct_sparse`."""
 
-    focal_guesses: Tuple[float, ...] = (0.8, 1.4, 2.4)
-    """Initial focal lengths tried, in units of the longer image side; the best-supported model wins."""
+    focal_guess: float = 1.2
+    """Initial focal length in units of the longer image side (COLMAP's default prior); bundle
+    adjustment refines it once 3 views are registered and the reconstruction is redone from the
+    refined value while it moves by more than 5%."""
+    max_focal_passes: int = 3
+    """Most reconstructions from successively refined focal lengths."""
+    max_log_nfa: float = -5.0
+    """A pair's essential-matrix inliers must have log10 NFA below this (a-contrario test) to count:
+    rejects the chance agreements of 15-20 wrong matches between views that share no content."""
+    guided_radius: float = 0.01
+    """Scale search for a view seen by only one registered view: search radius around projected
+    points, fraction of the longer image side."""
+    guided_max_descriptor_distance: float = 0.75
+    """Scale search: largest SIFT descriptor distance (unit vectors) for a guided match."""
+    min_guided_matches: int = 8
+    """Scale search: fewest guided matches to accept the best scale."""
     focal: Optional[float] = None
     """Known focal length in pixels of the images (skips the guesses; still refined unless fix_focal)."""
     fix_focal: bool = False
@@ -90,6 +104,25 @@ def _camera(focal_rel: float, size: Sequence[int]):
 
     k = _intrinsics(focal_rel, size)
     return pycolmap.Camera(model="SIMPLE_PINHOLE", width=int(size[0]), height=int(size[1]), params=[k[0, 0], k[0, 2], k[1, 2]])
+
+
+def log10_nfa(num_matches: int, num_inliers: int, threshold_px: float, size: Sequence[int]) -> float:
+    r"""a-contrario significance of an epipolar model (Moisan & Stival's AC-RANSAC bound).
+
+    :math:`\log_{10} NFA = \log_{10}\big[(n - 5)\binom{n}{5}\binom{n-5}{k-5} p^{k-5}\big]` with
+    :math:`p = 2 \epsilon D / A` the chance that a random point lies within :math:`\epsilon` of an
+    epipolar line (``D`` image diagonal, ``A`` area). Below 0 the inliers are unlikely to be chance;
+    the front end asks for much less. Convention: ``k <= 5`` or ``n <= 5`` gives +inf.
+    """
+    from scipy.special import gammaln
+
+    n, k = int(num_matches), int(num_inliers)
+    if n <= 5 or k <= 5:
+        return float("inf")
+    width, height = size
+    p = min(1.0, 2.0 * threshold_px * float(np.hypot(width, height)) / float(width * height))
+    log_binom = lambda a, b: (gammaln(a + 1) - gammaln(b + 1) - gammaln(a - b + 1)) / np.log(10)  # noqa: E731
+    return float(np.log10(n - 5) + log_binom(n, 5) + log_binom(n - 5, k - 5) + (k - 5) * np.log10(p))
 
 
 def _rigid_to_w2c(rigid) -> np.ndarray:
@@ -165,115 +198,131 @@ def _project(points: np.ndarray, w2c: np.ndarray, k: np.ndarray) -> Tuple[np.nda
 # ------------------------------------------------------------------------------- bundle adjustment
 
 
+def triangulate_batch(w2c: np.ndarray, intrinsics: np.ndarray, uv: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """Linear (DLT) triangulation of ``T`` tracks at once.
+
+    Args:
+        w2c: ``(N, 4, 4)`` world-to-camera; intrinsics ``(N, 3, 3)``.
+        uv: ``(T, N, 2)`` pixels; mask ``(T, N)`` bool, which observations to use.
+
+    Returns:
+        ``(T, 3)``; NaN rows where fewer than 2 observations are used or the solution is at infinity.
+    """
+    t_count, n = mask.shape
+    kinv = np.linalg.inv(intrinsics)
+    homo = np.concatenate([uv, np.ones((t_count, n, 1))], axis=-1)
+    rays = np.einsum("nab,tnb->tna", kinv, homo)
+    x = rays[..., 0:1] / rays[..., 2:3]
+    y = rays[..., 1:2] / rays[..., 2:3]
+    proj = w2c[:, :3, :]  # (N, 3, 4)
+    rows = np.stack([x * proj[None, :, 2] - proj[None, :, 0], y * proj[None, :, 2] - proj[None, :, 1]], axis=2)
+    rows = rows * mask[:, :, None, None]
+    a = rows.reshape(t_count, 2 * n, 4)
+    _, _, vt = np.linalg.svd(a)
+    h = vt[:, -1]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        points = h[:, :3] / h[:, 3:4]
+    bad = (mask.sum(axis=1) < 2) | (np.abs(h[:, 3]) < 1e-12)
+    points[bad] = np.nan
+    return points
+
+
+def project_batch(points: np.ndarray, w2c: np.ndarray, intrinsics: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
+    """``(T, 3)`` points into ``N`` cameras -> uv ``(T, N, 2)`` and z-depth ``(T, N)``."""
+    cam = np.einsum("nab,tb->tna", w2c[:, :3, :3], points) + w2c[None, :, :3, 3]
+    z = cam[..., 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        uv = cam[..., :2] / z[..., None] * intrinsics[None, :, [0, 1], [0, 1]] + intrinsics[None, :, :2, 2]
+    return uv, z
+
+
 def bundle_adjust(
     w2c: np.ndarray,
     focal_rel: float,
     sizes: np.ndarray,
-    points: np.ndarray,
-    obs_point: np.ndarray,
-    obs_view: np.ndarray,
-    obs_uv: np.ndarray,
+    uv: np.ndarray,
+    mask: np.ndarray,
     fixed_view: int,
+    moving: np.ndarray,
     refine_focal: bool,
-    loss_scale_px: float = 1.0,
-    max_nfev: int = 60,
-) -> Tuple[np.ndarray, float, np.ndarray]:
-    r"""Robust (Cauchy) bundle adjustment of poses, points and optionally the shared focal.
+    loss_scale_px: float = 2.0,
+    max_nfev: int = 200,
+) -> Tuple[np.ndarray, float]:
+    r"""Structure-less robust bundle adjustment of poses and the shared focal length.
 
-    Minimizes :math:`\sum_o \rho(\| \pi(K_v, R_v X_p + t_v) - u_o \|^2)` with scipy's sparse
-    trust-region solver. The pose of ``fixed_view`` is held (gauge); the scale gauge is left to the
-    solver's damping, the result is rescaled by the caller.
+    The points are eliminated: for the current cameras each track is re-triangulated linearly and
+    the residuals are its reprojection errors, so only :math:`6 (V - 1) + 1` parameters are solved
+    for (scipy trust-region, soft-L1 loss on pixels). Minimizes
+    :math:`\sum_{t, v} \rho(\| \pi(K, R_v X_t(R, t, K) + t_v) - u_{tv} \|^2)`.
 
     Args:
-        w2c: ``(N, 4, 4)``; only views with observations move.
-        sizes: ``(N, 2)`` (width, height); focal ``= focal_rel * max(width, height)``.
-        points: ``(M, 3)``; obs_point/obs_view ``(O,)``; obs_uv ``(O, 2)``.
+        w2c: ``(N, 4, 4)`` world-to-camera.
+        focal_rel: focal / longer side; sizes ``(N, 2)`` (width, height).
+        uv: ``(T, N, 2)``; mask ``(T, N)`` observations used.
+        fixed_view: pose held fixed (gauge); moving: ``(N,)`` bool poses that are optimized.
 
     Returns:
-        ``(w2c (N, 4, 4), focal_rel, points (M, 3))``.
+        ``(w2c, focal_rel)``.
     """
     from scipy.optimize import least_squares
-    from scipy.sparse import lil_matrix
     from scipy.spatial.transform import Rotation
 
-    views = sorted(set(obs_view.tolist()) - {fixed_view})
-    slot = {v: i for i, v in enumerate(views)}
-    n_cam, n_pts = len(views), len(points)
+    views = [v for v in np.flatnonzero(moving) if v != fixed_view]
     longer = sizes.max(axis=1).astype(np.float64)
-    centres = sizes / 2.0
-    x0 = np.concatenate(
-        [
-            [np.log(focal_rel)],
-            np.concatenate(
-                [np.r_[Rotation.from_matrix(w2c[v, :3, :3]).as_rotvec(), w2c[v, :3, 3]] for v in views]
-            )
-            if views
-            else np.zeros(0),
-            points.ravel(),
-        ]
-    )
-    cam_of_obs = np.array([slot.get(v, -1) for v in obs_view])
 
-    def unpack(x):
-        f_rel = np.exp(x[0]) if refine_focal else focal_rel
-        cams = x[1 : 1 + 6 * n_cam].reshape(n_cam, 6)
-        pts = x[1 + 6 * n_cam :].reshape(n_pts, 3)
-        return f_rel, cams, pts
+    def cams_from(x):
+        f_rel = float(np.exp(x[0])) if refine_focal else focal_rel
+        out = w2c.copy()
+        for i, v in enumerate(views):
+            out[v, :3, :3] = Rotation.from_rotvec(x[1 + 6 * i : 4 + 6 * i]).as_matrix()
+            out[v, :3, 3] = x[4 + 6 * i : 7 + 6 * i]
+        k = np.stack([_intrinsics(f_rel, size) for size in sizes])
+        return out, f_rel, k
+
+    obs = np.nonzero(mask)
 
     def residuals(x):
-        f_rel, cams, pts = unpack(x)
-        rot = np.tile(w2c[fixed_view, :3, :3], (len(obs_view), 1, 1))
-        trans = np.tile(w2c[fixed_view, :3, 3], (len(obs_view), 1))
-        moving = cam_of_obs >= 0
-        if moving.any():
-            rot[moving] = Rotation.from_rotvec(cams[cam_of_obs[moving], :3]).as_matrix()
-            trans[moving] = cams[cam_of_obs[moving], 3:]
-        pc = np.einsum("oab,ob->oa", rot, pts[obs_point]) + trans
-        z = np.where(np.abs(pc[:, 2]) < 1e-9, 1e-9, pc[:, 2])
-        f = f_rel * longer[obs_view]
-        uv = pc[:, :2] / z[:, None] * f[:, None] + centres[obs_view]
-        return (uv - obs_uv).ravel()
+        cams, _, k = cams_from(x)
+        points = triangulate_batch(cams, k, uv, mask)
+        proj, z = project_batch(np.nan_to_num(points), cams, k)
+        res = proj[obs] - uv[obs]
+        res[~np.isfinite(res)] = 1e3
+        res[z[obs] <= 0] = 1e3
+        return res.ravel()
 
-    sparsity = lil_matrix((2 * len(obs_view), len(x0)), dtype=np.int8)
-    rows = np.arange(len(obs_view))
-    for r in (0, 1):
-        if refine_focal:
-            sparsity[2 * rows + r, 0] = 1
-        for c in range(6):
-            m = cam_of_obs >= 0
-            sparsity[2 * rows[m] + r, 1 + 6 * cam_of_obs[m] + c] = 1
-        for c in range(3):
-            sparsity[2 * rows + r, 1 + 6 * n_cam + 3 * obs_point + c] = 1
-    result = least_squares(
-        residuals, x0, jac_sparsity=sparsity, loss="cauchy", f_scale=loss_scale_px, method="trf",
-        x_scale="jac", max_nfev=max_nfev, xtol=1e-10, ftol=1e-8,
+    x0 = np.concatenate(
+        [[np.log(focal_rel)]] + [np.r_[Rotation.from_matrix(w2c[v, :3, :3]).as_rotvec(), w2c[v, :3, 3]] for v in views]
     )
-    f_rel, cams, pts = unpack(result.x)
-    out = w2c.copy()
-    for v, i in slot.items():
-        out[v, :3, :3] = Rotation.from_rotvec(cams[i, :3]).as_matrix()
-        out[v, :3, 3] = cams[i, 3:]
-    return out, float(f_rel), pts
+    if len(obs[0]) == 0:
+        return w2c, focal_rel
+    result = least_squares(residuals, x0, loss="soft_l1", f_scale=loss_scale_px, method="trf", max_nfev=max_nfev)
+    cams, f_rel, _ = cams_from(result.x)
+    return cams, f_rel
 
 
 # ------------------------------------------------------------------------------------ reconstruction
 
 
 class _Builder:
-    """Incremental 3-or-more-view reconstruction at one focal initialization."""
+    """Incremental 3-or-more-view reconstruction from one focal initialization.
+
+    Tracks are arrays: ``track_kp (T, N)`` keypoint index per view (-1 where absent), ``uv (T, N, 2)``
+    and ``use (T, N)``, the observations currently trusted.
+    """
 
     def __init__(self, features, matches, sizes, settings: SfmSettings, focal_rel: float):
+        import pycolmap
+
         self.features, self.sizes, self.settings = features, np.asarray(sizes), settings
         self.n = len(features)
         self.focal_rel = focal_rel
         self.longer = float(self.sizes.max())
         self.w2c = np.tile(np.eye(4), (self.n, 1, 1))
         self.registered = np.zeros(self.n, dtype=bool)
+        self.fixed = 0
         self.pair_inliers: Dict[Tuple[int, int], int] = {}
         self.pair_pose: Dict[Tuple[int, int], np.ndarray] = {}
         inlier_matches = {}
-        import pycolmap
-
         for (i, j), m in matches.items():
             self.pair_inliers[(i, j)] = 0
             if len(m) < settings.min_pair_inliers:
@@ -285,105 +334,86 @@ class _Builder:
             )
             if est is None or est["num_inliers"] < settings.min_pair_inliers:
                 continue
+            nfa = log10_nfa(len(m), est["num_inliers"], settings.ransac_max_error * self.longer, sizes[i])
+            if nfa > settings.max_log_nfa:
+                continue
             mask = np.asarray(est["inlier_mask"], dtype=bool)
             inlier_matches[(i, j)] = m[mask]
             self.pair_inliers[(i, j)] = int(mask.sum())
             self.pair_pose[(i, j)] = _rigid_to_w2c(est["cam2_from_cam1"])
-        self.tracks = _tracks_from_matches(self.n, inlier_matches, [len(f.keypoints) for f in features])
-        self.track_point = np.full((len(self.tracks), 3), np.nan)
+        tracks = _tracks_from_matches(self.n, inlier_matches, [len(f.keypoints) for f in features])
+        self.track_kp = -np.ones((len(tracks), self.n), dtype=np.int64)
+        for t, track in enumerate(tracks):
+            for v, kp in track.items():
+                self.track_kp[t, v] = kp
+        self.uv = np.zeros((len(tracks), self.n, 2))
+        for v in range(self.n):
+            has = self.track_kp[:, v] >= 0
+            self.uv[has, v] = features[v].keypoints[self.track_kp[has, v]]
+        self.use = self.track_kp >= 0
+        self.points = np.full((len(tracks), 3), np.nan)
+
+    def k_all(self) -> np.ndarray:
+        return np.stack([_intrinsics(self.focal_rel, size) for size in self.sizes])
 
     def k(self, v: int) -> np.ndarray:
         return _intrinsics(self.focal_rel, self.sizes[v])
 
-    def uv(self, v: int, kp: int) -> np.ndarray:
-        return self.features[v].keypoints[kp]
+    def active(self) -> np.ndarray:
+        return self.use & self.registered[None, :]
 
     def triangulate(self) -> None:
+        """Triangulate every track from its trusted registered observations; drop bad observations."""
         s = self.settings
-        for t, track in enumerate(self.tracks):
-            views = [v for v in track if self.registered[v]]
-            if len(views) < 2:
-                self.track_point[t] = np.nan
-                continue
-            uv = np.array([self.uv(v, track[v]) for v in views])
-            kinv = np.stack([np.linalg.inv(self.k(v)) for v in views])
-            x = triangulate_track(self.w2c[views], kinv, uv)
-            ok = np.isfinite(x).all()
-            if ok:
-                centres = np.stack([np.linalg.inv(self.w2c[v])[:3, 3] for v in views])
-                rays = x - centres
-                rays /= np.linalg.norm(rays, axis=1, keepdims=True)
-                cos = np.clip(rays @ rays.T, -1, 1)
-                angle = np.degrees(np.arccos(cos.min()))
-                ok = angle >= s.min_triangulation_angle_deg
-                for v, u in zip(views, uv):
-                    proj, z = _project(x[None], self.w2c[v], self.k(v))
-                    ok = ok and z[0] > 0 and np.linalg.norm(proj[0] - u) <= s.max_reprojection_error * self.longer * 2
-            self.track_point[t] = x if ok else np.nan
+        k = self.k_all()
+        for _ in range(2):
+            mask = self.active()
+            points = triangulate_batch(self.w2c, k, self.uv, mask)
+            proj, z = project_batch(np.nan_to_num(points), self.w2c, k)
+            err = np.linalg.norm(proj - self.uv, axis=-1)
+            bad = mask & ((z <= 0) | ~np.isfinite(err) | (err > s.max_reprojection_error * self.longer))
+            if not bad.any():
+                break
+            self.use &= ~bad
+        mask = self.active()
+        points = triangulate_batch(self.w2c, k, self.uv, mask)
+        centres = np.linalg.inv(self.w2c)[:, :3, 3]
+        rays = np.nan_to_num(points)[:, None, :] - centres[None]
+        rays /= np.maximum(np.linalg.norm(rays, axis=-1, keepdims=True), 1e-12)
+        cos = np.einsum("tad,tbd->tab", rays, rays)
+        cos = np.where(mask[:, :, None] & mask[:, None, :], cos, 1.0)
+        angle = np.degrees(np.arccos(np.clip(cos.min(axis=(1, 2)), -1.0, 1.0)))
+        points[(mask.sum(axis=1) < 2) | (angle < s.min_triangulation_angle_deg)] = np.nan
+        self.points = points
 
-    def observations(self):
-        pts, pid, vid, uv = [], [], [], []
-        for t, track in enumerate(self.tracks):
-            if not np.isfinite(self.track_point[t]).all():
-                continue
-            for v, kp in track.items():
-                if self.registered[v]:
-                    pid.append(t)
-                    vid.append(v)
-                    uv.append(self.uv(v, kp))
-        return np.array(pid, dtype=np.int64), np.array(vid, dtype=np.int64), np.array(uv, dtype=np.float64).reshape(-1, 2)
-
-    def adjust(self, fixed_view: int, refine_focal: bool) -> None:
-        pid, vid, uv = self.observations()
-        if len(pid) == 0:
+    def adjust(self, refine_focal: bool) -> None:
+        mask = self.active() & np.isfinite(self.points).all(axis=1)[:, None]
+        keep = mask.sum(axis=1) >= 2
+        if not keep.any():
             return
-        used = np.unique(pid)
-        remap = -np.ones(len(self.tracks), dtype=np.int64)
-        remap[used] = np.arange(len(used))
-        w2c, f_rel, pts = bundle_adjust(
-            self.w2c, self.focal_rel, self.sizes, self.track_point[used], remap[pid], vid, uv, fixed_view, refine_focal
+        w2c, f_rel = bundle_adjust(
+            self.w2c, self.focal_rel, self.sizes, self.uv[keep], mask[keep], self.fixed, self.registered, refine_focal
         )
-        # Fix the scale gauge: unit mean distance of registered centres from the fixed view.
-        centres = np.stack([np.linalg.inv(m)[:3, 3] for m in w2c])
-        ref = centres[fixed_view]
-        dist = np.linalg.norm(centres[self.registered] - ref, axis=1)
+        # Scale gauge: unit mean distance of the registered centres from the fixed view.
+        centres = np.linalg.inv(w2c)[:, :3, 3]
+        dist = np.linalg.norm(centres[self.registered] - centres[self.fixed], axis=1)
         scale = 1.0 / dist[dist > 0].mean() if (dist > 0).any() else 1.0
-        self.w2c = w2c
-        self.w2c[:, :3, 3] *= scale
-        self.track_point[used] = pts * scale
-        self.focal_rel = f_rel
-        # Drop observations that still disagree (whole points if fewer than 2 good views remain).
-        limit = self.settings.max_reprojection_error * self.longer
-        for t in used:
-            x = self.track_point[t]
-            good = {}
-            for v, kp in self.tracks[t].items():
-                if not self.registered[v]:
-                    good[v] = kp
-                    continue
-                proj, z = _project(x[None], self.w2c[v], self.k(v))
-                if z[0] > 0 and np.linalg.norm(proj[0] - self.uv(v, kp)) <= limit:
-                    good[v] = kp
-            self.tracks[t] = good
-            if sum(self.registered[v] for v in good) < 2:
-                self.track_point[t] = np.nan
+        w2c[:, :3, 3] *= scale
+        self.w2c, self.focal_rel = w2c, f_rel
+        self.triangulate()
 
     def register_pnp(self, v: int) -> bool:
         import pycolmap
 
         s = self.settings
-        uv, xyz = [], []
-        for t, track in enumerate(self.tracks):
-            if v in track and np.isfinite(self.track_point[t]).all():
-                uv.append(self.uv(v, track[v]))
-                xyz.append(self.track_point[t])
-        if len(uv) < s.min_pnp_inliers:
+        has = self.use[:, v] & np.isfinite(self.points).all(axis=1)
+        if has.sum() < s.min_pnp_inliers:
             return False
         opts = pycolmap.AbsolutePoseEstimationOptions()
         opts.ransac.max_error = s.pnp_max_error * self.longer
         opts.ransac.random_seed = s.seed
         est = pycolmap.estimate_and_refine_absolute_pose(
-            np.asarray(uv), np.asarray(xyz), _camera(self.focal_rel, self.sizes[v]), opts
+            self.uv[has, v], self.points[has], _camera(self.focal_rel, self.sizes[v]), opts
         )
         if est is None or est["num_inliers"] < s.min_pnp_inliers:
             return False
@@ -399,23 +429,22 @@ class _Builder:
             return np.linalg.inv(self.pair_pose[(v, a)])
         return None
 
+    def _pose_from_partner(self, a: int, v: int) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Rotation (world-to-camera) of ``v`` and the ray ``origin + s * direction`` of its centre."""
+        rel = self.relative_from(a, v)  # x_v = R_rel x_a + t_rel
+        rot = rel[:3, :3] @ self.w2c[a, :3, :3]
+        c2w_a = np.linalg.inv(self.w2c[a])
+        direction = c2w_a[:3, :3] @ (-rel[:3, :3].T @ rel[:3, 3])
+        return rot, c2w_a[:3, 3], direction / np.linalg.norm(direction)
+
     def register_by_rays(self, v: int) -> bool:
         """Place ``v`` where the baseline directions of its relative poses to two registered views meet."""
+        from scipy.spatial.transform import Rotation
+
         partners = [a for a in np.flatnonzero(self.registered) if self.relative_from(a, v) is not None]
         if len(partners) < 2:
             return False
-        from scipy.spatial.transform import Rotation
-
-        rotations, origins, directions = [], [], []
-        for a in partners:
-            rel = self.relative_from(a, v)  # x_v = R_rel x_a + t_rel
-            r_v = rel[:3, :3] @ self.w2c[a, :3, :3]
-            rotations.append(r_v)
-            c2w_a = np.linalg.inv(self.w2c[a])
-            centre_in_a = -rel[:3, :3].T @ rel[:3, 3]
-            origins.append(c2w_a[:3, 3])
-            directions.append(c2w_a[:3, :3] @ centre_in_a / np.linalg.norm(centre_in_a))
-        # Least-squares point closest to all rays.
+        rotations, origins, directions = zip(*(self._pose_from_partner(a, v) for a in partners))
         lhs, rhs = np.zeros((3, 3)), np.zeros(3)
         for o, d in zip(origins, directions):
             proj = np.eye(3) - np.outer(d, d)
@@ -433,8 +462,63 @@ class _Builder:
         self.registered[v] = True
         return True
 
-    def run(self) -> None:
+    def register_by_scale_search(self, v: int) -> bool:
+        """Place ``v`` from its relative pose to one registered view, the unknown baseline length found
+        by a 1-D search: the length whose pose projects the most triangulated points onto keypoints of
+        ``v`` with similar descriptors (guided matching). The matches found join the tracks."""
+        from scipy.spatial import cKDTree
+
         s = self.settings
+        finite = np.flatnonzero(np.isfinite(self.points).all(axis=1) & (self.track_kp[:, v] < 0))
+        if len(finite) < s.min_guided_matches:
+            return False
+        tree = cKDTree(self.features[v].keypoints)
+        desc_v = self.features[v].descriptors
+        centres = np.linalg.inv(self.w2c[self.registered])[:, :3, 3]
+        spread = np.linalg.norm(centres - centres.mean(axis=0), axis=1).max()
+        points = self.points[finite]
+        track_desc = [
+            np.stack([self.features[u].descriptors[self.track_kp[t, u]] for u in np.flatnonzero(self.use[t] & self.registered)])
+            for t in finite
+        ]
+        best: Tuple[int, Optional[np.ndarray], Dict[int, int]] = (0, None, {})
+        for a in np.flatnonzero(self.registered):
+            if self.relative_from(a, v) is None:
+                continue
+            rot, origin, direction = self._pose_from_partner(a, v)
+            for length in np.geomspace(0.02, 50.0, 200) * max(spread, 1e-9):
+                w2c = np.eye(4)
+                w2c[:3, :3] = rot
+                w2c[:3, 3] = -rot @ (origin + length * direction)
+                uv, z = project_batch(points, w2c[None], self.k(v)[None])
+                uv, z = uv[:, 0], z[:, 0]
+                front = np.flatnonzero(z > 0)
+                if len(front) < s.min_guided_matches:
+                    continue
+                found: Dict[int, int] = {}
+                taken = set()
+                for idx, near in zip(front, tree.query_ball_point(uv[front], s.guided_radius * self.longer)):
+                    if not near:
+                        continue
+                    dist = np.linalg.norm(desc_v[near][:, None, :] - track_desc[idx][None], axis=-1).min(axis=1)
+                    j = int(np.argmin(dist))
+                    if dist[j] <= s.guided_max_descriptor_distance and near[j] not in taken:
+                        found[idx] = near[j]
+                        taken.add(near[j])
+                if len(found) > best[0]:
+                    best = (len(found), w2c, found)
+        if best[0] < s.min_guided_matches or best[1] is None:
+            return False
+        for idx, kp in best[2].items():
+            t = finite[idx]
+            self.track_kp[t, v] = kp
+            self.uv[t, v] = self.features[v].keypoints[kp]
+            self.use[t, v] = True
+        self.w2c[v] = best[1]
+        self.registered[v] = True
+        return True
+
+    def run(self) -> None:
         if not self.pair_pose:
             return
         i, j = max(self.pair_pose, key=lambda p: self.pair_inliers[p])
@@ -442,45 +526,41 @@ class _Builder:
         self.registered[[i, j]] = True
         self.w2c[j] = self.pair_pose[(i, j)]
         self.triangulate()
-        self.adjust(fixed_view=i, refine_focal=False)
-        self.triangulate()
+        self.adjust(refine_focal=False)
         while not self.registered.all():
             pending = [v for v in range(self.n) if not self.registered[v]]
             added = False
-            for v in sorted(pending, key=lambda v: -sum(v in t for t in self.tracks)):
-                if self.register_pnp(v) or self.register_by_rays(v):
+            for v in sorted(pending, key=lambda v: -int(self.use[:, v].sum())):
+                if self.register_pnp(v) or self.register_by_rays(v) or self.register_by_scale_search(v):
                     added = True
                     break
             if not added:
                 break
             self.triangulate()
-            self.adjust(fixed_view=i, refine_focal=False)
-            self.triangulate()
-        refine = not s.fix_focal and self.registered.sum() >= 3
-        for _ in range(2):
-            self.adjust(fixed_view=i, refine_focal=refine)
-            self.triangulate()
+            self.adjust(refine_focal=False)
+        if not self.settings.fix_focal and self.registered.sum() >= 3:
+            self.adjust(refine_focal=True)
 
     def model(self) -> SparseModel:
-        pid, vid, uv = self.observations()
-        used = np.unique(pid)
-        remap = -np.ones(len(self.tracks), dtype=np.int64)
-        remap[used] = np.arange(len(used))
-        errors = []
-        for p, v, u in zip(pid, vid, uv):
-            proj, _ = _project(self.track_point[p][None], self.w2c[v], self.k(v))
-            errors.append(np.linalg.norm(proj[0] - u))
+        mask = self.active() & np.isfinite(self.points).all(axis=1)[:, None]
+        keep = mask.sum(axis=1) >= 2
+        remap = -np.ones(len(keep), dtype=np.int64)
+        remap[keep] = np.arange(keep.sum())
+        t_idx, v_idx = np.nonzero(mask & keep[:, None])
+        k = self.k_all()
+        proj, _ = project_batch(np.nan_to_num(self.points), self.w2c, k)
+        errors = np.linalg.norm(proj[t_idx, v_idx] - self.uv[t_idx, v_idx], axis=-1)
         c2w = np.stack([np.linalg.inv(m) if r else np.eye(4) for m, r in zip(self.w2c, self.registered)])
         return SparseModel(
-            intrinsics=np.stack([self.k(v) for v in range(self.n)]),
+            intrinsics=k,
             cam_to_world=c2w,
             registered=self.registered.copy(),
-            points=self.track_point[used].copy(),
-            obs_point=remap[pid],
-            obs_view=vid,
-            obs_uv=uv,
+            points=self.points[keep].copy(),
+            obs_point=remap[t_idx],
+            obs_view=v_idx,
+            obs_uv=self.uv[t_idx, v_idx],
             pair_inliers=dict(self.pair_inliers),
-            reprojection_error_px=float(np.mean(errors)) if errors else float("nan"),
+            reprojection_error_px=float(errors.mean()) if len(errors) else float("nan"),
             focal_relative=self.focal_rel,
         )
 
@@ -493,9 +573,11 @@ def reconstruct_sparse(
 ) -> SparseModel:
     """Poses, shared intrinsics and sparse points from features + putative matches of ``N`` views.
 
-    Each focal initialization is reconstructed incrementally (best essential-matrix pair, triangulate,
-    absolute pose or rays fallback for the rest, bundle adjustment, focal refined once >= 3 views);
-    the model with most registered views, then most supported observations, is returned.
+    Incremental: the pair with most a-contrario-significant essential-matrix inliers, triangulation,
+    then each other view by absolute pose, or the rays of its relative poses to two registered
+    views, or a guided 1-D baseline-length search from one; bundle adjustment after each step, the
+    shared focal refined once >= 3 views are in, and the whole redone from the refined focal while it
+    moves by > 5%. Of the passes, the model with most registered views, then observations, is kept.
 
     Args:
         features: ``N`` :class:`ImageFeatures`.
@@ -509,14 +591,18 @@ def reconstruct_sparse(
     settings = settings or SfmSettings()
     sizes = np.asarray(image_sizes, dtype=np.int64)
     longer = float(sizes.max())
-    guesses = [settings.focal / longer] if settings.focal else list(settings.focal_guesses)
+    focal_rel = settings.focal / longer if settings.focal else settings.focal_guess
     best: Optional[SparseModel] = None
-    for guess in guesses:
-        builder = _Builder(features, matches, sizes, settings, guess)
+    for _ in range(max(1, settings.max_focal_passes)):
+        builder = _Builder(features, matches, sizes, settings, focal_rel)
         builder.run()
         model = builder.model()
-        key = (model.num_registered, len(model.obs_point), -model.reprojection_error_px)
-        if best is None or key > (best.num_registered, len(best.obs_point), -best.reprojection_error_px):
+        key = (model.num_registered, len(model.obs_point))
+        if best is None or key >= (best.num_registered, len(best.obs_point)):
             best = model
+        moved = abs(np.log(model.focal_relative / focal_rel))
+        focal_rel = model.focal_relative
+        if settings.fix_focal or model.num_registered < 3 or moved < np.log(1.05):
+            break
     assert best is not None
     return best

@@ -1,0 +1,36 @@
+#!/usr/bin/env bash
+# Set up everything sparsepose needs on a fresh Debian/Ubuntu machine: missing Debian packages, the
+# virtual environment in .venv/ and the package with its test extra. Safe to run again.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+DEBIAN_PACKAGES=(libusb-1.0-0 ffmpeg)   # open3d needs libusb; ns-render needs ffmpeg
+missing=()
+for pkg in "${DEBIAN_PACKAGES[@]}"; do
+  dpkg -s "$pkg" >/dev/null 2>&1 || missing+=("$pkg")
+done
+if [ "${#missing[@]}" -gt 0 ]; then
+  echo "sparsepose setup: installing Debian packages: ${missing[*]}"
+  SUDO=""
+  if [ "$(id -u)" -ne 0 ]; then
+    command -v sudo >/dev/null || { echo "need root (or sudo) to install: ${missing[*]}" >&2; exit 1; }
+    SUDO="sudo"
+  fi
+  $SUDO apt-get install -y --no-install-recommends "${missing[@]}" \
+    || { $SUDO apt-get update && $SUDO apt-get install -y --no-install-recommends "${missing[@]}"; }
+fi
+
+PYTHON="${PYTHON:-python3}"
+if [ ! -x .venv/bin/python ]; then
+  echo "sparsepose setup: creating .venv with $($PYTHON --version)"
+  "$PYTHON" -m venv .venv
+fi
+stamp=.venv/.sparsepose-installed
+if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ]; then
+  .venv/bin/pip install --quiet --upgrade pip
+  # torch first, so that nerfstudio's resolution keeps this exact build.
+  .venv/bin/pip install --quiet torch==2.14.1 torchvision==0.29.1
+  .venv/bin/pip install --quiet -e '.[test]'
+  touch "$stamp"
+fi
+echo "sparsepose setup: ready ($(.venv/bin/python -c 'import sparsepose_method, nerfstudio, torch; print("torch", torch.__version__)'))"

@@ -1,0 +1,39 @@
+"""The standard 3-view sparse splits of the shared scenes (see ``shared/data/README.md``)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Dict, List
+
+import numpy as np
+
+from sparsepose_method.data.scene_readers import PosedViews, read_posed_views
+
+SCENE_FOLDERS: Dict[str, str] = {
+    "fern": "fern_llff",
+    "lego": "lego",
+    "dtu_scan24": "dtu_scan24",
+    "temple": "middlebury_temple",
+}
+
+
+def llff_train_views(num_images: int, num_views: int = 3, test_every: int = 8) -> List[int]:
+    """LLFF protocol: test views are every ``test_every``-th image; ``num_views`` training views are
+    picked evenly (``linspace`` over the remaining list, rounded)."""
+    remaining = [i for i in range(num_images) if i % test_every]
+    return [remaining[int(round(k))] for k in np.linspace(0, len(remaining) - 1, num_views)]
+
+
+def standard_split(scene: str, data_root: Path) -> PosedViews:
+    """Ground-truth cameras of the standard 3 training views of ``scene`` (fern, lego, dtu_scan24, temple)."""
+    folder = Path(data_root) / SCENE_FOLDERS[scene]
+    views = read_posed_views(folder)
+    if scene == "fern":
+        return views.subset(llff_train_views(len(views)))
+    if scene == "lego":
+        return views.subset([views.index_of(f"train/r_{i}.png") for i in (26, 86, 2)])
+    if scene == "dtu_scan24":
+        return views.subset([views.index_of(f"{i:06d}_rgb.png") for i in (25, 22, 28)])
+    if scene == "temple":
+        return views.subset([views.index_of(f"templeSR{i:04d}.png") for i in (1, 5, 9)])
+    raise KeyError(scene)

@@ -1,0 +1,62 @@
+"""``sparsepose-estimate IMAGES_DIR -o PRIOR_DIR [--backend ...] [--views ...]``."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+from typing import List, Optional
+
+from sparsepose_method.errors import install_excepthook
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="sparsepose-estimate",
+        description="Estimate a scene prior (poses, intrinsics, dense depth + confidence, fused cloud, near/far) "
+        "from 3 or more unposed photos.",
+    )
+    parser.add_argument("images_dir", type=Path, help="folder of photos")
+    parser.add_argument("-o", "--output", type=Path, required=True, help="new folder for the prior (never overwritten)")
+    parser.add_argument("--backend", choices=["auto", "classical", "mast3r", "given"], default="auto",
+                        help="auto: mast3r when installed with --mast3r-checkpoint, else classical")
+    parser.add_argument("--views", nargs="+", default=None, help="image file names or indices (name-sorted) to use")
+    parser.add_argument("--focal", type=float, default=None, help="known focal length in pixels (shared by all views)")
+    parser.add_argument("--allow-partial", action="store_true", help="continue without views that cannot be registered")
+    parser.add_argument("--given-poses", type=str, default=None, help="given backend: posed dataset folder")
+    parser.add_argument("--mast3r-checkpoint", type=str, default=None, help="mast3r backend: local checkpoint .pth")
+    parser.add_argument("--mast3r-device", type=str, default="cuda", help="mast3r backend: torch device")
+    return parser
+
+
+def estimate_entrypoint(argv: Optional[List[str]] = None) -> int:
+    install_excepthook()
+    args = build_parser().parse_args(argv)
+    from sparsepose_method.frontend.api import FrontendSettings, estimate_prior
+    from sparsepose_method.frontend.images import resolve_views
+    from sparsepose_method.frontend.scene_prior import save_prior
+    from sparsepose_method.errors import SparsePoseInputError
+
+    if args.output.exists():
+        raise SparsePoseInputError(
+            f"The output folder {args.output} already exists.",
+            "Choose a new folder for the prior; existing files are never overwritten.",
+        )
+    settings = FrontendSettings(
+        backend=args.backend, allow_partial=args.allow_partial, given_poses=args.given_poses,
+        mast3r_checkpoint=args.mast3r_checkpoint, mast3r_device=args.mast3r_device,
+    )
+    if args.focal:
+        settings.sfm.focal = float(args.focal)
+    start = time.perf_counter()
+    paths = resolve_views(args.images_dir, args.views)
+    prior = estimate_prior(paths, settings, progress=lambda m: print(m, flush=True))
+    save_prior(prior, args.output)
+    timing = ", ".join(f"{k} {v:.1f}s" for k, v in prior.seconds.items())
+    print(f"wrote {args.output} ({len(prior)} views, backend {prior.backend}; {timing}; total {time.perf_counter() - start:.1f}s)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(estimate_entrypoint())

@@ -7,12 +7,12 @@ from nerfstudio.configs.base_config import MachineConfig, ViewerConfig
 from nerfstudio.engine.optimizers import AdamOptimizerConfig
 from nerfstudio.engine.schedulers import ExponentialDecaySchedulerConfig
 from nerfstudio.engine.trainer import TrainerConfig
-from nerfstudio.pipelines.base_pipeline import VanillaPipelineConfig
 from nerfstudio.plugins.types import MethodSpecification
 
 from sparsepose_method.data.datamanager import SparsePoseDataManagerConfig
 from sparsepose_method.data.dataparser import SparsePoseDataParserConfig
 from sparsepose_method.model.model import SparsePoseModelConfig
+from sparsepose_method.pipeline import SparsePosePipelineConfig
 
 
 def _optimizers(field_lr: float, field_lr_final: float, max_steps: int) -> dict:
@@ -43,7 +43,7 @@ def sparsepose_config() -> TrainerConfig:
         steps_per_save=1000,
         max_num_iterations=max_steps,
         mixed_precision=False,
-        pipeline=VanillaPipelineConfig(
+        pipeline=SparsePosePipelineConfig(
             datamanager=SparsePoseDataManagerConfig(dataparser=SparsePoseDataParserConfig()),
             model=SparsePoseModelConfig(eval_num_rays_per_chunk=1 << 13),
         ),

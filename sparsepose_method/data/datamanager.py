@@ -17,6 +17,7 @@ from nerfstudio.utils.rich_utils import CONSOLE
 from sparsepose_method.data.dataparser import SparsePoseDataParserConfig
 from sparsepose_method.data.dataset import SparsePoseDataset
 from sparsepose_method.data.ray_sampler import PixelPool
+from sparsepose_method.data.scene_plan import border_pixels, median_luminance
 
 
 @dataclass
@@ -38,6 +39,18 @@ class SparsePoseDataManagerConfig(VanillaDataManagerConfig):
     """Smoothed gradient magnitude below which a pixel counts as low-frequency (textureless)."""
     seed: int = 0
     """Seed of the ray sampler (offset by the process rank, so each rank draws its own rays)."""
+
+
+def image_statistics(images: List[Dict]) -> Dict:
+    """What the scene plan needs from the training images: border pixels ``(K_i, 3)``, median luminance and
+    the fraction of pixels in low-frequency regions (None without such maps)."""
+    total = sum(d["image"].shape[0] * d["image"].shape[1] for d in images)
+    low = [float(d["low_frequency"].sum()) for d in images if "low_frequency" in d]
+    return {
+        "border_pixels": [border_pixels(d["image"]) for d in images],
+        "median_luminance": [median_luminance(d["image"]) for d in images],
+        "low_frequency_fraction": float(sum(low) / total) if len(low) == len(images) else None,
+    }
 
 
 class SparsePoseDataManager(VanillaDataManager[SparsePoseDataset]):
@@ -64,13 +77,12 @@ class SparsePoseDataManager(VanillaDataManager[SparsePoseDataset]):
         dataset.low_frequency_threshold = self.config.low_frequency_threshold
         return dataset
 
-    def _pool(self, dataset: SparsePoseDataset) -> PixelPool:
-        images = [dataset[i] for i in range(len(dataset))]
-        return PixelPool(images, camera_indices=range(len(dataset)), patch_size=self.config.depth_patch_size)
-
     def setup_train(self) -> None:
         CONSOLE.print("Setting up training dataset...")
-        self.train_pool = self._pool(self.train_dataset)
+        images = [self.train_dataset[i] for i in range(len(self.train_dataset))]
+        self.train_image_stats = image_statistics(images)
+        self.train_pool = PixelPool(images, camera_indices=range(len(images)), patch_size=self.config.depth_patch_size)
+        del images
         self.train_ray_generator = RayGenerator(self.train_dataset.cameras.to(self.device))
         if "depth" in self.train_pool.values and not self.train_pool.can_sample_patches:
             CONSOLE.print(
@@ -80,7 +92,8 @@ class SparsePoseDataManager(VanillaDataManager[SparsePoseDataset]):
 
     def setup_eval(self) -> None:
         CONSOLE.print("Setting up evaluation dataset...")
-        self.eval_pool = self._pool(self.eval_dataset)
+        images = [self.eval_dataset[i] for i in range(len(self.eval_dataset))]
+        self.eval_pool = PixelPool(images, camera_indices=range(len(images)), patch_size=self.config.depth_patch_size)
         self.eval_ray_generator = RayGenerator(self.eval_dataset.cameras.to(self.device))
         self.fixed_indices_eval_dataloader = FixedIndicesEvalDataloader(input_dataset=self.eval_dataset, device=self.device)
         self.eval_dataloader = RandIndicesEvalDataloader(input_dataset=self.eval_dataset, device=self.device)

@@ -96,3 +96,56 @@ def match_all_pairs(features: Sequence[ImageFeatures], ratio: float = 0.85) -> D
         (i, j): mutual_nn_ratio_matches(features[i].descriptors, features[j].descriptors, ratio)
         for i, j in combinations(range(len(features)), 2)
     }
+
+
+def fundamental_from_poses(k1: np.ndarray, w2c1: np.ndarray, k2: np.ndarray, w2c2: np.ndarray) -> np.ndarray:
+    r"""``(3, 3)`` fundamental matrix with :math:`x_2^T F x_1 = 0` for pixels of two pinhole cameras.
+
+    :math:`F = K_2^{-T} [t]_\times R K_1^{-1}` with :math:`(R, t)` the pose of camera 2 relative to 1.
+    """
+    rel = np.asarray(w2c2) @ np.linalg.inv(np.asarray(w2c1))
+    t = rel[:3, 3]
+    tx = np.array([[0, -t[2], t[1]], [t[2], 0, -t[0]], [-t[1], t[0], 0]])
+    return np.linalg.inv(k2).T @ tx @ rel[:3, :3] @ np.linalg.inv(k1)
+
+
+def epipolar_distance(fmat: np.ndarray, x1: np.ndarray, x2: np.ndarray) -> np.ndarray:
+    """Symmetric point-to-epipolar-line distance in pixels: ``(K, 2)`` x ``(L, 2)`` -> ``(K, L)``.
+
+    Convention: the larger of the two one-sided distances (image 1 and image 2) is returned.
+    """
+    h1 = np.c_[x1, np.ones(len(x1))]
+    h2 = np.c_[x2, np.ones(len(x2))]
+    l2 = h1 @ fmat.T  # lines in image 2, (K, 3)
+    l1 = h2 @ fmat  # lines in image 1, (L, 3)
+    alg = h1 @ fmat.T @ h2.T  # (K, L) = x2^T F x1
+    d2 = np.abs(alg) / np.maximum(np.linalg.norm(l2[:, :2], axis=1), 1e-12)[:, None]
+    d1 = np.abs(alg) / np.maximum(np.linalg.norm(l1[:, :2], axis=1), 1e-12)[None, :]
+    return np.maximum(d1, d2)
+
+
+def guided_matches(
+    feat1: ImageFeatures, feat2: ImageFeatures, fmat: np.ndarray, max_epipolar_px: float, ratio: float = 0.9
+) -> np.ndarray:
+    """Mutual nearest neighbours among keypoint pairs within ``max_epipolar_px`` of each other's
+    epipolar lines, with the ratio test applied among those candidates only (COLMAP-style guided
+    matching: far more correct matches than unguided matching once the geometry is known).
+
+    Returns ``(M, 2)`` int64 index pairs. Convention: no candidates gives ``(0, 2)``.
+    """
+    import torch
+
+    if len(feat1.keypoints) < 2 or len(feat2.keypoints) < 2:
+        return np.zeros((0, 2), dtype=np.int64)
+    allowed = torch.from_numpy(epipolar_distance(fmat, feat1.keypoints, feat2.keypoints) <= max_epipolar_px)
+    a = torch.from_numpy(feat1.descriptors)
+    b = torch.from_numpy(feat2.descriptors)
+    dist = torch.sqrt(torch.clamp(2.0 - 2.0 * (a @ b.T), min=0.0))
+    dist = torch.where(allowed, dist, torch.full_like(dist, 10.0))
+    best2, idx2 = dist.topk(2, dim=1, largest=False)
+    forward = idx2[:, 0]
+    backward = dist.argmin(dim=0)
+    keep = (best2[:, 0] < 10.0) & (backward[forward] == torch.arange(len(forward)))
+    keep &= (best2[:, 1] >= 10.0) | (best2[:, 0] < ratio * best2[:, 1])
+    rows = torch.nonzero(keep).ravel()
+    return torch.stack([rows, forward[rows]], dim=1).numpy().astype(np.int64)

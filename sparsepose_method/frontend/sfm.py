@@ -27,8 +27,18 @@ class SfmSettings:
     """Initial focal length in units of the longer image side (COLMAP's default prior); bundle
     adjustment refines it once 3 views are registered and the reconstruction is redone from the
     refined value while it moves by more than 5%."""
-    max_focal_passes: int = 3
-    """Most reconstructions from successively refined focal lengths."""
+    focal_search_range: Tuple[float, float] = (0.4, 4.0)
+    """Focal lengths (relative to the longer side) searched by the focal profile."""
+    focal_search_steps: int = 11
+    """Log-spaced steps of the focal profile."""
+    profile_max_tracks: int = 300
+    """Tracks used by the focal profile (a random subset beyond this)."""
+    profile_max_nfev: int = 40
+    """Cost evaluations of each fixed-focal bundle adjustment of the focal profile."""
+    guided_epipolar: float = 0.006
+    """Guided re-matching: largest epipolar distance, fraction of the longer side (3 px at 504)."""
+    guided_ratio: float = 0.9
+    """Guided re-matching: ratio test among the epipolar candidates."""
     max_log_nfa: float = -5.0
     """A pair's essential-matrix inliers must have log10 NFA below this (a-contrario test) to count:
     rejects the chance agreements of 15-20 wrong matches between views that share no content."""
@@ -218,12 +228,15 @@ def triangulate_batch(w2c: np.ndarray, intrinsics: np.ndarray, uv: np.ndarray, m
     rows = np.stack([x * proj[None, :, 2] - proj[None, :, 0], y * proj[None, :, 2] - proj[None, :, 1]], axis=2)
     rows = rows * mask[:, :, None, None]
     a = rows.reshape(t_count, 2 * n, 4)
-    _, _, vt = np.linalg.svd(a)
-    h = vt[:, -1]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        points = h[:, :3] / h[:, 3:4]
-    bad = (mask.sum(axis=1) < 2) | (np.abs(h[:, 3]) < 1e-12)
-    points[bad] = np.nan
+    # Inhomogeneous DLT (X_w = 1) via the 3x3 normal equations: a batched solve is ~10x faster than
+    # a batched SVD; points at infinity (singular systems) are rejected by the callers anyway.
+    lhs = np.einsum("tra,trb->tab", a[..., :3], a[..., :3])
+    rhs = -np.einsum("tra,tr->ta", a[..., :3], a[..., 3])
+    det = np.linalg.det(lhs)
+    ok = (mask.sum(axis=1) >= 2) & (np.abs(det) > 1e-18 * np.maximum(np.abs(lhs).max(axis=(1, 2)), 1e-30) ** 3)
+    points = np.full((t_count, 3), np.nan)
+    if ok.any():
+        points[ok] = np.linalg.solve(lhs[ok], rhs[ok][..., None])[..., 0]
     return points
 
 
@@ -247,7 +260,8 @@ def bundle_adjust(
     refine_focal: bool,
     loss_scale_px: float = 2.0,
     max_nfev: int = 200,
-) -> Tuple[np.ndarray, float]:
+    return_cost: bool = False,
+):
     r"""Structure-less robust bundle adjustment of poses and the shared focal length.
 
     The points are eliminated: for the current cameras each track is re-triangulated linearly and
@@ -262,7 +276,7 @@ def bundle_adjust(
         fixed_view: pose held fixed (gauge); moving: ``(N,)`` bool poses that are optimized.
 
     Returns:
-        ``(w2c, focal_rel)``.
+        ``(w2c, focal_rel)``, plus the final robust cost when ``return_cost``.
     """
     from scipy.optimize import least_squares
     from scipy.spatial.transform import Rotation
@@ -294,10 +308,10 @@ def bundle_adjust(
         [[np.log(focal_rel)]] + [np.r_[Rotation.from_matrix(w2c[v, :3, :3]).as_rotvec(), w2c[v, :3, 3]] for v in views]
     )
     if len(obs[0]) == 0:
-        return w2c, focal_rel
+        return (w2c, focal_rel, 0.0) if return_cost else (w2c, focal_rel)
     result = least_squares(residuals, x0, loss="soft_l1", f_scale=loss_scale_px, method="trf", max_nfev=max_nfev)
     cams, f_rel, _ = cams_from(result.x)
-    return cams, f_rel
+    return (cams, f_rel, float(result.cost)) if return_cost else (cams, f_rel)
 
 
 # ------------------------------------------------------------------------------------ reconstruction
@@ -573,11 +587,13 @@ def reconstruct_sparse(
 ) -> SparseModel:
     """Poses, shared intrinsics and sparse points from features + putative matches of ``N`` views.
 
-    Incremental: the pair with most a-contrario-significant essential-matrix inliers, triangulation,
-    then each other view by absolute pose, or the rays of its relative poses to two registered
-    views, or a guided 1-D baseline-length search from one; bundle adjustment after each step, the
-    shared focal refined once >= 3 views are in, and the whole redone from the refined focal while it
-    moves by > 5%. Of the passes, the model with most registered views, then observations, is kept.
+    Incremental (each pass): the pair with most a-contrario-significant essential-matrix inliers,
+    triangulation, then each other view by absolute pose, or the rays of its relative poses to two
+    registered views, or a guided 1-D baseline-length search from one; bundle adjustment after each
+    step. Pass 1 runs at the focal guess; every registered pair is then re-matched along the epipolar
+    lines of that model (guided matching), the shared focal is found by a 1-D profile of the
+    reprojection cost (when not given and >= 3 views registered), and a final pass at that focal,
+    with free-focal bundle adjustment, gives the model.
 
     Args:
         features: ``N`` :class:`ImageFeatures`.
@@ -587,22 +603,88 @@ def reconstruct_sparse(
     Convention: views that could not be registered have ``registered=False`` and identity poses;
     a model in which nothing registers has ``registered`` all False.
     """
+    from threadpoolctl import threadpool_limits
+
+    # The problems are tiny (3x3 inverses, 13-column Jacobians): multi-threaded BLAS only adds
+    # synchronization, which costs 100x when another process keeps the cores busy.
+    with threadpool_limits(limits=1):
+        return _reconstruct_sparse(features, matches, image_sizes, settings)
+
+
+def _reconstruct_sparse(features, matches, image_sizes, settings) -> SparseModel:
+    import dataclasses
+
+    from sparsepose_method.frontend.features import fundamental_from_poses, guided_matches
+
     quiet_pycolmap()
     settings = settings or SfmSettings()
     sizes = np.asarray(image_sizes, dtype=np.int64)
     longer = float(sizes.max())
-    focal_rel = settings.focal / longer if settings.focal else settings.focal_guess
-    best: Optional[SparseModel] = None
-    for _ in range(max(1, settings.max_focal_passes)):
-        builder = _Builder(features, matches, sizes, settings, focal_rel)
+    known = settings.focal is not None
+    focal_rel = settings.focal / longer if known else settings.focal_guess
+    fixed = dataclasses.replace(settings, fix_focal=True)
+
+    def build(match_set, f_rel, cfg) -> _Builder:
+        builder = _Builder(features, match_set, sizes, cfg, f_rel)
         builder.run()
-        model = builder.model()
-        key = (model.num_registered, len(model.obs_point))
-        if best is None or key >= (best.num_registered, len(best.obs_point)):
-            best = model
-        moved = abs(np.log(model.focal_relative / focal_rel))
-        focal_rel = model.focal_relative
-        if settings.fix_focal or model.num_registered < 3 or moved < np.log(1.05):
-            break
-    assert best is not None
-    return best
+        return builder
+
+    first = build(matches, focal_rel, fixed)
+    if first.registered.sum() < 2:
+        return first.model()
+    # Guided re-matching of every registered pair along the epipolar lines of the first model.
+    guided = dict(matches)
+    k_first = first.k_all()
+    for (i, j) in matches:
+        if first.registered[i] and first.registered[j]:
+            fmat = fundamental_from_poses(k_first[i], first.w2c[i], k_first[j], first.w2c[j])
+            found = guided_matches(features[i], features[j], fmat, settings.guided_epipolar * longer, settings.guided_ratio)
+            if len(found) > len(matches[(i, j)]):
+                guided[(i, j)] = found
+    if not known and first.registered.sum() >= 3:
+        focal_rel = _focal_profile(first, build(guided, focal_rel, fixed), settings)
+    final = build(guided, focal_rel, settings)
+    model = final.model()
+    first_model = first.model()
+    if (first_model.num_registered, len(first_model.obs_point)) > (model.num_registered, len(model.obs_point)):
+        return first_model if first_model.num_registered > model.num_registered else model
+    return model
+
+
+def _focal_profile(first: "_Builder", guided: "_Builder", settings: SfmSettings) -> float:
+    """Focal (relative) minimizing the robust reprojection cost of a fixed set of observations over
+    a log grid, each point of the profile a fixed-focal structure-less BA warm-started from the
+    previous one; the minimum is refined by a parabola in log focal.
+
+    Free-focal bundle adjustment from a wrong initial focal stalls in the long, curved valley that
+    focal and poses form for few views, so the 1-D profile is searched explicitly.
+    """
+    builder = guided if guided.registered.sum() >= first.registered.sum() else first
+    mask = builder.active() & np.isfinite(builder.points).all(axis=1)[:, None]
+    keep = mask.sum(axis=1) >= 2
+    if keep.sum() < 8:
+        return builder.focal_rel
+    uv, mask = builder.uv[keep], mask[keep]
+    if len(uv) > settings.profile_max_tracks:
+        pick = np.random.default_rng(settings.seed).choice(len(uv), settings.profile_max_tracks, replace=False)
+        uv, mask = uv[pick], mask[pick]
+    grid = np.geomspace(settings.focal_search_range[0], settings.focal_search_range[1], settings.focal_search_steps)
+    start = int(np.argmin(np.abs(np.log(grid / builder.focal_rel))))
+    costs = np.full(len(grid), np.inf)
+    for order in (range(start, len(grid)), range(start - 1, -1, -1)):
+        w2c = builder.w2c.copy()
+        for g in order:
+            w2c, _, cost = bundle_adjust(
+                w2c, grid[g], builder.sizes, uv, mask, builder.fixed, builder.registered, False,
+                loss_scale_px=1.0, max_nfev=settings.profile_max_nfev, return_cost=True,
+            )
+            costs[g] = cost
+    best = int(np.argmin(costs))
+    log_grid = np.log(grid)
+    if 0 < best < len(grid) - 1 and np.isfinite(costs[best - 1 : best + 2]).all():
+        c0, c1, c2 = costs[best - 1 : best + 2]
+        denom = c0 - 2 * c1 + c2
+        if denom > 0:
+            step = log_grid[best + 1] - log_grid[best]
+            return float(np.exp(log_grid[best] + np.clip(0.5 * (c0 - c2) / denom, -0.5, 0.5) * step))
+    return float(grid[best])

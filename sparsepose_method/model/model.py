@@ -96,12 +96,14 @@ class SparsePoseModelConfig(ModelConfig):
     """Width of the colour MLP."""
     num_layers_color: int = 3
     """Depth of the colour MLP."""
-    appearance_embed_dim: int = 0
-    """Per-image appearance embedding size (0 = off; helps when exposure differs between photos)."""
+    appearance_embedding: Optional[bool] = None
+    """Per-image appearance embedding (helps when exposure differs between photos); None = scene plan decides."""
+    appearance_embed_dim: int = 16
+    """Size of the appearance embedding when it is on."""
     average_init_density: float = 0.01
     """Initial mean density (small values avoid early floaters)."""
-    scene_contraction: bool = True
-    """Contract space beyond the unit box (unbounded scenes); off = clip to the scene box."""
+    scene_contraction: Optional[bool] = None
+    """Contract space beyond the unit box (unbounded scenes); False = clip to the scene box; None = scene plan decides."""
     implementation: Literal["tcnn", "torch"] = "torch"
     """Hash grid implementation: torch (CPU and GPU) or tcnn (CUDA, if tiny-cuda-nn is installed)."""
     # --- sampling
@@ -118,9 +120,9 @@ class SparsePoseModelConfig(ModelConfig):
         ]
     )
     """Arguments of the proposal density fields."""
-    initial_sampler: Literal["uniform", "disparity", "piecewise"] = "uniform"
-    """First proposal round's spacing between near and far: uniform (bounded/tight near-far), disparity
-    (forward-facing), piecewise (unbounded)."""
+    initial_sampler: Optional[Literal["uniform", "disparity", "piecewise"]] = None
+    """First proposal round's spacing between near and far: uniform (bounded), disparity (forward-facing),
+    piecewise (unbounded); None = scene plan decides."""
     proposal_update_every: int = 5
     """Update proposal networks every n steps after warmup."""
     proposal_warmup: int = 5000
@@ -131,8 +133,8 @@ class SparsePoseModelConfig(ModelConfig):
     """Steps over which proposal weights are annealed."""
     use_single_jitter: bool = True
     """One jitter per ray (instead of per sample) for stratified sampling."""
-    background_color: Literal["random", "last_sample", "black", "white"] = "last_sample"
-    """Background behind the last sample."""
+    background_color: Optional[Literal["random", "last_sample", "black", "white"]] = None
+    """Background behind the last sample (white/black for uniform backgrounds); None = scene plan decides."""
     interlevel_loss_mult: float = 1.0
     """Proposal (interlevel) loss weight."""
     distortion_loss_mult: float = 0.002
@@ -146,28 +148,49 @@ class SparsePoseModelConfig(ModelConfig):
     """Fraction of training over which all bands get unmasked."""
     annealing_start_bands: float = 4.0
     """Bands active at step 0 (the coarsest levels/frequencies)."""
-    low_frequency_regularization: bool = True
-    """Patch sampling from textureless regions + Pearson depth loss L_U in the first half of training."""
+    low_frequency_regularization: Optional[bool] = None
+    """Patch sampling from textureless regions + Pearson depth loss L_U in the first half of training;
+    None = on when the scene has a depth prior and textureless regions (scene plan)."""
     pearson_loss_mult: float = 0.1
     """Weight of L_U."""
     low_frequency_end_fraction: float = 0.5
     """L_U and patch sampling are on while step <= this fraction of training."""
-    confidence_depth_loss: bool = True
-    """Confidence-weighted depth loss L_M in the second half, weight rising linearly from 0."""
+    confidence_depth_loss: Optional[bool] = None
+    """Confidence-weighted depth loss L_M in the second half, weight rising linearly from 0; None = on when
+    the scene has a depth prior (scene plan)."""
     confidence_loss_max_mult: float = 0.1
     """Weight of L_M at the end of training (paper: 0.1)."""
     confidence_loss_kind: Literal["l1", "l2"] = "l1"
     """Penalty of L_M on the depth error."""
     schedule_steps: Optional[int] = None
     """Training length T for the schedules (default: the trainer's max-num-iterations)."""
+    camera_refinement: Optional[bool] = None
+    """Refine camera poses during training (SO3xR3); None = scene plan decides (off for dataset poses and
+    accurate front-end poses)."""
     camera_optimizer: CameraOptimizerConfig = field(default_factory=lambda: CameraOptimizerConfig(mode="off"))
-    """Camera pose refinement (off for ground-truth poses; SO3xR3 refines estimated poses)."""
+    """Camera optimizer settings (its mode follows camera_refinement when that is set)."""
+
+
+# Values of the scene-plan options when no plan resolved them (a model built outside SparsePosePipeline).
+UNPLANNED_DEFAULTS = {
+    "scene_contraction": True,
+    "initial_sampler": "piecewise",
+    "background_color": "last_sample",
+    "appearance_embedding": False,
+    "low_frequency_regularization": True,
+    "confidence_depth_loss": True,
+}
 
 
 class SparsePoseModel(Model):
     """SparsePose-NeRF. See :class:`SparsePoseModelConfig` for the options."""
 
     config: SparsePoseModelConfig
+
+    def option(self, name: str):
+        """A scene-plan option's value: the config's, or its unplanned default when it is None (auto)."""
+        value = getattr(self.config, name)
+        return UNPLANNED_DEFAULTS[name] if value is None else value
 
     def populate_modules(self) -> None:
         super().populate_modules()
@@ -181,7 +204,7 @@ class SparsePoseModel(Model):
         self.register_buffer("schedule_total_steps", torch.tensor(int(total), dtype=torch.long))
         self.register_buffer("train_step", torch.tensor(0, dtype=torch.long))
 
-        contraction = SceneContraction(order=float("inf")) if self.config.scene_contraction else None
+        contraction = SceneContraction(order=float("inf")) if self.option("scene_contraction") else None
         self.field = SparsePoseField(
             self.scene_box.aabb,
             encoding=self.config.encoding,
@@ -196,11 +219,13 @@ class SparsePoseModel(Model):
             hidden_dim_color=self.config.hidden_dim_color,
             num_layers_color=self.config.num_layers_color,
             num_images=self.num_train_data,
-            appearance_embedding_dim=self.config.appearance_embed_dim,
+            appearance_embedding_dim=self.config.appearance_embed_dim if self.option("appearance_embedding") else 0,
             average_init_density=self.config.average_init_density,
             spatial_distortion=contraction,
             implementation=self.config.implementation,
         )
+        if self.config.camera_refinement is not None:
+            self.config.camera_optimizer.mode = "SO3xR3" if self.config.camera_refinement else "off"
         self.camera_optimizer: CameraOptimizer = self.config.camera_optimizer.setup(
             num_cameras=self.num_train_data, device="cpu"
         )
@@ -222,7 +247,7 @@ class SparsePoseModel(Model):
             "uniform": UniformSampler,
             "disparity": LinearDisparitySampler,
             "piecewise": UniformLinDispPiecewiseSampler,
-        }[self.config.initial_sampler](single_jitter=self.config.use_single_jitter)
+        }[self.option("initial_sampler")](single_jitter=self.config.use_single_jitter)
         warmup, every = self.config.proposal_warmup, self.config.proposal_update_every
 
         def update_schedule(step: int) -> float:
@@ -237,7 +262,7 @@ class SparsePoseModel(Model):
             initial_sampler=initial_sampler,
         )
 
-        self.renderer_rgb = RGBRenderer(background_color=self.config.background_color)
+        self.renderer_rgb = RGBRenderer(background_color=self.option("background_color"))
         self.renderer_accumulation = AccumulationRenderer()
         self.renderer_depth = DepthRenderer(method="median")
         self.renderer_expected_depth = DepthRenderer(method="expected")
@@ -254,13 +279,13 @@ class SparsePoseModel(Model):
     def low_frequency_phase_active(self, step: Optional[int] = None) -> bool:
         """Whether patch sampling and L_U are on at ``step`` (default: the current training step)."""
         step = int(self.train_step.item()) if step is None else step
-        return self.config.low_frequency_regularization and low_frequency_phase(
+        return self.option("low_frequency_regularization") and low_frequency_phase(
             step, self.total_steps, self.config.low_frequency_end_fraction
         )
 
     def confidence_loss_weight(self, step: Optional[int] = None) -> float:
         """lambda of L_M at ``step`` (0 when L_M is disabled)."""
-        if not self.config.confidence_depth_loss:
+        if not self.option("confidence_depth_loss"):
             return 0.0
         step = int(self.train_step.item()) if step is None else step
         return confidence_loss_weight(
@@ -322,7 +347,7 @@ class SparsePoseModel(Model):
             "accumulation": self.renderer_accumulation(weights=weights),
             "expected_depth": self.renderer_expected_depth(weights=weights, ray_samples=ray_samples),
         }
-        with torch.no_grad():
+        if not self.training:  # the median depth serves the viewer and renders, not any training loss
             outputs["depth"] = self.renderer_depth(weights=weights, ray_samples=ray_samples)
         metadata = ray_bundle.metadata or {}
         if "directions_norm" in metadata:

@@ -1,0 +1,122 @@
+"""SparsePosePipeline: nerfstudio's VanillaPipeline with the scene plan between data and model."""
+
+from __future__ import annotations
+
+import typing
+from dataclasses import dataclass, field
+from typing import Any, Dict, List, Literal, Optional, Type
+
+import numpy as np
+import torch
+import tyro
+import torch.distributed as dist
+from nerfstudio.data.scene_box import SceneBox
+from nerfstudio.engine.callbacks import TrainingCallback, TrainingCallbackAttributes
+from nerfstudio.models.base_model import Model
+from nerfstudio.pipelines.base_pipeline import Pipeline, VanillaPipeline, VanillaPipelineConfig
+from nerfstudio.utils.rich_utils import CONSOLE
+from torch.cuda.amp.grad_scaler import GradScaler
+from torch.nn.parallel import DistributedDataParallel as DDP
+
+from sparsepose_method.data.scene_plan import ScenePlan, apply_plan, frustum_corners, make_plan, scene_facts
+
+PLAN_FILE = "plan.json"
+
+
+@dataclass
+class SparsePosePipelineConfig(VanillaPipelineConfig):
+    """Pipeline that analyses the scene and leaves out what it does not need (see plan.json)."""
+
+    _target: Type = field(default_factory=lambda: SparsePosePipeline)
+    scene_plan: tyro.conf.Suppress[Optional[Dict[str, Any]]] = None
+    """The plan of a trained run (filled in and saved to config.yml by training; reused by ns-render,
+    ns-eval and the viewer). Leave unset: options are overridden on the model, e.g.
+    --pipeline.model.scene-contraction True."""
+
+
+def plan_from_datamanager(datamanager, model_config) -> ScenePlan:
+    """Measure the training data held by a SparsePoseDataManager and decide the plan."""
+    outputs = datamanager.train_dataparser_outputs
+    meta = outputs.metadata
+    c2w = torch.eye(4).repeat(len(outputs.cameras), 1, 1)
+    c2w[:, :3, :4] = outputs.cameras.camera_to_worlds
+    c2w_cv = (c2w @ torch.diag(torch.tensor([1.0, -1.0, -1.0, 1.0]))).numpy()
+    cameras = outputs.cameras
+    intrinsics = torch.zeros(len(cameras), 3, 3)
+    intrinsics[:, 0, 0], intrinsics[:, 1, 1] = cameras.fx[:, 0], cameras.fy[:, 0]
+    intrinsics[:, 0, 2], intrinsics[:, 1, 2], intrinsics[:, 2, 2] = cameras.cx[:, 0], cameras.cy[:, 0], 1.0
+    sizes = torch.cat([cameras.width, cameras.height], dim=1).numpy()
+    corners = frustum_corners(c2w_cv, intrinsics.numpy(), sizes, np.asarray(meta["near_far"]))
+    stats = datamanager.train_image_stats
+    facts = scene_facts(
+        cam_to_world=c2w_cv,
+        points=meta.get("prior_points"),
+        scene_format=meta.get("scene_format", "unknown"),
+        prior_backend=meta.get("prior_backend"),
+        has_depth_prior=meta.get("depth_maps") is not None,
+        image_borders=stats["border_pixels"],
+        median_lumas=stats["median_luminance"],
+        low_frequency_fraction=stats["low_frequency_fraction"],
+        pose_residual_px=meta.get("pose_residual_px"),
+        frustum_points=corners,
+    )
+    return make_plan(facts, model_config)
+
+
+class SparsePosePipeline(VanillaPipeline):
+    """Builds the datamanager, then the scene plan (or the saved one), then the model the plan asks for."""
+
+    config: SparsePosePipelineConfig
+
+    def __init__(
+        self,
+        config: SparsePosePipelineConfig,
+        device: str,
+        test_mode: Literal["test", "val", "inference"] = "val",
+        world_size: int = 1,
+        local_rank: int = 0,
+        grad_scaler: Optional[GradScaler] = None,
+    ):
+        Pipeline.__init__(self)
+        self.config = config
+        self.test_mode = test_mode
+        self.datamanager = config.datamanager.setup(
+            device=device, test_mode=test_mode, world_size=world_size, local_rank=local_rank
+        )
+        self.datamanager.to(device)
+        assert self.datamanager.train_dataset is not None, "Missing input dataset"
+        if config.scene_plan is not None:
+            self.scene_plan = ScenePlan.from_dict(config.scene_plan)
+        else:
+            self.scene_plan = plan_from_datamanager(self.datamanager, config.model)
+            if local_rank == 0:
+                CONSOLE.rule("sparsepose scene plan")
+                CONSOLE.print(self.scene_plan.table(), markup=False, highlight=False)
+        apply_plan(self.scene_plan, config.model)
+        config.scene_plan = self.scene_plan.to_dict()
+        scene_box = self.datamanager.train_dataset.scene_box
+        if self.scene_plan.scene_box is not None:
+            scene_box = SceneBox(aabb=torch.tensor(self.scene_plan.scene_box, dtype=torch.float32))
+        self._model = config.model.setup(
+            scene_box=scene_box,
+            num_train_data=len(self.datamanager.train_dataset),
+            metadata=self.datamanager.train_dataset.metadata,
+            device=device,
+            grad_scaler=grad_scaler,
+        )
+        self.model.to(device)
+        self.world_size = world_size
+        if world_size > 1:
+            self._model = typing.cast(Model, DDP(self._model, device_ids=[local_rank], find_unused_parameters=True))
+            dist.barrier(device_ids=[local_rank])
+
+    def get_training_callbacks(self, training_callback_attributes: TrainingCallbackAttributes) -> List[TrainingCallback]:
+        trainer = training_callback_attributes.trainer
+        if trainer is not None and trainer.local_rank == 0:
+            # The resolved plan goes next to the run and into config.yml, so ns-render/ns-eval/viewer rebuild
+            # exactly this model.
+            base_dir = trainer.config.get_base_dir()
+            base_dir.mkdir(parents=True, exist_ok=True)
+            (base_dir / PLAN_FILE).write_text(self.scene_plan.to_json())
+            trainer.config.save_config()
+        return super().get_training_callbacks(training_callback_attributes)

@@ -1,0 +1,116 @@
+"""The scene plan: its decisions on the shared scenes, overrides, and reuse by eval_setup."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+import yaml
+
+from conftest import tiny_trainer_config
+from sparsepose_method.data.scene_plan import classify_scene, uniform_background
+
+
+def ring(num: int, radius: float, spread_deg: float, height: float = 0.0) -> np.ndarray:
+    """OpenCV cameras on an arc of ``spread_deg`` looking at the origin."""
+    c2w = []
+    for angle in np.radians(np.linspace(-spread_deg / 2, spread_deg / 2, num)):
+        center = np.array([radius * np.sin(angle), height, -radius * np.cos(angle)])
+        z = -center / np.linalg.norm(center)
+        x = np.cross([0.0, 1.0, 0.0], z)
+        x /= np.linalg.norm(x)
+        pose = np.eye(4)
+        pose[:3, :3] = np.stack([x, np.cross(z, x), z], axis=1)
+        pose[:3, 3] = center
+        c2w.append(pose)
+    return np.stack(c2w)
+
+
+def test_classify_scene_geometries():
+    assert classify_scene(ring(3, 4.0, 10.0))[0] == "forward-facing"
+    blob = np.random.default_rng(0).normal(scale=0.5, size=(500, 3))
+    assert classify_scene(ring(3, 4.0, 120.0), blob)[0] == "object-centric"
+    assert classify_scene(ring(3, 4.0, 120.0))[0] == "object-centric"
+    far_background = np.random.default_rng(1).normal(scale=20.0, size=(500, 3))
+    assert classify_scene(ring(3, 4.0, 120.0), far_background)[0] == "unbounded"
+    outward = ring(3, 4.0, 120.0)
+    outward[:, :3, 2] *= -1
+    outward[:, :3, 0] *= -1  # keep a right-handed frame
+    assert classify_scene(outward)[0] == "unbounded"
+    assert classify_scene(ring(1, 4.0, 0.0))[0] == "forward-facing"
+
+
+def test_uniform_background_detection():
+    white = torch.ones(100, 3) - 0.01
+    assert uniform_background(white)[0] == "white"
+    assert uniform_background(torch.zeros(100, 3))[0] == "black"
+    assert uniform_background(torch.rand(100, 3))[0] is None
+    mostly = torch.cat([torch.ones(95, 3), torch.rand(5, 3) * 0.5])
+    assert uniform_background(mostly)[0] == "white"
+
+
+def plan_for(data: Path, tmp_path: Path, train_views, **model_overrides):
+    config = tiny_trainer_config(data, tmp_path, train_views=train_views)
+    for key, value in model_overrides.items():
+        setattr(config.pipeline.model, key, value)
+    pipeline = config.pipeline.setup(device="cpu", test_mode="val")
+    return pipeline.scene_plan, pipeline
+
+
+def test_fern_is_forward_facing(fern_dir: Path, tmp_path: Path):
+    plan, pipeline = plan_for(fern_dir, tmp_path, ("3",))
+    assert plan.facts.scene_kind == "forward-facing"
+    assert plan.value("scene_contraction") is False and plan.value("initial_sampler") == "disparity"
+    assert plan.value("background_color") == "last_sample"
+    assert plan.value("pose_source") == "dataset" and plan.value("camera_refinement") is False
+    # No depth prior was given: the depth losses are off.
+    assert plan.value("low_frequency_regularization") is False and plan.value("confidence_depth_loss") is False
+    assert pipeline.model.field.spatial_distortion is None
+    # Without contraction the box must hold every training frustum up to its far bound.
+    box, frusta = np.array(plan.scene_box), np.array(plan.facts.frustum_bounds)
+    assert (box[0] <= frusta[0]).all() and (box[1] >= frusta[1]).all()
+
+
+def test_lego_is_bounded_with_a_white_background(lego_dir: Path, tmp_path: Path):
+    plan, pipeline = plan_for(lego_dir, tmp_path, ("26", "86", "2"))
+    assert plan.facts.scene_kind == "object-centric"
+    assert plan.value("scene_contraction") is False and plan.value("background_color") == "white"
+    assert pipeline.model.renderer_rgb.background_color == "white"
+
+
+@pytest.mark.parametrize("scene, views", [("dtu_dir", ("25", "22", "28")), ("temple_dir", ("1", "5", "9"))])
+def test_dtu_and_temple_are_object_centric(scene, views, request, tmp_path: Path):
+    plan, _ = plan_for(request.getfixturevalue(scene), tmp_path, views)
+    assert plan.facts.scene_kind == "object-centric"
+    assert plan.value("scene_contraction") is False and plan.value("initial_sampler") == "uniform"
+    assert plan.value("appearance_embedding") is False  # 3 views
+
+
+def test_an_override_wins_and_is_recorded(fern_dir: Path, tmp_path: Path):
+    plan, pipeline = plan_for(fern_dir, tmp_path, ("3",), scene_contraction=True, background_color="white")
+    contraction = next(d for d in plan.decisions if d.name == "scene_contraction")
+    assert contraction.value is True and contraction.overridden and "automatic choice would be False" in contraction.reason
+    assert plan.value("background_color") == "white"
+    assert pipeline.model.field.spatial_distortion is not None
+    assert plan.scene_box is None
+    assert "override" in plan.table()
+
+
+@pytest.mark.slow
+def test_trained_run_saves_and_reuses_its_plan(trained_run):
+    from nerfstudio.utils.eval_utils import eval_setup
+
+    run_dir = trained_run["config"].get_base_dir()
+    plan = json.loads((run_dir / "plan.json").read_text())
+    assert {d["name"] for d in plan["decisions"]} >= {"scene_contraction", "background_color", "camera_refinement"}
+    saved = yaml.load((run_dir / "config.yml").read_text(), Loader=yaml.Loader)
+    assert saved.pipeline.scene_plan == plan
+    assert saved.pipeline.model.scene_contraction is False  # resolved, not "auto", in the saved config
+    _, pipeline, _, _ = eval_setup(run_dir / "config.yml", test_mode="test")
+    assert pipeline.scene_plan.to_dict() == plan
+    trained = trained_run["trainer"].pipeline.model
+    assert (pipeline.model.field.spatial_distortion is None) == (trained.field.spatial_distortion is None)
+    torch.testing.assert_close(pipeline.model.field.aabb, trained.field.aabb)

@@ -33,6 +33,10 @@ class SfmSettings:
     """Log-spaced steps of the focal profile."""
     profile_max_tracks: int = 300
     """Tracks used by the focal profile (a random subset beyond this)."""
+    focal_local_steps: int = 7
+    """Steps of the local focal profile (x0.67 to x1.5 around the previous estimate) after guided matching."""
+    guided_rounds: int = 2
+    """Rounds of guided re-matching + local focal profile."""
     profile_max_nfev: int = 40
     """Cost evaluations of each fixed-focal bundle adjustment of the focal profile."""
     guided_epipolar: float = 0.006
@@ -240,6 +244,42 @@ def triangulate_batch(w2c: np.ndarray, intrinsics: np.ndarray, uv: np.ndarray, m
     return points
 
 
+def refine_points(
+    points: np.ndarray, w2c: np.ndarray, intrinsics: np.ndarray, uv: np.ndarray, mask: np.ndarray, iterations: int = 2
+) -> np.ndarray:
+    """Gauss-Newton steps on each point's pixel reprojection error (batched ``3x3`` solves), turning
+    the algebraic DLT solution into the (near) maximum-likelihood point. Shapes as
+    :func:`triangulate_batch`; NaN rows stay NaN, rows whose step is singular keep their value."""
+    points = points.copy()
+    finite = np.isfinite(points).all(axis=1)
+    if not finite.any():
+        return points
+    x = points[finite]
+    m = mask[finite].astype(np.float64)
+    target = uv[finite]
+    rot, trans = w2c[:, :3, :3], w2c[:, :3, 3]
+    fx, fy = intrinsics[:, 0, 0], intrinsics[:, 1, 1]
+    for _ in range(iterations):
+        cam = np.einsum("nab,tb->tna", rot, x) + trans[None]
+        z = np.where(np.abs(cam[..., 2]) < 1e-9, 1e-9, cam[..., 2])
+        u = fx[None] * cam[..., 0] / z + intrinsics[None, :, 0, 2]
+        v = fy[None] * cam[..., 1] / z + intrinsics[None, :, 1, 2]
+        # d(u, v)/dX = d(u, v)/d(cam) @ R
+        du = (fx[None, :, None] / z[..., None]) * (rot[None, :, 0, :] - (cam[..., 0] / z)[..., None] * rot[None, :, 2, :])
+        dv = (fy[None, :, None] / z[..., None]) * (rot[None, :, 1, :] - (cam[..., 1] / z)[..., None] * rot[None, :, 2, :])
+        ru, rv = (u - target[..., 0]) * m, (v - target[..., 1]) * m
+        jtj = np.einsum("tna,tnb->tab", du * m[..., None], du) + np.einsum("tna,tnb->tab", dv * m[..., None], dv)
+        jtr = np.einsum("tna,tn->ta", du, ru) + np.einsum("tna,tn->ta", dv, rv)
+        ok = np.abs(np.linalg.det(jtj)) > 1e-12
+        if not ok.any():
+            break
+        step = np.zeros_like(x)
+        step[ok] = np.linalg.solve(jtj[ok], jtr[ok][..., None])[..., 0]
+        x = x - step
+    points[finite] = x
+    return points
+
+
 def project_batch(points: np.ndarray, w2c: np.ndarray, intrinsics: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
     """``(T, 3)`` points into ``N`` cameras -> uv ``(T, N, 2)`` and z-depth ``(T, N)``."""
     cam = np.einsum("nab,tb->tna", w2c[:, :3, :3], points) + w2c[None, :, :3, 3]
@@ -297,7 +337,7 @@ def bundle_adjust(
 
     def residuals(x):
         cams, _, k = cams_from(x)
-        points = triangulate_batch(cams, k, uv, mask)
+        points = refine_points(triangulate_batch(cams, k, uv, mask), cams, k, uv, mask)
         proj, z = project_batch(np.nan_to_num(points), cams, k)
         res = proj[obs] - uv[obs]
         res[~np.isfinite(res)] = 1e3
@@ -632,26 +672,43 @@ def _reconstruct_sparse(features, matches, image_sizes, settings) -> SparseModel
     first = build(matches, focal_rel, fixed)
     if first.registered.sum() < 2:
         return first.model()
-    # Guided re-matching of every registered pair along the epipolar lines of the first model.
-    guided = dict(matches)
-    k_first = first.k_all()
-    for (i, j) in matches:
-        if first.registered[i] and first.registered[j]:
-            fmat = fundamental_from_poses(k_first[i], first.w2c[i], k_first[j], first.w2c[j])
-            found = guided_matches(features[i], features[j], fmat, settings.guided_epipolar * longer, settings.guided_ratio)
-            if len(found) > len(matches[(i, j)]):
-                guided[(i, j)] = found
+
+    def rematch(builder: _Builder) -> Dict[Tuple[int, int], np.ndarray]:
+        """Guided re-matching of every registered pair along the epipolar lines of ``builder``."""
+        out = dict(matches)
+        k = builder.k_all()
+        for (i, j) in matches:
+            if builder.registered[i] and builder.registered[j]:
+                fmat = fundamental_from_poses(k[i], builder.w2c[i], k[j], builder.w2c[j])
+                found = guided_matches(features[i], features[j], fmat, settings.guided_epipolar * longer, settings.guided_ratio)
+                if len(found) > len(matches[(i, j)]):
+                    out[(i, j)] = found
+        return out
+
+    current = first
     if not known and first.registered.sum() >= 3:
-        focal_rel = _focal_profile(first, build(guided, focal_rel, fixed), settings)
-    final = build(guided, focal_rel, settings)
-    model = final.model()
-    first_model = first.model()
-    if (first_model.num_registered, len(first_model.obs_point)) > (model.num_registered, len(model.obs_point)):
-        return first_model if first_model.num_registered > model.num_registered else model
-    return model
+        focal_rel = _focal_profile(first, settings)
+        current = build(matches, focal_rel, fixed)
+    for _ in range(max(1, settings.guided_rounds)):
+        guided = rematch(current)
+        candidate = build(guided, focal_rel, fixed)
+        if candidate.registered.sum() < current.registered.sum():
+            break
+        current = candidate
+        if known or current.registered.sum() < 3:
+            break
+        new_focal = _focal_profile(current, settings, around=focal_rel)
+        moved = abs(np.log(new_focal / focal_rel))
+        focal_rel = new_focal
+        if moved < np.log(1.02):
+            break
+    final = build(guided if current is not first else matches, focal_rel, settings)
+    if (final.registered.sum(), final.active().sum()) < (current.registered.sum(), 0):
+        final = current
+    return final.model()
 
 
-def _focal_profile(first: "_Builder", guided: "_Builder", settings: SfmSettings) -> float:
+def _focal_profile(builder: "_Builder", settings: SfmSettings, around: Optional[float] = None) -> float:
     """Focal (relative) minimizing the robust reprojection cost of a fixed set of observations over
     a log grid, each point of the profile a fixed-focal structure-less BA warm-started from the
     previous one; the minimum is refined by a parabola in log focal.
@@ -659,7 +716,6 @@ def _focal_profile(first: "_Builder", guided: "_Builder", settings: SfmSettings)
     Free-focal bundle adjustment from a wrong initial focal stalls in the long, curved valley that
     focal and poses form for few views, so the 1-D profile is searched explicitly.
     """
-    builder = guided if guided.registered.sum() >= first.registered.sum() else first
     mask = builder.active() & np.isfinite(builder.points).all(axis=1)[:, None]
     keep = mask.sum(axis=1) >= 2
     if keep.sum() < 8:
@@ -668,7 +724,10 @@ def _focal_profile(first: "_Builder", guided: "_Builder", settings: SfmSettings)
     if len(uv) > settings.profile_max_tracks:
         pick = np.random.default_rng(settings.seed).choice(len(uv), settings.profile_max_tracks, replace=False)
         uv, mask = uv[pick], mask[pick]
-    grid = np.geomspace(settings.focal_search_range[0], settings.focal_search_range[1], settings.focal_search_steps)
+    if around is None:
+        grid = np.geomspace(settings.focal_search_range[0], settings.focal_search_range[1], settings.focal_search_steps)
+    else:  # a local profile around an earlier estimate
+        grid = around * np.geomspace(1 / 1.5, 1.5, settings.focal_local_steps)
     start = int(np.argmin(np.abs(np.log(grid / builder.focal_rel))))
     costs = np.full(len(grid), np.inf)
     for order in (range(start, len(grid)), range(start - 1, -1, -1)):

@@ -10,11 +10,103 @@ from __future__ import annotations
 import math
 from typing import Literal
 
+import numpy as np
 import torch
 from nerfstudio.field_components.encodings import HashEncoding
 from torch import nn
 
 from sparsepose_method.model.schedules import AnnealingWindow, frequency_mask
+
+
+class _GatherRows(torch.autograd.Function):
+    """``table[index]`` whose backward scatters with ``index_add_`` (several times faster on the CPU than
+    the sort-based backward of ``embedding`` or advanced indexing)."""
+
+    @staticmethod
+    def forward(ctx, table: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
+        ctx.save_for_backward(index)
+        ctx.num_rows = table.shape[0]
+        return table.index_select(0, index.reshape(-1)).reshape(*index.shape, table.shape[1])
+
+    @staticmethod
+    def backward(ctx, grad: torch.Tensor):
+        (index,) = ctx.saved_tensors
+        grad_table = torch.zeros(ctx.num_rows, grad.shape[-1], dtype=grad.dtype, device=grad.device)
+        grad_table.index_add_(0, index.reshape(-1), grad.reshape(-1, grad.shape[-1]))
+        return grad_table, None
+
+
+class HashGrid(nn.Module):
+    r"""Multi-resolution hash grid (Instant-NGP), vectorized for the CPU.
+
+    Level :math:`l` has resolution :math:`N_l = \lfloor N_{min} b^l \rfloor`. Levels whose
+    :math:`(N_l + 1)^3` vertices fit in the table are indexed densely (no collisions), finer ones by the
+    Instant-NGP spatial hash :math:`(x \cdot 1) \oplus (y \cdot 2654435761) \oplus (z \cdot 805459861)
+    \bmod T`. The 8 corner indices and trilinear weights are built per axis and combined by
+    broadcasting, and the feature gather scatters its gradient with ``index_add_``.
+
+    Args:
+        num_levels: ``L``; min_res / max_res: :math:`N_0` / :math:`N_{L-1}`; log2_hashmap_size:
+            :math:`\log_2 T`; features_per_level: ``F``; init_scale: table values start in
+            :math:`\pm` this.
+
+    Shapes:
+        input ``(..., 3)`` in [0, 1], output ``(..., L * F)``.
+    """
+
+    def __init__(
+        self,
+        num_levels: int = 16,
+        min_res: int = 16,
+        max_res: int = 2048,
+        log2_hashmap_size: int = 19,
+        features_per_level: int = 2,
+        init_scale: float = 1e-3,
+    ):
+        super().__init__()
+        self.num_levels = num_levels
+        self.features_per_level = features_per_level
+        self.table_size = 2**log2_hashmap_size
+        growth = np.exp((np.log(max_res) - np.log(min_res)) / (num_levels - 1)) if num_levels > 1 else 1.0
+        # The tiny epsilon keeps exact powers (e.g. 64 = 16 * 2^2) from flooring to one less.
+        resolutions = np.floor(min_res * growth ** np.arange(num_levels) * (1 + 1e-9)).astype(np.int64)
+        vertices = resolutions + 1
+        dense = vertices**3 <= self.table_size
+        strides = np.stack([np.ones_like(vertices), vertices, vertices * vertices], axis=-1)
+        primes = np.array([1, 2654435761, 805459861], dtype=np.int64)
+        self.register_buffer("resolutions", torch.from_numpy(resolutions).float(), persistent=False)
+        self.register_buffer("dense_levels", torch.from_numpy(dense), persistent=False)
+        self.register_buffer(
+            "axis_multipliers", torch.from_numpy(np.where(dense[:, None], strides, primes)), persistent=False
+        )
+        self.register_buffer("level_offsets", torch.arange(num_levels, dtype=torch.long) * self.table_size, persistent=False)
+        table = (torch.rand(self.table_size * num_levels, features_per_level) * 2 - 1) * init_scale
+        self.hash_table = nn.Parameter(table)
+
+    def get_out_dim(self) -> int:
+        return self.num_levels * self.features_per_level
+
+    def forward(self, positions: torch.Tensor) -> torch.Tensor:
+        batch_shape = positions.shape[:-1]
+        points = positions.reshape(-1, 3).float()
+        count = points.shape[0]
+        scaled = points[:, None, :] * self.resolutions[:, None]  # (P, L, 3)
+        lower = torch.floor(scaled)
+        frac = scaled - lower
+        lower = lower.long()
+        # Per-axis contributions of the two vertices along each axis: (P, L, 3, 2).
+        axis_terms = torch.stack([lower, lower + 1], dim=-1) * self.axis_multipliers[:, :, None]
+        tx, ty, tz = axis_terms[:, :, 0, :, None, None], axis_terms[:, :, 1, None, :, None], axis_terms[:, :, 2, None, None, :]
+        hashed = (tx ^ ty ^ tz) & (self.table_size - 1)
+        index = torch.where(self.dense_levels[:, None, None, None], tx + ty + tz, hashed)
+        index = (index + self.level_offsets[:, None, None, None]).reshape(count, self.num_levels, 8)
+        features = _GatherRows.apply(self.hash_table, index)  # (P, L, 8, F)
+        axis_weights = torch.stack([1.0 - frac, frac], dim=-1)  # (P, L, 3, 2)
+        weights = (
+            axis_weights[:, :, 0, :, None, None] * axis_weights[:, :, 1, None, :, None] * axis_weights[:, :, 2, None, None, :]
+        ).reshape(count, self.num_levels, 1, 8)
+        encoded = torch.matmul(weights, features.to(weights.dtype)).squeeze(-2)  # (P, L, F)
+        return encoded.reshape(*batch_shape, self.num_levels * self.features_per_level)
 
 
 class _AnnealedBands(nn.Module):
@@ -84,14 +176,7 @@ class AnnealedHashEncoding(_AnnealedBands):
     ):
         super().__init__(num_levels)
         self.features_per_level = features_per_level
-        self.grid = HashEncoding(
-            num_levels=num_levels,
-            min_res=min_res,
-            max_res=max_res,
-            log2_hashmap_size=log2_hashmap_size,
-            features_per_level=features_per_level,
-            implementation=implementation,
-        )
+        self.grid: nn.Module = make_hash_grid(num_levels, min_res, max_res, log2_hashmap_size, features_per_level, implementation)
 
     def get_out_dim(self) -> int:
         return self.num_bands * self.features_per_level
@@ -100,3 +185,20 @@ class AnnealedHashEncoding(_AnnealedBands):
         features = self.grid(positions)
         weights = self.band_weights.to(features.dtype).repeat_interleave(self.features_per_level)
         return features * weights
+
+
+def make_hash_grid(
+    num_levels: int,
+    min_res: int,
+    max_res: int,
+    log2_hashmap_size: int,
+    features_per_level: int,
+    implementation: Literal["tcnn", "torch"] = "torch",
+) -> nn.Module:
+    """tiny-cuda-nn's fused grid (through nerfstudio) when asked for and installed, else :class:`HashGrid`."""
+    if implementation == "tcnn":
+        from nerfstudio.field_components.encodings import TCNN_EXISTS
+
+        if TCNN_EXISTS:
+            return HashEncoding(num_levels, min_res, max_res, log2_hashmap_size, features_per_level, implementation="tcnn")
+    return HashGrid(num_levels, min_res, max_res, log2_hashmap_size, features_per_level)

@@ -16,8 +16,24 @@ from nerfstudio.field_components.spatial_distortions import SpatialDistortion
 from nerfstudio.fields.base_field import Field, get_normalized_directions
 from torch import Tensor, nn
 
-from sparsepose_method.model.encodings import AnnealedHashEncoding, AnnealedPositionalEncoding
+from sparsepose_method.model.encodings import AnnealedHashEncoding, AnnealedPositionalEncoding, make_hash_grid
 from sparsepose_method.model.schedules import AnnealingWindow
+
+
+def normalize_positions(
+    positions: Tensor, aabb: Tensor, spatial_distortion: Optional[SpatialDistortion] = None
+) -> Tuple[Tensor, Tensor]:
+    """World positions ``(..., 3)`` to encoding coordinates in [0, 1]^3 and an ``(...,)`` inside-mask.
+
+    With a spatial distortion (scene contraction to [-2, 2]^3) every point is inside; otherwise the
+    scene box ``aabb`` ``(2, 3)`` is mapped to the unit cube and points outside it are marked.
+    """
+    if spatial_distortion is not None:
+        unit = (spatial_distortion(positions) + 2.0) / 4.0
+    else:
+        unit = SceneBox.get_normalized_positions(positions, aabb)
+    inside = ((unit > 0.0) & (unit < 1.0)).all(dim=-1)
+    return unit.clamp(0.0, 1.0), inside
 
 
 class SparsePoseField(Field):
@@ -107,17 +123,8 @@ class SparsePoseField(Field):
         """Anneal the position encoding to ``alpha`` active bands (stored in the checkpoint)."""
         self.position_encoding.set_active_bands(alpha, window)
 
-    def normalized_positions(self, positions: Tensor) -> Tuple[Tensor, Tensor]:
-        """``(..., 3)`` world positions to ``(..., 3)`` in [0, 1] and an ``(...,)`` inside-mask."""
-        if self.spatial_distortion is not None:
-            unit = (self.spatial_distortion(positions) + 2.0) / 4.0
-        else:
-            unit = SceneBox.get_normalized_positions(positions, self.aabb)
-        inside = ((unit > 0.0) & (unit < 1.0)).all(dim=-1)
-        return unit.clamp(0.0, 1.0), inside
-
     def get_density(self, ray_samples: RaySamples) -> Tuple[Tensor, Tensor]:
-        unit, inside = self.normalized_positions(ray_samples.frustums.get_positions())
+        unit, inside = normalize_positions(ray_samples.frustums.get_positions(), self.aabb, self.spatial_distortion)
         flat = unit.view(-1, 3)
         hidden = self.mlp_density(self.position_encoding(flat)).view(*unit.shape[:-1], -1)
         density_logit, geo_features = torch.split(hidden, [1, self.geo_feat_dim], dim=-1)
@@ -143,3 +150,47 @@ class SparsePoseField(Field):
         rgb = self.mlp_color(torch.cat(inputs, dim=-1)).view(*batch_shape, 3)
         return {FieldHeadNames.RGB: rgb}
 
+
+
+class ProposalDensityField(Field):
+    """Small density-only hash-grid field that proposes where the radiance field should sample.
+
+    Same arguments as nerfstudio's ``HashMLPDensityField`` (``use_linear`` replaces the MLP with one
+    linear layer), on :class:`~sparsepose_method.model.encodings.HashGrid`.
+    """
+
+    def __init__(
+        self,
+        aabb: Tensor,
+        num_layers: int = 2,
+        hidden_dim: int = 64,
+        spatial_distortion: Optional[SpatialDistortion] = None,
+        use_linear: bool = False,
+        num_levels: int = 8,
+        max_res: int = 1024,
+        base_res: int = 16,
+        log2_hashmap_size: int = 18,
+        features_per_level: int = 2,
+        average_init_density: float = 1.0,
+        implementation: Literal["tcnn", "torch"] = "torch",
+    ) -> None:
+        super().__init__()
+        self.register_buffer("aabb", aabb.clone().float())
+        self.spatial_distortion = spatial_distortion
+        self.average_init_density = average_init_density
+        self.encoding = make_hash_grid(num_levels, base_res, max_res, log2_hashmap_size, features_per_level, implementation)
+        in_dim = num_levels * features_per_level
+        self.head = (
+            nn.Linear(in_dim, 1)
+            if use_linear
+            else MLP(in_dim=in_dim, num_layers=num_layers, layer_width=hidden_dim, out_dim=1, activation=nn.ReLU(), implementation="torch")
+        )
+
+    def get_density(self, ray_samples: RaySamples) -> Tuple[Tensor, None]:
+        unit, inside = normalize_positions(ray_samples.frustums.get_positions(), self.aabb, self.spatial_distortion)
+        logit = self.head(self.encoding(unit.reshape(-1, 3))).reshape(*unit.shape[:-1], 1)
+        density = self.average_init_density * trunc_exp(logit.to(unit))
+        return density * inside[..., None].to(density), None
+
+    def get_outputs(self, ray_samples: RaySamples, density_embedding: Optional[Tensor] = None) -> Dict:
+        return {}

@@ -16,7 +16,6 @@ from nerfstudio.cameras.rays import RayBundle
 from nerfstudio.engine.callbacks import TrainingCallback, TrainingCallbackAttributes, TrainingCallbackLocation
 from nerfstudio.field_components.field_heads import FieldHeadNames
 from nerfstudio.field_components.spatial_distortions import SceneContraction
-from nerfstudio.fields.density_fields import HashMLPDensityField
 from nerfstudio.model_components.losses import MSELoss, distortion_loss, interlevel_loss
 from nerfstudio.model_components.ray_samplers import (
     LinearDisparitySampler,
@@ -31,7 +30,7 @@ from nerfstudio.utils import colormaps
 from torch.nn import Parameter
 
 from sparsepose_method.eval.image_metrics import LazyLPIPS, psnr, ssim
-from sparsepose_method.model.field import SparsePoseField
+from sparsepose_method.model.field import ProposalDensityField, SparsePoseField
 from sparsepose_method.model.losses import confidence_depth_loss, pearson_depth_loss, z_depth_to_ray_distance
 from sparsepose_method.model.schedules import (
     annealing_progress,
@@ -233,7 +232,7 @@ class SparsePoseModel(Model):
         for i in range(self.config.num_proposal_iterations):
             args = self.config.proposal_net_args_list[min(i, len(self.config.proposal_net_args_list) - 1)]
             self.proposal_networks.append(
-                HashMLPDensityField(
+                ProposalDensityField(
                     self.scene_box.aabb,
                     spatial_distortion=contraction,
                     average_init_density=self.config.average_init_density,

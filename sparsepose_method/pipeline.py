@@ -18,6 +18,7 @@ from nerfstudio.utils.rich_utils import CONSOLE
 from torch.cuda.amp.grad_scaler import GradScaler
 from torch.nn.parallel import DistributedDataParallel as DDP
 
+from sparsepose_method.eval.progress import TrainingProgress, log_spaced_steps
 from sparsepose_method.data.scene_plan import ScenePlan, apply_plan, frustum_corners, make_plan, scene_facts
 
 PLAN_FILE = "plan.json"
@@ -28,6 +29,9 @@ class SparsePosePipelineConfig(VanillaPipelineConfig):
     """Pipeline that analyses the scene and leaves out what it does not need (see plan.json)."""
 
     _target: Type = field(default_factory=lambda: SparsePosePipeline)
+    progress_eval_points: int = 8
+    """Evaluate the held-out views at this many log-spaced steps and write progress.csv / progress.jsonl
+    (PSNR, SSIM, LPIPS, depth error vs the prior, against training wall time); 0 turns it off."""
     scene_plan: tyro.conf.Suppress[Optional[Dict[str, Any]]] = None
     """The plan of a trained run (filled in and saved to config.yml by training; reused by ns-render,
     ns-eval and the viewer). Leave unset: options are overridden on the model, e.g.
@@ -119,4 +123,14 @@ class SparsePosePipeline(VanillaPipeline):
             base_dir.mkdir(parents=True, exist_ok=True)
             (base_dir / PLAN_FILE).write_text(self.scene_plan.to_json())
             trainer.config.save_config()
+            if self.config.progress_eval_points > 0:
+                start = trainer._start_step
+                steps = log_spaced_steps(start + trainer.config.max_num_iterations, self.config.progress_eval_points)
+                self.progress = TrainingProgress(
+                    trainer,
+                    base_dir,
+                    [s for s in steps if s >= start],
+                    method=trainer.config.method_name,
+                    depth_maps=self.datamanager.train_dataparser_outputs.metadata.get("depth_maps"),
+                )
         return super().get_training_callbacks(training_callback_attributes)

@@ -12,6 +12,7 @@ import pytest
 import torch
 
 from conftest import REPO, train
+from sparsepose_method.eval.progress import log_spaced_steps, read_progress
 
 pytestmark = pytest.mark.slow
 
@@ -24,6 +25,11 @@ def test_training_writes_checkpoints_and_learns(trained_run):
     assert [c.name for c in checkpoints] == ["step-000000015.ckpt", "step-000000029.ckpt"]
     model = trained_run["trainer"].pipeline.model
     assert int(model.train_step) == 29 and int(model.schedule_total_steps) == 30
+    # Error against run time: a row per log-spaced evaluation point.
+    rows = read_progress(run_dir / "progress.csv")
+    assert [r["step"] for r in rows] == log_spaced_steps(30, 8)
+    assert all(r["psnr"] > 0 and r["ssim"] is not None for r in rows)
+    assert [r["train_seconds"] for r in rows] == sorted(r["train_seconds"] for r in rows)
 
 
 def test_eval_setup_renders_a_test_view(trained_run):

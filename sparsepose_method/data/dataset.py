@@ -22,6 +22,14 @@ def resize_map_nearest(values: np.ndarray, height: int, width: int) -> np.ndarra
     return F.interpolate(tensor, size=(height, width), mode="nearest")[0, 0].numpy()
 
 
+def load_camera_sized_image(dataset: InputDataset, image_idx: int) -> npt.NDArray[np.uint8]:
+    """An image of ``dataset`` decoded robustly and resized to its camera's width and height (the
+    dataparser may have downscaled the cameras)."""
+    width = int(dataset.cameras.width[image_idx, 0])
+    height = int(dataset.cameras.height[image_idx, 0])
+    return load_image_uint8(dataset._dataparser_outputs.image_filenames[image_idx], size=(width, height))
+
+
 class SparsePoseDataset(InputDataset):
     """Per image: ``image`` ``(H, W, 3)`` float; with a prior also ``depth`` ``(H, W, 1)`` (normalized
     z-depth, NaN where unknown), ``confidence`` ``(H, W, 1)`` and ``low_frequency`` ``(H, W, 1)`` bool."""
@@ -29,9 +37,7 @@ class SparsePoseDataset(InputDataset):
     low_frequency_threshold: float = 0.02
 
     def get_numpy_image(self, image_idx: int) -> npt.NDArray[np.uint8]:
-        width = int(self.cameras.width[image_idx, 0])
-        height = int(self.cameras.height[image_idx, 0])
-        return load_image_uint8(self._dataparser_outputs.image_filenames[image_idx], size=(width, height))
+        return load_camera_sized_image(self, image_idx)
 
     def get_metadata(self, data: Dict) -> Dict:
         depth_maps = self.metadata.get("depth_maps")

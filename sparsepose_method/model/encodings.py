@@ -74,17 +74,46 @@ class HashGrid(nn.Module):
         dense = vertices**3 <= self.table_size
         strides = np.stack([np.ones_like(vertices), vertices, vertices * vertices], axis=-1)
         primes = np.array([1, 2654435761, 805459861], dtype=np.int64)
+        num_dense = int(dense.sum())
+        if not dense[:num_dense].all():  # resolutions grow, so dense levels come first
+            raise ValueError("hash grid levels must have non-decreasing resolutions")
+        self.num_dense_levels = num_dense
+        multipliers = np.where(dense[:, None], strides, primes)
+        # int32 arithmetic that wraps around keeps exactly the low bits of the 64-bit products, and the
+        # table size is a power of two, so the hash is unchanged; dense indices are < table size.
+        multipliers = ((multipliers + 2**31) % 2**32 - 2**31).astype(np.int32)
         self.register_buffer("resolutions", torch.from_numpy(resolutions).float(), persistent=False)
         self.register_buffer("dense_levels", torch.from_numpy(dense), persistent=False)
-        self.register_buffer(
-            "axis_multipliers", torch.from_numpy(np.where(dense[:, None], strides, primes)), persistent=False
-        )
-        self.register_buffer("level_offsets", torch.arange(num_levels, dtype=torch.long) * self.table_size, persistent=False)
+        self.register_buffer("axis_multipliers", torch.from_numpy(multipliers), persistent=False)
+        offsets = np.arange(num_levels, dtype=np.int64) * self.table_size
+        if offsets[-1] + self.table_size > 2**31 - 1:
+            raise ValueError("hash grid too large for int32 indices: lower num_levels or log2_hashmap_size")
+        self.register_buffer("level_offsets", torch.from_numpy(offsets.astype(np.int32)), persistent=False)
         table = (torch.rand(self.table_size * num_levels, features_per_level) * 2 - 1) * init_scale
         self.hash_table = nn.Parameter(table)
 
     def get_out_dim(self) -> int:
         return self.num_levels * self.features_per_level
+
+    def corner_indices(self, lower: torch.Tensor) -> torch.Tensor:
+        """Table rows ``(P, L, 8)`` (int64) of the 8 cell corners above ``lower`` ``(P, L, 3)`` int32."""
+        count, dense = lower.shape[0], self.num_dense_levels
+        low = lower * self.axis_multipliers  # per-axis term of the lower corner, (P, L, 3)
+        high = low + self.axis_multipliers  # ... and of the upper corner
+        parts = []
+        if dense > 0:
+            lo, hi = low[:, :dense], high[:, :dense]
+            x = torch.stack([lo[..., 0], hi[..., 0]], -1) + self.level_offsets[:dense, None]
+            y, z = torch.stack([lo[..., 1], hi[..., 1]], -1), torch.stack([lo[..., 2], hi[..., 2]], -1)
+            parts.append((x[..., :, None, None] + y[..., None, :, None] + z[..., None, None, :]).reshape(count, dense, 8))
+        if dense < self.num_levels:
+            lo, hi = low[:, dense:], high[:, dense:]
+            x, y, z = (torch.stack([lo[..., a], hi[..., a]], -1) for a in range(3))
+            hashed = (x[..., :, None, None] ^ y[..., None, :, None] ^ z[..., None, None, :]) & (self.table_size - 1)
+            hashed = hashed + self.level_offsets[dense:, None, None, None]
+            parts.append(hashed.reshape(count, self.num_levels - dense, 8))
+        # index_add_ (the gather's backward) is much faster with int64 indices.
+        return (torch.cat(parts, dim=1) if len(parts) > 1 else parts[0]).long()
 
     def forward(self, positions: torch.Tensor) -> torch.Tensor:
         batch_shape = positions.shape[:-1]
@@ -93,14 +122,7 @@ class HashGrid(nn.Module):
         scaled = points[:, None, :] * self.resolutions[:, None]  # (P, L, 3)
         lower = torch.floor(scaled)
         frac = scaled - lower
-        lower = lower.long()
-        # Per-axis contributions of the two vertices along each axis: (P, L, 3, 2).
-        axis_terms = torch.stack([lower, lower + 1], dim=-1) * self.axis_multipliers[:, :, None]
-        tx, ty, tz = axis_terms[:, :, 0, :, None, None], axis_terms[:, :, 1, None, :, None], axis_terms[:, :, 2, None, None, :]
-        hashed = (tx ^ ty ^ tz) & (self.table_size - 1)
-        index = torch.where(self.dense_levels[:, None, None, None], tx + ty + tz, hashed)
-        index = (index + self.level_offsets[:, None, None, None]).reshape(count, self.num_levels, 8)
-        features = _GatherRows.apply(self.hash_table, index)  # (P, L, 8, F)
+        features = _GatherRows.apply(self.hash_table, self.corner_indices(lower.to(torch.int32)))  # (P, L, 8, F)
         axis_weights = torch.stack([1.0 - frac, frac], dim=-1)  # (P, L, 3, 2)
         weights = (
             axis_weights[:, :, 0, :, None, None] * axis_weights[:, :, 1, None, :, None] * axis_weights[:, :, 2, None, None, :]

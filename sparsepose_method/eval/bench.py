@@ -1,0 +1,408 @@
+"""``sparsepose-bench``: sparsepose, its ablations and nerfstudio baselines side by side on one scene.
+
+Every method trains in this process, one after the other, on the same views, poses and normalization
+(all read by ``sparsepose-data``), with the same rays per batch and the same iteration (or time)
+budget. :class:`~sparsepose_method.eval.progress.TrainingProgress` records test-view metrics against
+training wall time for each. Outputs in ``--out``: ``progress.csv`` (all methods), ``final.csv``,
+``psnr_vs_time.png``, ``ssim_vs_time.png``, ``summary.md``. A method that fails is a row with its
+error, not the end of the benchmark.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import copy
+import csv
+import datetime as _dt
+import json
+import math
+import platform
+import time
+import traceback
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Dict, List, Optional, Sequence, Tuple, Type
+
+import numpy as np
+import torch
+
+from sparsepose_method.data.dataparser import SparsePoseDataParser, SparsePoseDataParserConfig
+from sparsepose_method.eval.image_metrics import lpips_available
+from sparsepose_method.eval.progress import PROGRESS_COLUMNS, TrainingProgress, log_spaced_steps, read_progress
+
+
+# ------------------------------------------------------------------------------------ baselines' data
+
+
+@dataclass
+class BaselineDataParserConfig(SparsePoseDataParserConfig):
+    """sparsepose-data plus depth files in the layout depth-nerfacto reads (NaN-free .npy)."""
+
+    _target: Type = field(default_factory=lambda: BaselineDataParser)
+    depth_npy_dir: Optional[Path] = None
+    """Where to write the depth files (never next to the user's data)."""
+
+
+class BaselineDataParser(SparsePoseDataParser):
+    config: BaselineDataParserConfig
+
+    def _generate_dataparser_outputs(self, split: str = "train", **kwargs):
+        outputs = super()._generate_dataparser_outputs(split, **kwargs)
+        if self.config.depth_npy_dir is None:
+            return outputs
+        folder = Path(self.config.depth_npy_dir) / split
+        folder.mkdir(parents=True, exist_ok=True)
+        depth_maps = outputs.metadata.get("depth_maps")
+        filenames = []
+        for i, (width, height) in enumerate(outputs.metadata["image_sizes"]):
+            # depth-nerfacto treats depth <= 0 as missing; held-out views get no depth at all.
+            depth = np.zeros((height, width), np.float32) if depth_maps is None else np.nan_to_num(depth_maps[i], nan=0.0)
+            path = folder / f"{i:03d}.npy"
+            np.save(path, depth.astype(np.float32))
+            filenames.append(path)
+        outputs.metadata["depth_filenames"] = filenames
+        # The maps are already in normalized units; DepthDataset multiplies by the dataparser scale.
+        outputs.metadata["depth_unit_scale_factor"] = 1.0 / outputs.dataparser_scale
+        return outputs
+
+
+def _camera_sized_datasets():
+    """Dataset classes for the baselines that load images at the (possibly downscaled) camera size."""
+    from nerfstudio.data.datasets.base_dataset import InputDataset
+    from nerfstudio.data.datasets.depth_dataset import DepthDataset
+
+    from sparsepose_method.data.dataset import load_camera_sized_image
+
+    class CameraSizedDataset(InputDataset):
+        def get_numpy_image(self, image_idx: int):
+            return load_camera_sized_image(self, image_idx)
+
+    class CameraSizedDepthDataset(DepthDataset):
+        def get_numpy_image(self, image_idx: int):
+            return load_camera_sized_image(self, image_idx)
+
+    return CameraSizedDataset, CameraSizedDepthDataset
+
+
+class _UnavailableLPIPS(torch.nn.Module):
+    """Stand-in for torchmetrics' LPIPS when its AlexNet weights are not on disk: returns NaN."""
+
+    def __init__(self, *args, **kwargs):
+        super().__init__()
+
+    def forward(self, *args, **kwargs):
+        return torch.tensor(float("nan"))
+
+
+@contextlib.contextmanager
+def baseline_lpips(policy: str):
+    """``skip``: nerfstudio models that build LPIPS get NaN (reported unavailable) instead of
+    downloading weights; ``require``: left alone (offline, such a baseline then fails)."""
+    if policy != "skip" or lpips_available():
+        yield
+        return
+    import torchmetrics.image.lpip as lpip
+
+    original = lpip.LearnedPerceptualImagePatchSimilarity
+    lpip.LearnedPerceptualImagePatchSimilarity = _UnavailableLPIPS
+    try:
+        yield
+    finally:
+        lpip.LearnedPerceptualImagePatchSimilarity = original
+
+
+# ------------------------------------------------------------------------------------ method configs
+
+
+def _sparsepose(**model_overrides) -> Callable:
+    def build():
+        from sparsepose_method.method_configs import sparsepose_config
+
+        config = sparsepose_config()
+        for key, value in model_overrides.items():
+            setattr(config.pipeline.model, key, value)
+        return config
+
+    return build
+
+
+def _nerfstudio(name: str) -> Callable:
+    def build():
+        from nerfstudio.configs.method_configs import method_configs
+        from nerfstudio.data.datamanagers.base_datamanager import VanillaDataManager, VanillaDataManagerConfig
+
+        config = copy.deepcopy(method_configs[name])
+        config.pipeline.model.implementation = "torch"
+        image_dataset, depth_dataset = _camera_sized_datasets()
+        dataset = depth_dataset if name == "depth-nerfacto" else image_dataset
+        # Same sampling as nerfstudio's datamanagers, with images loaded at the cameras' size.
+        config.pipeline.datamanager = VanillaDataManagerConfig(_target=VanillaDataManager[dataset])
+        return config
+
+    return build
+
+
+METHODS: Dict[str, Callable] = {
+    "sparsepose": _sparsepose(),
+    "sparsepose-no-annealing": _sparsepose(frequency_annealing=False),
+    "sparsepose-no-lowfreq": _sparsepose(low_frequency_regularization=False),
+    "sparsepose-no-lm": _sparsepose(confidence_depth_loss=False),
+    "nerfacto": _nerfstudio("nerfacto"),
+    "depth-nerfacto": _nerfstudio("depth-nerfacto"),
+}
+"""Methods ``sparsepose-bench --methods`` accepts."""
+
+
+@dataclass
+class BenchSettings:
+    """What every method of one benchmark shares."""
+
+    data: Path
+    out: Path
+    train_views: Tuple[str, ...] = ("3",)
+    test_views: Tuple[int, ...] = ()
+    test_every: int = 8
+    depth_prior: str = "auto"
+    max_image_side: int = 1600
+    iterations: int = 1000
+    seconds: Optional[float] = None
+    """Training-time budget per method (then ``iterations`` is only an upper bound)."""
+    rays_per_batch: int = 1024
+    eval_points: int = 8
+    baseline_lpips: str = "skip"
+    seed: int = 0
+    model_overrides: Dict[str, object] = field(default_factory=dict)
+    """Applied to every sparsepose variant (e.g. a smaller hash table on a CPU)."""
+
+
+def configure(method: str, settings: BenchSettings):
+    """The TrainerConfig of ``method`` with the shared settings applied."""
+    from nerfstudio.configs.base_config import MachineConfig
+
+    config = METHODS[method]()
+    config.method_name = method
+    config.experiment_name = "bench"
+    config.timestamp = method
+    config.output_dir = settings.out / "runs"
+    config.vis = "tensorboard"
+    config.max_num_iterations = settings.iterations
+    config.steps_per_eval_batch = 10**9
+    config.steps_per_eval_image = 10**9
+    config.steps_per_eval_all_images = 10**9
+    config.steps_per_save = 10**9
+    config.save_only_latest_checkpoint = True
+    config.machine = MachineConfig(device_type="cuda" if torch.cuda.is_available() else "cpu", seed=settings.seed)
+    datamanager = config.pipeline.datamanager
+    datamanager.train_num_rays_per_batch = settings.rays_per_batch
+    datamanager.eval_num_rays_per_batch = settings.rays_per_batch
+    depth_dir = settings.out / "runs" / "depth" / method if method == "depth-nerfacto" else None
+    datamanager.dataparser = BaselineDataParserConfig(
+        data=settings.data,
+        train_views=settings.train_views,
+        test_views=settings.test_views,
+        test_every=settings.test_every,
+        depth_prior=settings.depth_prior,
+        max_image_side=settings.max_image_side,
+        depth_npy_dir=depth_dir,
+    )
+    if hasattr(datamanager, "data"):
+        datamanager.data = None
+    if method.startswith("sparsepose"):
+        config.pipeline.progress_eval_points = 0  # the benchmark attaches its own recorder
+        for key, value in settings.model_overrides.items():
+            setattr(config.pipeline.model, key, value)
+    for group in config.optimizers.values():
+        scheduler = group.get("scheduler")
+        if scheduler is not None and hasattr(scheduler, "max_steps") and method.startswith("sparsepose"):
+            scheduler.max_steps = settings.iterations
+    return config
+
+
+def run_method(method: str, settings: BenchSettings) -> Dict:
+    """Train one method with a progress recorder; returns its final row (status ``ok`` or ``failed``)."""
+    from nerfstudio.utils import writer
+
+    started = time.perf_counter()
+    try:
+        config = configure(method, settings)
+        with baseline_lpips(settings.baseline_lpips):
+            trainer = config.setup(local_rank=0, world_size=1)
+            trainer.setup()
+        depth_maps = trainer.pipeline.datamanager.train_dataparser_outputs.metadata.get("depth_maps")
+        steps = log_spaced_steps(settings.iterations, settings.eval_points) if settings.seconds is None else [settings.iterations - 1]
+        times = () if settings.seconds is None else list(np.geomspace(settings.seconds / 30, settings.seconds, settings.eval_points))
+        progress = TrainingProgress(
+            trainer,
+            config.get_base_dir(),
+            steps,
+            method=method,
+            depth_maps=depth_maps,
+            eval_times=times,
+            time_budget=settings.seconds,
+        )
+        trainer.train()
+        final = dict(progress.rows[-1]) if progress.rows else {"method": method}
+        final.update(status="ok", iterations=int(final.get("step", -1)) + 1, run_dir=str(config.get_base_dir()))
+    except Exception as exc:  # a failing method is a result, not the end of the benchmark
+        final = {
+            "method": method,
+            "status": f"failed: {type(exc).__name__}: {str(exc).splitlines()[0][:200] if str(exc) else ''}",
+            "traceback": traceback.format_exc(limit=6),
+        }
+    finally:
+        writer.EVENT_WRITERS.clear()
+        writer.EVENT_STORAGE.clear()
+    final["total_seconds"] = time.perf_counter() - started
+    return final
+
+
+def machine_description() -> str:
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    import os
+
+    gpu = torch.cuda.get_device_name(0) if torch.cuda.is_available() else "no GPU"
+    return f"{cpu}, {os.cpu_count()} CPU threads, {gpu}, torch {torch.__version__}"
+
+
+FINAL_COLUMNS = ("method", "status", "iterations", "train_seconds", "psnr", "ssim", "lpips", "depth_abs_rel_vs_prior", "time_ratio_vs_first")
+
+
+def write_outputs(settings: BenchSettings, finals: List[Dict], command: str) -> Dict[str, Path]:
+    """Collect per-method progress into one CSV, plot it, and write the final table."""
+    out = settings.out
+    rows = []
+    for final in finals:
+        run_dir = final.get("run_dir")
+        if run_dir and (Path(run_dir) / "progress.csv").exists():
+            rows.extend(read_progress(Path(run_dir) / "progress.csv"))
+    progress_csv = out / "progress.csv"
+    with open(progress_csv, "w", newline="") as handle:
+        writer_ = csv.writer(handle)
+        writer_.writerow(PROGRESS_COLUMNS)
+        for row in rows:
+            writer_.writerow(["" if row.get(c) is None else row.get(c) for c in PROGRESS_COLUMNS])
+    baseline = next((f for f in finals if f.get("status") == "ok"), None)
+    for final in finals:
+        if baseline is not None and final.get("status") == "ok" and baseline.get("train_seconds"):
+            final["time_ratio_vs_first"] = final["train_seconds"] / baseline["train_seconds"]
+    final_csv = out / "final.csv"
+    with open(final_csv, "w", newline="") as handle:
+        writer_ = csv.writer(handle)
+        writer_.writerow(FINAL_COLUMNS)
+        for final in finals:
+            writer_.writerow([_cell(final.get(c)) for c in FINAL_COLUMNS])
+    plots = plot_progress(rows, out, title=f"{settings.data.name}, {len(settings.train_views) if len(settings.train_views) > 1 else settings.train_views[0]} training views")
+    summary = out / "summary.md"
+    lines = [
+        f"# Benchmark: {settings.data.name}",
+        "",
+        "| " + " | ".join(FINAL_COLUMNS) + " |",
+        "|" + "---|" * len(FINAL_COLUMNS),
+    ]
+    for final in finals:
+        lines.append("| " + " | ".join(_cell(final.get(c)) for c in FINAL_COLUMNS) + " |")
+    lines += [
+        "",
+        f"Command: `{command}`",
+        f"Machine: {machine_description()}",
+        f"Date: {_dt.date.today().isoformat()}",
+        "Times are training wall time only (evaluation excluded); `time_ratio_vs_first` divides by the first "
+        "method that ran in the same command. LPIPS is empty where its AlexNet weights were not available.",
+    ]
+    summary.write_text("\n".join(lines) + "\n")
+    (out / "final.json").write_text(json.dumps({"command": command, "machine": machine_description(), "finals": finals}, indent=1, default=str))
+    return {"progress": progress_csv, "final": final_csv, "summary": summary, **plots}
+
+
+def _cell(value) -> str:
+    if value is None:
+        return ""
+    if isinstance(value, float):
+        return "" if math.isnan(value) else f"{value:.4g}"
+    return str(value)
+
+
+def plot_progress(rows: Sequence[Dict], out: Path, title: str) -> Dict[str, Path]:
+    """PSNR and SSIM against training time (log x), one line per method."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    paths = {}
+    methods = list(dict.fromkeys(r["method"] for r in rows))
+    for metric in ("psnr", "ssim"):
+        fig, ax = plt.subplots(figsize=(6, 4), dpi=120)
+        for method in methods:
+            series = [(r["train_seconds"], r[metric]) for r in rows if r["method"] == method and r.get(metric) is not None]
+            if series:
+                xs, ys = zip(*series)
+                ax.plot(xs, ys, marker="o", label=method)
+        ax.set_xscale("log")
+        ax.set_xlabel("training wall time [s] (log)")
+        ax.set_ylabel(metric.upper())
+        ax.set_title(title)
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend()
+        fig.tight_layout()
+        path = out / f"{metric}_vs_time.png"
+        fig.savefig(path)
+        plt.close(fig)
+        paths[f"{metric}_plot"] = path
+    return paths
+
+
+def run_benchmark(settings: BenchSettings, methods: Sequence[str], command: str = "") -> Dict:
+    """Run ``methods`` on ``settings`` and write the outputs; returns the final rows and paths."""
+    unknown = [m for m in methods if m not in METHODS]
+    if unknown:
+        raise ValueError(f"unknown method(s) {unknown}; choose from {sorted(METHODS)}")
+    settings.out.mkdir(parents=True, exist_ok=True)
+    finals = [run_method(method, settings) for method in methods]
+    paths = write_outputs(settings, finals, command)
+    return {"finals": finals, "paths": paths}
+
+
+def bench_entrypoint() -> None:
+    """Console script ``sparsepose-bench``."""
+    import argparse
+    import sys
+
+    parser = argparse.ArgumentParser(prog="sparsepose-bench", description=__doc__.split("\n\n")[0])
+    parser.add_argument("--data", type=Path, required=True, help="scene folder (anything sparsepose-data reads)")
+    parser.add_argument("--out", type=Path, required=True, help="output folder (created)")
+    parser.add_argument("--methods", default="sparsepose,nerfacto,depth-nerfacto", help=f"comma-separated, from {sorted(METHODS)}")
+    parser.add_argument("--train-views", nargs="+", default=["3"])
+    parser.add_argument("--test-views", nargs="*", type=int, default=[])
+    parser.add_argument("--test-every", type=int, default=8)
+    parser.add_argument("--depth-prior", default="auto")
+    parser.add_argument("--max-image-side", type=int, default=1600)
+    parser.add_argument("--iterations", type=int, default=1000)
+    parser.add_argument("--seconds", type=float, default=None, help="training-time budget per method")
+    parser.add_argument("--rays", type=int, default=1024, help="rays per batch, all methods")
+    parser.add_argument("--eval-points", type=int, default=8)
+    parser.add_argument("--baseline-lpips", choices=["skip", "require"], default="skip")
+    parser.add_argument("--model-override", action="append", default=[], metavar="KEY=VALUE",
+                        help="sparsepose model option for every sparsepose variant (Python literal value)")
+    args = parser.parse_args()
+    import ast
+
+    overrides = {}
+    for item in args.model_override:
+        key, _, value = item.partition("=")
+        overrides[key.replace("-", "_")] = ast.literal_eval(value)
+    settings = BenchSettings(
+        data=args.data, out=args.out, train_views=tuple(args.train_views), test_views=tuple(args.test_views),
+        test_every=args.test_every, depth_prior=args.depth_prior, max_image_side=args.max_image_side,
+        iterations=args.iterations, seconds=args.seconds, rays_per_batch=args.rays, eval_points=args.eval_points,
+        baseline_lpips=args.baseline_lpips, model_overrides=overrides,
+    )
+    result = run_benchmark(settings, [m.strip() for m in args.methods.split(",") if m.strip()], " ".join(sys.argv))
+    print(Path(result["paths"]["summary"]).read_text())

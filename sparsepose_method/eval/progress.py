@@ -1,0 +1,212 @@
+"""Error against run time: a row per evaluation point, written while any nerfstudio model trains.
+
+:class:`TrainingProgress` wraps a nerfstudio ``Trainer``'s ``train_iteration`` (so it works for
+sparsepose and for baselines such as nerfacto alike). It accumulates the wall time spent inside
+training iterations only, and at log-spaced steps evaluates the held-out views (PSNR, SSIM, LPIPS when
+available) and the rendered depth against the prior on training rays, outside the timed region.
+Rows go to ``progress.csv`` (fixed columns, :data:`PROGRESS_COLUMNS`) and ``progress.jsonl`` (every
+loss term) in the run folder.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import time
+from pathlib import Path
+from typing import Dict, List, Optional, Sequence
+
+import numpy as np
+import torch
+
+PROGRESS_COLUMNS = (
+    "method",
+    "step",
+    "train_seconds",
+    "eval_seconds",
+    "loss_total",
+    "rgb_loss",
+    "interlevel_loss",
+    "distortion_loss",
+    "pearson_depth_loss",
+    "confidence_depth_loss",
+    "depth_loss",
+    "psnr",
+    "ssim",
+    "lpips",
+    "depth_abs_rel_vs_prior",
+)
+"""Columns of ``progress.csv``; a value a method does not have is left empty."""
+
+
+def log_spaced_steps(total_steps: int, count: int) -> List[int]:
+    """About ``count`` distinct steps in ``[0, total_steps - 1]``, log-spaced, always ending at the last.
+
+    ``count <= 0`` or ``total_steps <= 0`` gives ``[]``.
+
+    Example:
+        >>> log_spaced_steps(1000, 4)
+        [0, 9, 99, 999]
+    """
+    if count <= 0 or total_steps <= 0:
+        return []
+    if count == 1 or total_steps == 1:
+        return [total_steps - 1]
+    steps = np.unique(np.round(np.geomspace(1, total_steps, count)).astype(int) - 1)
+    return [int(s) for s in steps]
+
+
+def depth_error_against_prior(
+    model, cameras, depth_maps: Sequence[np.ndarray], num_rays: int = 2048, seed: int = 0
+) -> Optional[float]:
+    """Mean absolute relative error of the rendered z-depth against the prior on random training pixels.
+
+    Args:
+        model: a nerfstudio model whose outputs include ``expected_depth`` (or ``depth``) ray distances.
+        cameras: the training ``Cameras`` (``N``), in the same frame as ``depth_maps``.
+        depth_maps: ``N`` float ``(H_i, W_i)`` prior z-depths, NaN where unknown.
+
+    Returns:
+        ``mean(|z_rendered - z_prior| / z_prior)`` over valid pixels, or None when none is valid.
+    """
+    generator = np.random.default_rng(seed)
+    coords, cams, priors = [], [], []
+    per_image = max(1, num_rays // max(1, len(depth_maps)))
+    for i, depth in enumerate(depth_maps):
+        valid = np.argwhere(np.isfinite(depth) & (depth > 0))
+        if len(valid) == 0:
+            continue
+        pick = valid[generator.integers(0, len(valid), size=min(per_image, len(valid)))]
+        coords.append(pick + 0.5)
+        cams.append(np.full(len(pick), i))
+        priors.append(depth[pick[:, 0], pick[:, 1]])
+    if not coords:
+        return None
+    device = model.device
+    coords_t = torch.from_numpy(np.concatenate(coords)).float().to(device)
+    cams_t = torch.from_numpy(np.concatenate(cams)).long().to(device)[:, None]
+    prior_t = torch.from_numpy(np.concatenate(priors)).float().to(device)
+    bundle = cameras.to(device).generate_rays(camera_indices=cams_t, coords=coords_t)
+    with torch.no_grad():
+        outputs = model(bundle)
+    distance = outputs.get("expected_depth", outputs.get("depth")).reshape(-1)
+    norms = bundle.metadata.get("directions_norm") if bundle.metadata else None
+    z = distance / norms.reshape(-1) if norms is not None else distance
+    return float(((z - prior_t).abs() / prior_t).mean().item())
+
+
+class TrainingProgress:
+    """Evaluate at ``eval_steps`` while ``trainer`` trains, writing rows to ``out_dir``.
+
+    Args:
+        trainer: a set-up nerfstudio ``Trainer`` (``trainer.setup()`` done).
+        out_dir: folder for ``progress.csv`` / ``progress.jsonl`` (created).
+        eval_steps: steps after which to evaluate (see :func:`log_spaced_steps`).
+        method: the method's name written in every row.
+        depth_maps: prior depth of the training views (normalized), for ``depth_abs_rel_vs_prior``.
+        eval_times: training wall-time marks (seconds) at which to evaluate as well.
+        time_budget: stop training (``trainer.stop_training``) once this much training time is spent,
+            evaluating a last time.
+    """
+
+    def __init__(
+        self,
+        trainer,
+        out_dir: Path,
+        eval_steps: Sequence[int],
+        method: str,
+        depth_maps: Optional[Sequence[np.ndarray]] = None,
+        eval_times: Sequence[float] = (),
+        time_budget: Optional[float] = None,
+    ):
+        self.trainer = trainer
+        self.eval_times = sorted(float(t) for t in eval_times)
+        self.time_budget = time_budget
+        self.out_dir = Path(out_dir)
+        self.eval_steps = set(int(s) for s in eval_steps)
+        self.method = method
+        self.depth_maps = depth_maps
+        self.train_seconds = 0.0
+        self.eval_seconds = 0.0
+        self.rows: List[Dict] = []
+        self.out_dir.mkdir(parents=True, exist_ok=True)
+        self.csv_path = self.out_dir / "progress.csv"
+        self.jsonl_path = self.out_dir / "progress.jsonl"
+        if not self.csv_path.exists():
+            with open(self.csv_path, "w", newline="") as handle:
+                csv.writer(handle).writerow(PROGRESS_COLUMNS)
+        self._wrapped = trainer.train_iteration
+        trainer.train_iteration = self._train_iteration
+
+    def _train_iteration(self, step: int):
+        start = time.perf_counter()
+        loss, loss_dict, metrics_dict = self._wrapped(step)
+        if torch.cuda.is_available():
+            torch.cuda.synchronize()
+        self.train_seconds += time.perf_counter() - start
+        due = step in self.eval_steps
+        while self.eval_times and self.train_seconds >= self.eval_times[0]:
+            self.eval_times.pop(0)
+            due = True
+        if self.time_budget is not None and self.train_seconds >= self.time_budget:
+            self.trainer.stop_training = True
+            due = True
+        if due:
+            self.evaluate(step, {"loss_total": loss, **loss_dict})
+        return loss, loss_dict, metrics_dict
+
+    def evaluate(self, step: int, losses: Dict[str, torch.Tensor]) -> Dict:
+        """Evaluate now and append a row (not counted as training time)."""
+        start = time.perf_counter()
+        pipeline = self.trainer.pipeline
+        pipeline.eval()
+        try:
+            metrics = pipeline.get_average_eval_image_metrics(step=step)
+            model = getattr(pipeline.model, "module", pipeline.model)
+            if self.depth_maps is not None:
+                error = depth_error_against_prior(model, pipeline.datamanager.train_dataset.cameras, self.depth_maps)
+                if error is not None:
+                    metrics["depth_abs_rel_vs_prior"] = error
+        finally:
+            pipeline.train()
+        self.eval_seconds += time.perf_counter() - start
+        row = {
+            "method": self.method,
+            "step": step,
+            "train_seconds": self.train_seconds,
+            "eval_seconds": self.eval_seconds,
+            **{key: float(value.detach()) if torch.is_tensor(value) else float(value) for key, value in losses.items()},
+            **{key: float(value) for key, value in metrics.items() if isinstance(value, (int, float))},
+        }
+        self.rows.append(row)
+        with open(self.csv_path, "a", newline="") as handle:
+            csv.writer(handle).writerow(["" if row.get(c) is None else _fmt(row.get(c, "")) for c in PROGRESS_COLUMNS])
+        with open(self.jsonl_path, "a") as handle:
+            handle.write(json.dumps(row) + "\n")
+        return row
+
+
+def _fmt(value) -> str:
+    if isinstance(value, float):
+        return "" if math.isnan(value) else f"{value:.6g}"
+    return str(value)
+
+
+def read_progress(path: Path) -> List[Dict]:
+    """Rows of a ``progress.csv`` with numbers parsed (empty cells become None)."""
+    rows = []
+    with open(path, newline="") as handle:
+        for raw in csv.DictReader(handle):
+            row: Dict = {}
+            for key, value in raw.items():
+                if value in ("", None):
+                    row[key] = None
+                elif key == "method":
+                    row[key] = value
+                elif key == "step":
+                    row[key] = int(float(value))
+                else:
+                    row[key] = float(value)
+            rows.append(row)
+    return rows

@@ -1,0 +1,71 @@
+"""sparsepose-bench and the progress rows: schema, plots, and failing baselines."""
+
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+
+import pytest
+from PIL import Image
+
+from conftest import plane_prior
+from sparsepose_method.data.scene_readers import read_posed_views
+from sparsepose_method.eval import bench
+from sparsepose_method.eval.progress import PROGRESS_COLUMNS, log_spaced_steps
+
+pytestmark = pytest.mark.slow
+
+TINY_MODEL = {
+    "log2_hashmap_size": 12,
+    "num_levels": 8,
+    "max_res": 256,
+    "num_proposal_samples_per_ray": (32, 16),
+    "num_nerf_samples_per_ray": 16,
+}
+
+
+def test_log_spaced_steps():
+    assert log_spaced_steps(1000, 4) == [0, 9, 99, 999]
+    assert log_spaced_steps(10, 20) == list(range(10))
+    assert log_spaced_steps(0, 5) == [] and log_spaced_steps(100, 0) == []
+    assert log_spaced_steps(7, 1) == [6]
+
+
+def test_benchmark_rows_plots_and_a_failing_baseline(fern_dir: Path, tmp_path: Path, monkeypatch):
+    views = read_posed_views(fern_dir)
+    names = ["image001.png", "image010.png", "image019.png"]
+    point = views.cam_to_world[1, :3, 3] + 20.0 * views.cam_to_world[1, :3, 2]
+    prior = plane_prior(views, tmp_path / "prior", point, views.cam_to_world[1, :3, 2], names)
+
+    def broken():
+        raise RuntimeError("this baseline cannot start")
+
+    monkeypatch.setitem(bench.METHODS, "broken-baseline", broken)
+    settings = bench.BenchSettings(
+        data=fern_dir, out=tmp_path / "bench", train_views=("3",), depth_prior=str(prior), max_image_side=32,
+        iterations=8, rays_per_batch=128, eval_points=2, model_overrides=TINY_MODEL,
+    )
+    result = bench.run_benchmark(settings, ["sparsepose", "broken-baseline", "depth-nerfacto"], command="pytest")
+    finals = {f["method"]: f for f in result["finals"]}
+    assert finals["sparsepose"]["status"] == "ok" and finals["depth-nerfacto"]["status"] == "ok"
+    assert finals["broken-baseline"]["status"].startswith("failed: RuntimeError: this baseline cannot start")
+
+    with open(result["paths"]["progress"]) as handle:
+        rows = list(csv.DictReader(handle))
+    assert tuple(rows[0].keys()) == PROGRESS_COLUMNS
+    for method in ("sparsepose", "depth-nerfacto"):
+        mine = [r for r in rows if r["method"] == method]
+        assert [int(r["step"]) for r in mine] == [0, 7]
+        times = [float(r["train_seconds"]) for r in mine]
+        assert times == sorted(times) and times[0] > 0
+        assert all(float(r["psnr"]) > 0 for r in mine) and all(r["ssim"] for r in mine)
+        assert all(r["depth_abs_rel_vs_prior"] for r in mine)
+    # L_M is on in the second half (the plan kept it: there is a depth prior); depth-nerfacto has its own term.
+    assert [bool(r["confidence_depth_loss"]) for r in rows if r["method"] == "sparsepose"] == [False, True]
+    assert all(r["depth_loss"] for r in rows if r["method"] == "depth-nerfacto")
+
+    for key in ("psnr_plot", "ssim_plot"):
+        with Image.open(result["paths"][key]) as image:
+            assert image.format == "PNG" and image.size[0] > 300
+    summary = Path(result["paths"]["summary"]).read_text()
+    assert "broken-baseline | failed" in summary and "Machine:" in summary and "Command: `pytest`" in summary

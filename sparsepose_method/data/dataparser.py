@@ -56,6 +56,11 @@ class SparsePoseDataParserConfig(DataParserConfig):
     """Margin xi added to the cloud's depth range on both sides for near/far (paper: 5%)."""
     max_image_side: int = 1600
     """Images with a longer side are downscaled to this (with a message); the prior is resized alike."""
+    test_poses_from: Optional[Path] = None
+    """Pose-free protocol: a posed dataset (any format above) holding ground truth for the held-out views.
+    The prior's training cameras are aligned to their ground truth by Sim(3) (matched by file name), and
+    the dataset's held-out views (--test-every / --test-views, or its test split) are mapped into the
+    prior's frame; they are never used for training or for the prior."""
     alpha_color: Literal["white", "black"] = "white"
     """Colour that transparent pixels of RGBA images are composited onto."""
     orient_up: bool = True
@@ -109,6 +114,16 @@ class SparsePoseDataParser(DataParser):
         else:
             kwargs = {"images_subdir": self.config.images_subdir} if scene_format == "llff" else {}
             views = read_posed_views(data, scene_format, **kwargs)
+        self.test_alignment: Optional[Dict[str, float]] = None
+        if self.config.test_poses_from is not None:
+            if scene_format != "prior":
+                raise SparsePoseInputError(
+                    "--test-poses-from is for a prior folder given as --data (estimated training poses).",
+                    "Pass the prior folder as --data, or drop --test-poses-from to use the dataset's own poses.",
+                )
+            views, self.test_alignment = views_with_aligned_test_poses(
+                views, Path(self.config.test_poses_from), self.config.test_every, self.config.test_views
+            )
         if self.config.depth_prior not in ("auto", "none") and prior is None:
             prior = load_prior(Path(self.config.depth_prior))
         if self.config.depth_prior == "none":
@@ -148,7 +163,7 @@ class SparsePoseDataParser(DataParser):
             views.names,
             self.config.train_views,
             test_every=self.config.test_every,
-            test_indices=self.config.test_views,
+            test_indices=() if self.config.test_poses_from is not None else self.config.test_views,
             predefined=views.splits,
         )
         if split not in splits:
@@ -234,6 +249,7 @@ class SparsePoseDataParser(DataParser):
             "scene_format": inputs.scene_format,
             "view_names": [views.names[i] for i in split_idx],
             "image_sizes": new_sizes,
+            "test_pose_alignment": self.test_alignment,
         }
         return DataparserOutputs(
             image_filenames=[views.image_paths[i] for i in split_idx],
@@ -267,3 +283,66 @@ class SparsePoseDataParser(DataParser):
         corners = np.array(np.meshgrid([-1, 1], [-1, 1], [-1, 1])).reshape(3, -1).T.astype(np.float64)
         far = near_far_from_points(corners, c2w_norm, margin=0.0)[:, 1]
         return np.stack([0.01 * far, far], axis=1)
+
+
+def views_with_aligned_test_poses(
+    prior_views: PosedViews, gt_path: Path, test_every: int, test_views: Tuple[int, ...]
+) -> Tuple[PosedViews, Dict[str, float]]:
+    """The prior's views followed by ground-truth held-out views mapped into the prior's frame.
+
+    The Sim(3) from the prior's camera centres to their ground truth (Umeyama) is inverted and
+    applied to the held-out ground-truth cameras; intrinsics and images are the dataset's. Returns the
+    merged views (splits ``train`` = the prior's views, ``test`` = the held-out ones) and the alignment
+    residual: RMS centre error in ground-truth units and as a percentage of the rig's extent.
+    """
+    from sparsepose_method.eval.alignment import DegenerateAlignmentError, umeyama_sim3
+
+    gt = read_posed_views(gt_path)
+    gt_index = {Path(n).name: i for i, n in enumerate(gt.names)}
+    missing = [n for n in prior_views.names if Path(n).name not in gt_index]
+    if missing:
+        raise SparsePoseInputError(
+            f"--test-poses-from {gt_path} has no ground truth for the prior's view(s) {', '.join(missing)}.",
+            "Use the dataset the prior's images come from (views are matched by file name).",
+        )
+    gt_test = split_views(gt.names, ("all",), test_every=test_every, test_indices=test_views, predefined=gt.splits)["test"]
+    used = sorted({Path(n).name for n in prior_views.names} & {Path(gt.names[i]).name for i in gt_test})
+    if used:
+        raise SparsePoseInputError(
+            f"The held-out view(s) {', '.join(used)} were used to compute the prior, so they cannot be test views.",
+            "Compute the prior from training views only (sparsepose-estimate --views ...), or choose other "
+            "test views with --test-views.",
+        )
+    matched = [gt_index[Path(n).name] for n in prior_views.names]
+    source = prior_views.cam_to_world[:, :3, 3]
+    target = gt.cam_to_world[matched, :3, 3]
+    try:
+        sim = umeyama_sim3(source, target)
+    except DegenerateAlignmentError as exc:
+        raise SparsePoseInputError(
+            f"The prior's training cameras cannot be aligned to their ground truth: {exc}.",
+            "The pose-free protocol needs at least 3 training cameras that are not all on one line.",
+        ) from exc
+    residual = float(np.sqrt(np.mean(np.sum((sim.apply(source) - target) ** 2, axis=1))))
+    extent = float(np.max(np.linalg.norm(target[:, None] - target[None], axis=-1)))
+    inverse_rotation = sim.rotation.T
+    test_c2w = gt.cam_to_world[gt_test].copy()
+    test_c2w[:, :3, :3] = inverse_rotation @ test_c2w[:, :3, :3]
+    test_c2w[:, :3, 3] = (test_c2w[:, :3, 3] - sim.translation) @ inverse_rotation.T / sim.scale
+    num_train = len(prior_views)
+    merged = PosedViews(
+        names=list(prior_views.names) + [gt.names[i] for i in gt_test],
+        image_paths=list(prior_views.image_paths) + [gt.image_paths[i] for i in gt_test],
+        intrinsics=np.concatenate([prior_views.intrinsics, gt.intrinsics[gt_test]]),
+        cam_to_world=np.concatenate([prior_views.cam_to_world, test_c2w]),
+        image_sizes=np.concatenate([prior_views.image_sizes, gt.image_sizes[gt_test]]),
+        source_format="prior",
+        splits={"train": list(range(num_train)), "test": list(range(num_train, num_train + len(gt_test)))},
+    )
+    alignment = {
+        "scale": float(sim.scale),
+        "residual": residual,
+        "residual_percent_of_extent": 100.0 * residual / extent if extent > 0 else float("nan"),
+        "num_test_views": len(gt_test),
+    }
+    return merged, alignment

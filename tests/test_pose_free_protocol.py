@@ -1,0 +1,99 @@
+"""Pose-free protocol: test cameras from Sim(3)-aligned training cameras, and test-time refinement."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from scipy.spatial.transform import Rotation
+
+from conftest import plane_prior, tiny_trainer_config, train
+from sparsepose_method.data.dataparser import SparsePoseDataParserConfig
+from sparsepose_method.data.scene_readers import PosedViews, read_posed_views
+from sparsepose_method.errors import SparsePoseInputError
+
+TRAIN = ["image001.png", "image010.png", "image019.png"]
+SIM_ROTATION = Rotation.from_euler("xyz", [20, -35, 10], degrees=True).as_matrix()
+SIM_SCALE, SIM_TRANSLATION = 0.3, np.array([1.0, -2.0, 0.5])
+
+
+def estimated_frame_views(views: PosedViews) -> PosedViews:
+    """The training views as a front end might return them: the true cameras in another similarity frame."""
+    sub = views.subset([views.names.index(n) for n in TRAIN])
+    c2w = sub.cam_to_world.copy()
+    c2w[:, :3, :3] = SIM_ROTATION @ c2w[:, :3, :3]
+    c2w[:, :3, 3] = SIM_SCALE * c2w[:, :3, 3] @ SIM_ROTATION.T + SIM_TRANSLATION
+    return PosedViews(sub.names, sub.image_paths, sub.intrinsics, c2w, sub.image_sizes, "prior")
+
+
+@pytest.fixture(scope="module")
+def estimated_prior(fern_dir, tmp_path_factory):
+    views = estimated_frame_views(read_posed_views(fern_dir))
+    point = views.cam_to_world[0, :3, 3] + 6.0 * views.cam_to_world[0, :3, 2]
+    return plane_prior(views, tmp_path_factory.mktemp("prior") / "prior", point, views.cam_to_world[0, :3, 2])
+
+
+def test_test_cameras_are_mapped_into_the_prior_frame(estimated_prior, fern_dir):
+    parser = SparsePoseDataParserConfig(data=estimated_prior, test_poses_from=fern_dir, train_views=("all",)).setup()
+    test = parser.get_dataparser_outputs("test")
+    train = parser.get_dataparser_outputs("train")
+    assert [p.name for p in test.image_filenames] == ["image000.png", "image008.png", "image016.png"]
+    assert [p.name for p in train.image_filenames] == TRAIN
+    alignment = test.metadata["test_pose_alignment"]
+    assert alignment["residual"] < 1e-6 and alignment["scale"] == pytest.approx(1 / SIM_SCALE, rel=1e-6)
+    # Held-out cameras relative to the training cameras are exactly the ground truth's relations.
+    gt = read_posed_views(fern_dir)
+
+    def gl_c2w(outputs):
+        c2w = np.tile(np.eye(4), (len(outputs.cameras), 1, 1))
+        c2w[:, :3, :4] = outputs.cameras.camera_to_worlds.numpy()
+        return c2w
+
+    train_c2w, test_c2w = gl_c2w(train), gl_c2w(test)
+    est = np.linalg.inv(train_c2w[0]) @ test_c2w[1]
+    truth = np.linalg.inv(gt.cam_to_world[1] @ np.diag([1, -1, -1, 1.0])) @ (gt.cam_to_world[8] @ np.diag([1, -1, -1, 1.0]))
+    np.testing.assert_allclose(est[:3, :3], truth[:3, :3], atol=1e-5)
+    scale = train.dataparser_scale / alignment["scale"]
+    np.testing.assert_allclose(est[:3, 3], truth[:3, 3] * scale, atol=1e-4)
+
+
+def test_test_views_used_by_the_prior_are_refused(fern_dir, tmp_path):
+    views = read_posed_views(fern_dir).subset([0, 5, 12])  # view 0 is a held-out test view
+    prior = plane_prior(views, tmp_path / "p", views.cam_to_world[0, :3, 3] + 20 * views.cam_to_world[0, :3, 2], views.cam_to_world[0, :3, 2])
+    with pytest.raises(SparsePoseInputError, match="image000.png were used to compute the prior"):
+        SparsePoseDataParserConfig(data=prior, test_poses_from=fern_dir, train_views=("all",)).setup().get_dataparser_outputs("test")
+
+
+@pytest.mark.slow
+def test_refinement_recovers_a_perturbed_test_pose(fern_dir, tmp_path):
+    """Train a small model on GT poses, knock one test camera off by 2 degrees and a small shift, and
+    check that photometric refinement brings it back closer to the truth."""
+    from nerfstudio.utils.eval_utils import eval_setup
+
+    from sparsepose_method.eval.nvs import refine_test_poses
+
+    config = tiny_trainer_config(fern_dir, tmp_path, steps=150, max_image_side=64)
+    config.pipeline.datamanager.train_num_rays_per_batch = 512
+    config.pipeline.progress_eval_points = 0
+    train(config)
+    _, pipeline, _, _ = eval_setup(config.get_base_dir() / "config.yml", test_mode="test")
+    cameras = pipeline.datamanager.eval_dataset.cameras
+    truth = cameras.camera_to_worlds.clone()
+    perturbation = torch.eye(4)
+    perturbation[:3, :3] = torch.from_numpy(Rotation.from_euler("xy", [1.5, -1.5], degrees=True).as_matrix()).float()
+    perturbation[:3, 3] = torch.tensor([0.01, -0.01, 0.0])
+    start = truth.clone()
+    start[0] = (torch.cat([truth[0], torch.tensor([[0, 0, 0, 1.0]])]) @ perturbation)[:3]
+    cameras.camera_to_worlds.copy_(start)
+
+    def errors(c2w):
+        rot = torch.linalg.matrix_norm(c2w[0, :3, :3] - truth[0, :3, :3]).item()
+        return rot, torch.linalg.norm(c2w[0, :3, 3] - truth[0, :3, 3]).item()
+
+    rot0, trans0 = errors(cameras.camera_to_worlds)
+    refine_test_poses(pipeline, steps=60, learning_rate=4e-3, num_rays=512)
+    rot1, trans1 = errors(cameras.camera_to_worlds)
+    assert rot1 < 0.6 * rot0, (rot0, rot1)
+    assert trans1 < trans0 or trans1 < 5e-3, (trans0, trans1)

@@ -4,7 +4,7 @@ Kept light on purpose: nerfstudio imports this package while it builds its own m
 """
 
 from sparsepose_method.errors import install_excepthook
-from sparsepose_method.torch_compat import allow_nerfstudio_checkpoints
+from sparsepose_method.nerfstudio_compat import allow_nerfstudio_checkpoints
 
 __version__ = "0.1.0"
 

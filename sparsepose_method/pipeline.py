@@ -18,6 +18,7 @@ from nerfstudio.utils.rich_utils import CONSOLE
 from torch.cuda.amp.grad_scaler import GradScaler
 from torch.nn.parallel import DistributedDataParallel as DDP
 
+from sparsepose_method.nerfstudio_compat import make_checkpoint_saving_atomic
 from sparsepose_method.eval.progress import TrainingProgress, log_spaced_steps
 from sparsepose_method.data.scene_plan import ScenePlan, apply_plan, frustum_corners, make_plan, scene_facts
 
@@ -116,6 +117,8 @@ class SparsePosePipeline(VanillaPipeline):
 
     def get_training_callbacks(self, training_callback_attributes: TrainingCallbackAttributes) -> List[TrainingCallback]:
         trainer = training_callback_attributes.trainer
+        if trainer is not None:
+            make_checkpoint_saving_atomic(trainer)
         if trainer is not None and trainer.local_rank == 0:
             # The resolved plan goes next to the run and into config.yml, so ns-render/ns-eval/viewer rebuild
             # exactly this model.

@@ -221,4 +221,5 @@ def test_ns_train_prints_one_paragraph_not_a_traceback(tmp_path: Path):
     )
     assert result.returncode != 0
     assert "Traceback" not in result.stderr
-    assert "sparsepose: The data folder" in result.stderr and "does not exist" in result.stderr
+    message = " ".join(result.stderr.split())
+    assert "sparsepose: The data folder" in message and "does not exist" in message

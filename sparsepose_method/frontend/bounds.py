@@ -13,7 +13,7 @@ def near_far_from_points(
     intrinsics: Optional[np.ndarray] = None,
     image_sizes: Optional[np.ndarray] = None,
     margin: float = 0.05,
-    min_near_fraction: float = 1e-3,
+    min_near_fraction: float = 0.5,
 ) -> np.ndarray:
     r"""Per-camera near/far z-depths that enclose the cloud, widened by a margin.
 
@@ -29,7 +29,8 @@ def near_far_from_points(
         intrinsics: ``(N, 3, 3)`` pinhole matrices; with ``image_sizes`` restricts to visible points.
         image_sizes: ``(N, 2)`` ``(width, height)``.
         margin: :math:`\xi`, fraction of the depth range added on both sides (paper: 0.05).
-        min_near_fraction: ``t_n`` is at least this fraction of ``t_f`` so it stays positive.
+        min_near_fraction: ``t_n`` is at least this fraction of :math:`z_{min}`, so it stays positive
+            (and the nearest point stays inside) when the margin would reach behind the camera.
 
     Returns:
         ``(N, 2)`` float64 ``[near, far]`` z-depths, ``0 < near < far``.
@@ -37,7 +38,7 @@ def near_far_from_points(
     Convention:
         A camera that sees no point of the cloud gets the bounds of all the other cameras together
         (min near, max far). A constant depth (:math:`z_{max} = z_{min}`) is widened by ``margin``
-        times that depth, and ``far`` is at least ``near * (1 + 1e-3)``, so ``near < far`` always
+        times that depth, and ``far`` is at least ``near * (1 + 1e-6)``, so ``near < far`` always
         holds. Non-finite points are ignored.
 
     Raises:
@@ -78,6 +79,6 @@ def near_far_from_points(
     spread = np.where(spread > 0, spread, z_max)
     near = z_min - margin * spread
     far = z_max + margin * spread
-    near = np.maximum(near, min_near_fraction * far)
-    far = np.maximum(far, near * (1.0 + 1e-3))
+    near = np.maximum(near, min_near_fraction * z_min)
+    far = np.maximum(far, near * (1.0 + 1e-6))
     return np.stack([near, far], axis=1)

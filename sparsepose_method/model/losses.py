@@ -42,7 +42,7 @@ def pearson_depth_loss(
     prior_depth: torch.Tensor,
     valid: Optional[torch.Tensor] = None,
     min_valid: int = 4,
-    relative_eps: float = 1e-6,
+    relative_eps: float = 1e-7,
 ) -> torch.Tensor:
     r"""Scale- and shift-invariant patch depth loss :math:`L_U = \frac{1}{|V|}\sum_{p \in V} (1 - \rho_p)`.
 
@@ -53,8 +53,10 @@ def pearson_depth_loss(
                       {\sqrt{\sum_i (x_i - \bar x)^2 + \epsilon_x}\,\sqrt{\sum_i (y_i - \bar y)^2}},
         \qquad \epsilon_x = n\,(\epsilon\,\bar x)^2
 
-    so :math:`L_U \in [0, 2]`; :math:`\epsilon_x` (relative to the patch's own depth) keeps the gradient
-    finite when the rendered patch is flat. Computed in float32 whatever the input precision.
+    so :math:`L_U \in [0, 2]`; :math:`\epsilon_x` (relative to the patch's own depth, at about float32
+    resolution) keeps the gradient finite when the rendered patch is flat, and biases :math:`\rho` only
+    for patches whose relative depth variation is near :math:`\epsilon`. Computed in float32 whatever
+    the input precision.
 
     Args:
         pred_depth: ``(P, K)`` rendered depth of ``P`` patches of ``K`` pixels.
@@ -153,7 +155,7 @@ def confidence_depth_loss(
 class PearsonDepthLoss(nn.Module):
     """Module form of :func:`pearson_depth_loss`."""
 
-    def __init__(self, min_valid: int = 4, relative_eps: float = 1e-6):
+    def __init__(self, min_valid: int = 4, relative_eps: float = 1e-7):
         super().__init__()
         self.min_valid = min_valid
         self.relative_eps = relative_eps

@@ -27,9 +27,9 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from sparsepose_method.eval.alignment import DegenerateAlignmentError, umeyama_sim3  # noqa: E402
-from sparsepose_method.eval.depth_metrics import depth_accuracy  # noqa: E402
+from sparsepose_method.eval.depth_metrics import depth_accuracy, sample_depth  # noqa: E402
 from sparsepose_method.eval.pose_metrics import pose_metrics  # noqa: E402
-from sparsepose_method.eval.splits import standard_split  # noqa: E402
+from sparsepose_method.eval.splits import SCENE_FOLDERS, standard_split  # noqa: E402
 
 
 def cpu_model() -> str:
@@ -79,10 +79,10 @@ def run_pycolmap_defaults(gt):
     return est, registered, seconds
 
 
-def run_ours(gt):
+def run_ours(gt, backend="classical", poses_folder=None):
     from sparsepose_method.frontend.api import FrontendSettings, estimate_prior
 
-    settings = FrontendSettings(backend="classical", allow_partial=True)
+    settings = FrontendSettings(backend=backend, allow_partial=True, given_poses=str(poses_folder) if poses_folder else None)
     t0 = time.perf_counter()
     try:
         prior = estimate_prior(gt.image_paths, settings, progress=None)
@@ -113,12 +113,21 @@ def depth_scores(gt, prior, est, registered):
     feats = extract_sift([to_gray(load_rgb(p)) for p in gt.image_paths])
     _, obs = triangulate_with_poses(feats, match_all_pairs(feats), gt.intrinsics, gt.cam_to_world)
     names = [Path(p).name for p in gt.image_paths]
-    within, within_conf, count = [], [], 0
+    within, within_conf, within_med, count = [], [], [], 0
+    ratios = []
+    for j, name in enumerate(prior.names):
+        uv, z = obs[names.index(name)]
+        if len(z):
+            ratios.append(z / (sim.scale * sample_depth(prior.depths[j], uv)))
+    ratios = np.concatenate(ratios) if ratios else np.zeros(0)
+    median_scale = float(np.nanmedian(ratios)) if np.isfinite(ratios).any() else 1.0
     for j, name in enumerate(prior.names):
         uv, z = obs[names.index(name)]
         if len(z) == 0:
             continue
         a = depth_accuracy(prior.depths[j], uv, z, scale=sim.scale)
+        med = depth_accuracy(prior.depths[j], uv, z, scale=sim.scale * median_scale)
+        within_med.append(med["within"] * med["num_points"])
         b = depth_accuracy(prior.depths[j], uv, z, scale=sim.scale, confidence=prior.confidences[j], min_confidence=0.3)
         within.append(a["within"] * a["num_points"])
         if b["num_points"]:
@@ -127,7 +136,33 @@ def depth_scores(gt, prior, est, registered):
     if count == 0:
         return None
     conf_frac = sum(w for w, _ in within_conf) / max(sum(n for _, n in within_conf), 1)
-    return {"depth_within5": sum(within) / count, "depth_within5_conf": conf_frac, "depth_points": count}
+    return {
+        "depth_within5": sum(within) / count,
+        "depth_within5_conf": conf_frac,
+        "depth_within5_medscale": sum(within_med) / count,
+        "depth_scale_bias": median_scale,
+        "depth_points": count,
+    }
+
+
+def target_report(rows) -> str:
+    """The issue's acceptance targets against this run's ``ours_classical`` rows, with the gap when missed."""
+    lines = ["## Targets (issue 3), ours_classical, computed from the table above", ""]
+    for r in (r for r in rows if r["method"] == "ours_classical"):
+        done, total = (int(x) for x in r["registered"].split("/"))
+        checks = [
+            ("all views registered", done == total, f"{done}/{total}"),
+            ("RRA@5 >= 95%", r["rra@5"] >= 0.95, f"{100 * r['rra@5']:.0f}%"),
+            ("RTA@5 >= 90%", r["rta@5"] >= 0.90, f"{100 * r['rta@5']:.0f}%"),
+        ]
+        depth = r.get("depth_within5")
+        checks.append(("depth within 5% on >= 80%", depth is not None and depth >= 0.8,
+                       "not measurable (< 3 registered views)" if depth is None else f"{100 * depth:.0f}%"))
+        if r.get("image_size") == "504x378":
+            checks.append(("poses <= 4 s at 504x378", r["pose_seconds"] <= 4.0, f"{r['pose_seconds']:.2f} s"))
+        text = "; ".join(f"{name}: {'met' if ok else 'MISSED'} ({value})" for name, ok, value in checks)
+        lines.append(f"- {r['scene']} ({r.get('image_size')}): {text}")
+    return "\n".join(lines)
 
 
 def fmt(x, pct=False):
@@ -142,31 +177,50 @@ def main() -> int:
     parser.add_argument("--scenes", nargs="+", default=["fern", "lego", "dtu_scan24", "temple"])
     parser.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "frontend_poses")
     args = parser.parse_args()
+    load_start = os.getloadavg()
     rows = []
     for scene in args.scenes:
         gt = standard_split(scene, args.data)
         print(f"{scene}: {', '.join(gt.names)} ({gt.image_sizes[0][0]}x{gt.image_sizes[0][1]})", flush=True)
-        for method in ("pycolmap_defaults", "ours_classical"):
+        for method in ("pycolmap_defaults", "ours_classical", "ours_given_gt_poses"):
             if method == "pycolmap_defaults":
                 est, reg, secs = run_pycolmap_defaults(gt)
                 seconds, prior = {"poses": secs}, None
-            else:
+            elif method == "ours_classical":
                 est, reg, seconds, prior = run_ours(gt)
+            else:  # dense stage alone: ground-truth cameras through the given backend
+                est, reg, seconds, prior = run_ours(gt, "given", args.data / SCENE_FOLDERS[scene])
             m = pose_metrics(est, gt.cam_to_world, reg)
+            if method == "ours_given_gt_poses":  # poses are the ground truth here: no pose figures
+                m = {k: None for k in m}
             row = {
-                "scene": scene, "method": method, "registered": f"{int(reg.sum())}/{len(reg)}",
+                "scene": scene, "method": method, "image_size": f"{gt.image_sizes[0][0]}x{gt.image_sizes[0][1]}",
+                "registered": "GT poses" if method == "ours_given_gt_poses" else f"{int(reg.sum())}/{len(reg)}",
                 "ate": m["ate"], "ate_percent": m["ate_percent"], "rra@5": m["rra@5"], "rta@5": m["rta@5"],
                 "rra@15": m["rra@15"], "rta@15": m["rta@15"], "maa@30": m["maa@30"],
-                "pose_seconds": seconds.get("poses"), "dense_seconds": seconds.get("dense"),
-                "depth_within5": None, "depth_within5_conf": None, "depth_points": None,
+                "pose_seconds": None if method == "ours_given_gt_poses" else seconds.get("poses"),
+                "dense_seconds": seconds.get("dense"),
+                "depth_within5": None, "depth_within5_conf": None, "depth_within5_medscale": None,
+                "depth_scale_bias": None, "depth_points": None,
             }
+            baseline = next((r["pose_seconds"] for r in rows if r["scene"] == scene and r["method"] == "pycolmap_defaults"), None)
+            if method == "pycolmap_defaults":
+                row["pose_time_vs_pycolmap"] = 1.0
+            else:
+                row["pose_time_vs_pycolmap"] = (
+                    row["pose_seconds"] / baseline if baseline and row["pose_seconds"] is not None else None
+                )
             if prior is not None:
                 row.update(depth_scores(gt, prior, est, reg) or {})
             rows.append(row)
             print("  " + ", ".join(f"{k}={fmt(v)}" for k, v in row.items() if k not in ("scene",)), flush=True)
     command = "python " + " ".join(shlex.quote(a) for a in sys.argv)
     stamp = dt.datetime.now().astimezone().isoformat(timespec="seconds")
-    header = f"command: {command}\nmachine: {cpu_model()}\ndate: {stamp}\n"
+    load_end = os.getloadavg()
+    header = (
+        f"command: {command}\nmachine: {cpu_model()}\ndate: {stamp}\n"
+        f"load average (1 min) at start/end: {load_start[0]:.1f} / {load_end[0]:.1f} (other processes share the cores)\n"
+    )
     args.out.parent.mkdir(parents=True, exist_ok=True)
     with open(args.out.with_suffix(".csv"), "w", newline="") as handle:
         for line in header.splitlines():
@@ -175,8 +229,9 @@ def main() -> int:
         writer.writeheader()
         writer.writerows(rows)
     cols = ["scene", "method", "registered", "ate_percent", "rra@5", "rta@5", "rra@15", "rta@15", "maa@30",
-            "pose_seconds", "dense_seconds", "depth_within5", "depth_within5_conf"]
-    pct = {"rra@5", "rta@5", "rra@15", "rta@15", "maa@30", "depth_within5", "depth_within5_conf"}
+            "pose_seconds", "pose_time_vs_pycolmap", "dense_seconds", "depth_within5", "depth_within5_conf", "depth_within5_medscale",
+            "depth_scale_bias"]
+    pct = {"rra@5", "rta@5", "rra@15", "rta@15", "maa@30", "depth_within5", "depth_within5_conf", "depth_within5_medscale"}
     lines = ["| " + " | ".join(c.replace("ate_percent", "ATE % rig") for c in cols) + " |", "|" + "---|" * len(cols)]
     for r in rows:
         vals = []
@@ -188,8 +243,16 @@ def main() -> int:
     md = f"# Front end: classical vs pycolmap defaults, 3-view standard splits\n\n```\n{header}```\n\n{table}\n\n" \
          "ATE after Sim(3) alignment as % of the GT rig extent (largest GT camera-centre distance); '-' = fewer " \
          "than 3 registered views. RRA/RTA/mAA over all 3 pairs, a pair with an unregistered view counts as a miss. " \
-         "depth_within5: fraction of GT-pose-triangulated points whose depth is within 5% (all pixels); _conf: " \
-         "pixels with confidence >= 0.3 only.\n"
+         "depth_within5: fraction of GT-pose-triangulated points whose depth (scaled by the camera-centre Sim(3)) is " \
+         "within 5% (all pixels); _conf: pixels with confidence >= 0.3 only; _medscale: after one extra per-scene " \
+         "median depth-ratio scale (shape accuracy without the global depth/baseline scale); depth_scale_bias: that " \
+         "median GT/ours ratio. ours_given_gt_poses: the same dense stage on ground-truth cameras (given backend), " \
+         "isolating depth quality from pose error. pose_seconds of ours = image loading and input checks + SIFT + " \
+         "matching + SfM (pycolmap's: extraction + exhaustive matching + incremental mapping); dense_seconds = plane " \
+         "sweep + consistency + completion (fusion not included). Times are wall clock on a shared 2-core machine; " \
+         "compare them with the pycolmap row of the same run. pycolmap's own RANSAC is not seeded, so its fern " \
+         "result varies between 2/3 and 3/3 registered across runs; ours is seeded and repeatable.\n"
+    md += "\n" + target_report(rows) + "\n"
     args.out.with_suffix(".md").write_text(md)
     print(table)
     return 0

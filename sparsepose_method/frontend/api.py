@@ -22,7 +22,7 @@ import numpy as np
 from sparsepose_method.errors import SparsePoseInputError
 from sparsepose_method.frontend.bounds import near_far_from_points
 from sparsepose_method.frontend.dense import DenseSettings, estimate_dense_depths, fuse_point_cloud
-from sparsepose_method.frontend.features import extract_sift, match_all_pairs
+from sparsepose_method.frontend.features import epipolar_distance, extract_sift, fundamental_from_poses, match_all_pairs
 from sparsepose_method.frontend.images import check_input_images, to_gray
 from sparsepose_method.frontend.scene_prior import ScenePrior, load_prior, prior_matches, save_prior, settings_hash
 from sparsepose_method.frontend.sfm import SfmSettings, project_batch, reconstruct_sparse, triangulate_batch
@@ -105,16 +105,8 @@ def triangulate_with_poses(
         if len(m) == 0:
             continue
         x1, x2 = features[i].keypoints[m[:, 0]], features[j].keypoints[m[:, 1]]
-        rel = w2c[j] @ cam_to_world[i]
-        t = rel[:3, 3]
-        tx = np.array([[0, -t[2], t[1]], [t[2], 0, -t[0]], [-t[1], t[0], 0]])
-        fmat = np.linalg.inv(intrinsics[j]).T @ tx @ rel[:3, :3] @ np.linalg.inv(intrinsics[i])
-        h1, h2 = np.c_[x1, np.ones(len(x1))], np.c_[x2, np.ones(len(x2))]
-        l2, l1 = h1 @ fmat.T, h2 @ fmat
-        d = np.maximum(
-            np.abs((h2 * l2).sum(1)) / np.linalg.norm(l2[:, :2], axis=1).clip(1e-12),
-            np.abs((h1 * l1).sum(1)) / np.linalg.norm(l1[:, :2], axis=1).clip(1e-12),
-        )
+        fmat = fundamental_from_poses(intrinsics[i], w2c[i], intrinsics[j], w2c[j])
+        d = epipolar_distance(fmat, x1, x2, pairwise=True)
         keep = d <= max_epipolar_px
         if keep.sum() == 0:
             continue
@@ -138,7 +130,7 @@ def triangulate_with_poses(
 
 
 def sweep_ranges(points: np.ndarray, intrinsics: np.ndarray, cam_to_world: np.ndarray, sizes: np.ndarray, margin: float) -> np.ndarray:
-    """``(N, 2)`` plane-sweep depth ranges from sparse points: robust [2, 98] percentiles of the
+    """``(N, 2)`` plane-sweep depth ranges from sparse points: robust [3, 97] percentiles of the
     visible points' depths, widened by ``margin`` of their span (falls back to all views' range)."""
     w2c = np.linalg.inv(cam_to_world)
     out = np.full((len(cam_to_world), 2), np.nan)
@@ -147,17 +139,40 @@ def sweep_ranges(points: np.ndarray, intrinsics: np.ndarray, cam_to_world: np.nd
         uv, z = uv[:, 0], z[:, 0]
         inside = (z > 0) & (uv[:, 0] >= 0) & (uv[:, 1] >= 0) & (uv[:, 0] < sizes[v, 0]) & (uv[:, 1] < sizes[v, 1])
         if inside.sum() >= 5:
-            lo, hi = np.percentile(z[inside], [2, 98])
+            lo, hi = np.percentile(z[inside], [3, 97])
             span = max(hi - lo, 0.05 * hi)
             out[v] = max(lo - margin * span, 0.2 * lo), hi + margin * span
     seen = np.isfinite(out[:, 0])
     if not seen.any():
-        raise SparsePoseInputError(
-            "No sparse 3D point is visible in any view, so no depth range can be estimated.",
-            "The photos must overlap: take them closer together so that the same surfaces are seen twice.",
-        )
+        centre = optical_axes_meeting_point(cam_to_world)
+        if centre is None:
+            raise SparsePoseInputError(
+                "No sparse 3D point is visible in any view and the cameras do not look at a common point, so no "
+                "depth range can be estimated.",
+                "The photos must overlap: take them closer together so that the same surfaces are seen twice.",
+            )
+        # Object-centric fallback (e.g. wide-baseline turntable views without matches): sweep from a
+        # fifth to twice the distance of the point the optical axes meet at.
+        dist = np.einsum("nc,nc->n", centre[None] - cam_to_world[:, :3, 3], cam_to_world[:, :3, 2])
+        return np.stack([0.2 * dist, 2.0 * dist], axis=1)
     out[~seen] = out[seen, 0].min(), out[seen, 1].max()
     return out
+
+
+def optical_axes_meeting_point(cam_to_world: np.ndarray) -> Optional[np.ndarray]:
+    """Least-squares point closest to all optical axes, or None when it is not in front of every
+    camera or the axes are (near) parallel."""
+    lhs, rhs = np.zeros((3, 3)), np.zeros(3)
+    for c2w in cam_to_world:
+        d = c2w[:3, 2] / np.linalg.norm(c2w[:3, 2])
+        proj = np.eye(3) - np.outer(d, d)
+        lhs += proj
+        rhs += proj @ c2w[:3, 3]
+    if np.linalg.cond(lhs) > 1e6:
+        return None
+    point = np.linalg.solve(lhs, rhs)
+    ahead = np.einsum("nc,nc->n", point[None] - cam_to_world[:, :3, 3], cam_to_world[:, :3, 2])
+    return point if (ahead > 0).all() else None
 
 
 def normalize_frame(points: np.ndarray, cam_to_world: np.ndarray) -> Dict[str, object]:
@@ -226,15 +241,14 @@ def _features_and_matches(images, settings: FrontendSettings, seconds: Dict[str,
     return features, matches
 
 
-def _classical(paths, images, hashes, settings: FrontendSettings, progress) -> ScenePrior:
-    seconds: Dict[str, float] = {}
-    t_start = time.perf_counter()
+def _classical(paths, images, hashes, settings: FrontendSettings, progress, seconds: Dict[str, float]) -> ScenePrior:
+    t_start = time.perf_counter() - seconds.get("load", 0.0)
     features, matches = _features_and_matches(images, settings, seconds, progress)
     sizes = np.array([(img.shape[1], img.shape[0]) for img in images])
     t0 = time.perf_counter()
     model = reconstruct_sparse(features, matches, sizes, settings.sfm)
     seconds["sfm"] = time.perf_counter() - t0
-    seconds["poses"] = time.perf_counter() - t_start
+    seconds["poses"] = time.perf_counter() - t_start  # image loading + checks, features, matching, SfM
     names = [Path(p).name for p in paths]
     _say(progress, f"front end: registered {model.num_registered}/{len(paths)} views, {len(model.points)} points, "
          f"reprojection {model.reprojection_error_px:.2f} px, focal {model.focal_relative:.3f} x longer side")
@@ -249,13 +263,23 @@ def _classical(paths, images, hashes, settings: FrontendSettings, progress) -> S
             "out with --views, use --backend mast3r with a checkpoint, or pass --allow-partial to continue without them.",
         )
     keep = np.flatnonzero(model.registered)
+    # Depth ranges from the most reliable points: tracks seen in 3+ views when there are enough, else
+    # two-view points with a triangulation angle of 2 degrees or more (near-degenerate or wrong
+    # short-baseline matches land at wild depths and would stretch the sweep).
+    angles = model.triangulation_angles_deg()
+    views_per_point = np.bincount(model.obs_point, minlength=len(model.points))
+    points = model.points
+    for reliable in (views_per_point >= 3, angles >= 2.0):
+        if reliable.sum() >= 30:
+            points = model.points[reliable]
+            break
     return assemble_prior(
         [paths[i] for i in keep], [images[i] for i in keep], [hashes[i] for i in keep], model.intrinsics[keep],
-        model.cam_to_world[keep], model.points, settings, "classical", seconds, failed, progress,
+        model.cam_to_world[keep], points, settings, "classical", seconds, failed, progress,
     )
 
 
-def _given(paths, images, hashes, settings: FrontendSettings, progress) -> ScenePrior:
+def _given(paths, images, hashes, settings: FrontendSettings, progress, seconds: Dict[str, float]) -> ScenePrior:
     from sparsepose_method.data.scene_readers import read_posed_views
 
     images_dir = Path(paths[0]).parent
@@ -291,29 +315,68 @@ def _given(paths, images, hashes, settings: FrontendSettings, progress) -> Scene
     sizes = np.array([(img.shape[1], img.shape[0]) for img in images])
     if (sub.image_sizes != sizes).any():
         raise SparsePoseInputError("The posed dataset's image sizes differ from the image files.", "Check --given-poses.")
-    seconds: Dict[str, float] = {"poses": 0.0}
+    seconds["poses"] = 0.0
     features, matches = _features_and_matches(images, settings, seconds, progress)
     points, _ = triangulate_with_poses(features, matches, sub.intrinsics, sub.cam_to_world)
     return assemble_prior(paths, images, hashes, sub.intrinsics, sub.cam_to_world, points, settings, "given", seconds, (), progress)
 
 
+class limit_threads:
+    """Limit torch and BLAS to ``count`` threads for the duration (restored afterwards)."""
+
+    def __init__(self, count: Optional[int]):
+        self.count = count
+
+    def __enter__(self):
+        import torch
+        from threadpoolctl import threadpool_limits
+
+        if self.count is None:
+            return self
+        self.previous = torch.get_num_threads()
+        torch.set_num_threads(self.count)
+        self.blas = threadpool_limits(limits=self.count)
+        return self
+
+    def __exit__(self, *exc):
+        import torch
+
+        if self.count is not None:
+            torch.set_num_threads(self.previous)
+            self.blas.restore_original_limits()
+        return False
+
+
 def estimate_prior(
     image_paths: Sequence[Path], settings: Optional[FrontendSettings] = None, progress: Optional[Progress] = print,
+    num_threads: Optional[int] = 1,
 ) -> ScenePrior:
     """Run the front end on ``image_paths`` (3 or more photos of one scene).
+
+    ``num_threads`` limits torch/BLAS threads while it runs (None: leave as is). The default of 1 is
+    deliberate: the work is many small operations whose multi-threaded versions spin-wait, and on a
+    2-core machine shared with another busy process (e.g. training) 2 threads were measured ~18x
+    slower than 1 for the dense stage (95 s vs 5 s), while on an idle machine 1 thread costs ~2x.
 
     Raises :class:`SparsePoseInputError` naming the images at fault for too few images, identical
     files, textureless images, and views that cannot be registered (unless ``allow_partial``).
     """
+    with limit_threads(num_threads):
+        return _estimate_prior(image_paths, settings, progress)
+
+
+def _estimate_prior(image_paths, settings, progress) -> ScenePrior:
     settings = settings or FrontendSettings()
     paths = [Path(p) for p in image_paths]
+    t0 = time.perf_counter()
     checked = check_input_images(paths)
+    checked["seconds"] = {"load": time.perf_counter() - t0}
     backend = resolve_backend(settings, progress)
     _say(progress, f"front end: {backend} on {len(paths)} images from {paths[0].parent}")
     if backend == "classical":
-        return _classical(paths, checked["images"], checked["sha256"], settings, progress)
+        return _classical(paths, checked["images"], checked["sha256"], settings, progress, checked["seconds"])
     if backend == "given":
-        return _given(paths, checked["images"], checked["sha256"], settings, progress)
+        return _given(paths, checked["images"], checked["sha256"], settings, progress, checked["seconds"])
     if backend == "mast3r":
         from sparsepose_method.frontend.mast3r import run_mast3r
 
@@ -331,13 +394,22 @@ def _cache_key(image_paths: Sequence[Path], settings: FrontendSettings) -> str:
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
 
-def _writable(folder: Path) -> bool:
-    probe = folder / ".sparsepose"
+def data_folder_writable(folder: Path) -> bool:
+    """Whether the cache may be written inside ``folder``: not on a read-only file system, with a write
+    bit set (root ignores permissions, so a folder laid out without write bits, like a read-only data
+    share, counts as read-only even for root), and the ``.sparsepose`` subfolder can be created."""
+    import stat
+
+    folder = Path(folder)
     try:
-        probe.mkdir(exist_ok=True)
+        if os.statvfs(folder).f_flag & os.ST_RDONLY:
+            return False
+        if not folder.stat().st_mode & (stat.S_IWUSR | stat.S_IWGRP | stat.S_IWOTH) or not os.access(folder, os.W_OK):
+            return False
+        (folder / ".sparsepose").mkdir(exist_ok=True)
     except OSError:
         return False
-    return os.access(probe, os.W_OK)
+    return os.access(folder / ".sparsepose", os.W_OK)
 
 
 def get_or_compute_prior(
@@ -361,7 +433,7 @@ def get_or_compute_prior(
     paths = resolve_views(images_dir, list(image_names) if image_names else None)
     key = _cache_key(paths, settings)
     if cache_root is None:
-        if _writable(images_dir):
+        if data_folder_writable(images_dir):
             cache_root = images_dir / ".sparsepose"
         else:
             base = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "sparsepose"

@@ -25,8 +25,11 @@ class DenseSettings:
 
     max_side: int = 256
     """Stereo runs at this longer side (maps are upsampled to the image size afterwards)."""
-    num_depths: int = 64
-    """Depth planes per view."""
+    num_depths: int = 96
+    """Most depth planes per view; fewer when the sweep's largest disparity span (pixels at stereo
+    resolution, over all source views) is smaller, so that planes are ~1 px of disparity apart."""
+    min_depths: int = 24
+    """Fewest depth planes per view."""
     window: int = 7
     """NCC window side in pixels (odd)."""
     depth_range_margin: float = 0.3
@@ -43,6 +46,9 @@ class DenseSettings:
     """Confidence given to depths filled in by completion (reliable pixels keep theirs)."""
     reliable_confidence: float = 0.3
     """Pixels below this confidence are treated as unreliable and completed."""
+    max_sources: int = 4
+    """Source views per reference view: those whose optical axes are closest in direction (with 3
+    views both others are used)."""
 
 
 def _resize(img: torch.Tensor, size: Tuple[int, int], mode: str = "bilinear") -> torch.Tensor:
@@ -95,12 +101,17 @@ def plane_sweep(
     ``k``/``w2c`` hold the reference first, then the sources (at the stereo resolution).
     """
     _, _, height, width = ref.shape
-    inv = torch.linspace(1.0 / far, 1.0 / near, settings.num_depths, dtype=torch.float64)
+    # Disparity span: how far a reference pixel's match moves between the near and far plane.
+    centre_ref = torch.linalg.inv(w2c[0])[:3, 3]
+    baseline = max(float(torch.linalg.norm(torch.linalg.inv(m)[:3, 3] - centre_ref)) for m in w2c[1:])
+    span_px = float(k[0][0, 0]) * baseline * (1.0 / near - 1.0 / far)
+    num_depths = int(np.clip(np.ceil(span_px), settings.min_depths, settings.num_depths))
+    inv = torch.linspace(1.0 / far, 1.0 / near, num_depths, dtype=torch.float64)
     depths = 1.0 / inv
     mean_r, std_r = _local_stats(ref, settings.window)
     pad = settings.window // 2
-    scores = torch.zeros(settings.num_depths, height, width)
-    counts = torch.zeros(settings.num_depths, height, width)
+    scores = torch.zeros(num_depths, height, width)
+    counts = torch.zeros(num_depths, height, width)
     for s, src in enumerate(sources):
         for d_idx, depth in enumerate(depths):
             uv, z = _warp_coords(depth.expand(height * width), k[0], w2c[0], k[s + 1], w2c[s + 1], height, width)
@@ -117,11 +128,11 @@ def plane_sweep(
     best = mean_score.argmax(dim=0)
     best_score = mean_score.gather(0, best[None])[0]
     # Parabolic refinement in inverse depth.
-    lo, hi = (best - 1).clamp(min=0), (best + 1).clamp(max=settings.num_depths - 1)
+    lo, hi = (best - 1).clamp(min=0), (best + 1).clamp(max=num_depths - 1)
     s0, s1, s2 = mean_score.gather(0, lo[None])[0], best_score, mean_score.gather(0, hi[None])[0]
     denom = s0 - 2 * s1 + s2
     offset = torch.where((denom < 0) & (lo != best) & (hi != best), 0.5 * (s0 - s2) / denom, torch.zeros_like(denom))
-    step = (inv[1] - inv[0]).item() if settings.num_depths > 1 else 0.0
+    step = (inv[1] - inv[0]).item() if num_depths > 1 else 0.0
     inv_best = inv[best] + offset.double().clamp(-0.5, 0.5) * step
     return (1.0 / inv_best).float(), best_score
 
@@ -140,7 +151,6 @@ def fill_unreliable(depth: torch.Tensor, conf: torch.Tensor, guide: torch.Tensor
         return torch.full_like(depth, float(torch.nanmedian(depth)))
     inv = torch.where(weight > 0, 1.0 / depth.clamp(min=1e-9), torch.zeros_like(depth))
     num, den = (inv * weight)[None, None], weight[None, None]
-    filled = torch.zeros_like(num)
     levels = []
     n, d = num, den
     while min(n.shape[-2:]) > 4:
@@ -187,9 +197,11 @@ def estimate_dense_depths(
         kk[1] *= h / height
         ks.append(torch.from_numpy(kk))
     w2c = [torch.from_numpy(np.linalg.inv(np.asarray(c, dtype=np.float64))) for c in cam_to_world]
-    raw_depth, raw_score = [], []
+    raw_depth, raw_score, sources = [], [], []
+    axes = np.asarray(cam_to_world)[:, :3, 2]
     for i in range(n):
-        others = [j for j in range(n) if j != i]
+        others = sorted((j for j in range(n) if j != i), key=lambda j: -float(axes[i] @ axes[j]))[: settings.max_sources]
+        sources.append(others)
         near, far = float(depth_ranges[i, 0]), float(depth_ranges[i, 1])
         depth, score = plane_sweep(small[i], [small[j] for j in others], [ks[i]] + [ks[j] for j in others],
                                    [w2c[i]] + [w2c[j] for j in others], near, far, settings)
@@ -204,9 +216,7 @@ def estimate_dense_depths(
         # Geometric consistency: forward-backward reprojection through each other view, best one counts.
         consistency = torch.zeros(h, w)
         ref_pix = _pixel_grid(h, w)[:, :2]
-        for j in range(n):
-            if j == i:
-                continue
+        for j in sources[i]:
             hj, wj = small[j].shape[-2:]
             uv, z = _warp_coords(raw_depth[i].double().reshape(-1), ks[i], w2c[i], ks[j], w2c[j], h, w)
             dj = _sample(raw_depth[j][None, None], uv, hj, wj)[0]

@@ -109,19 +109,24 @@ def fundamental_from_poses(k1: np.ndarray, w2c1: np.ndarray, k2: np.ndarray, w2c
     return np.linalg.inv(k2).T @ tx @ rel[:3, :3] @ np.linalg.inv(k1)
 
 
-def epipolar_distance(fmat: np.ndarray, x1: np.ndarray, x2: np.ndarray) -> np.ndarray:
-    """Symmetric point-to-epipolar-line distance in pixels: ``(K, 2)`` x ``(L, 2)`` -> ``(K, L)``.
+def epipolar_distance(fmat: np.ndarray, x1: np.ndarray, x2: np.ndarray, pairwise: bool = False) -> np.ndarray:
+    """Symmetric point-to-epipolar-line distance in pixels.
 
-    Convention: the larger of the two one-sided distances (image 1 and image 2) is returned.
+    ``(K, 2)`` x ``(L, 2)`` -> ``(K, L)`` for all combinations, or, with ``pairwise``, ``(K, 2)`` x
+    ``(K, 2)`` -> ``(K,)`` for corresponding rows. Convention: the larger of the two one-sided
+    distances (in image 1 and in image 2) is returned.
     """
     h1 = np.c_[x1, np.ones(len(x1))]
     h2 = np.c_[x2, np.ones(len(x2))]
     l2 = h1 @ fmat.T  # lines in image 2, (K, 3)
     l1 = h2 @ fmat  # lines in image 1, (L, 3)
-    alg = h1 @ fmat.T @ h2.T  # (K, L) = x2^T F x1
-    d2 = np.abs(alg) / np.maximum(np.linalg.norm(l2[:, :2], axis=1), 1e-12)[:, None]
-    d1 = np.abs(alg) / np.maximum(np.linalg.norm(l1[:, :2], axis=1), 1e-12)[None, :]
-    return np.maximum(d1, d2)
+    n2 = np.maximum(np.linalg.norm(l2[:, :2], axis=1), 1e-12)
+    n1 = np.maximum(np.linalg.norm(l1[:, :2], axis=1), 1e-12)
+    if pairwise:
+        alg = np.abs((h2 * l2).sum(axis=1))  # x2^T F x1 per row
+        return np.maximum(alg / n1, alg / n2)
+    alg = np.abs(l2 @ h2.T)  # (K, L)
+    return np.maximum(alg / n2[:, None], alg / n1[None, :])
 
 
 def guided_matches(

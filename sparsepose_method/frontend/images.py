@@ -45,13 +45,14 @@ def to_gray(rgb: np.ndarray) -> np.ndarray:
 
 
 def texture_score(gray: np.ndarray) -> float:
-    """Median gradient magnitude (intensity units per pixel) over the 90% most textured pixels' range.
+    """99th percentile of the gradient magnitude (intensity in [0, 1] per pixel).
 
-    Convention: a constant image gives 0. Used to reject images without any texture to match.
+    Convention: a constant image gives 0. The high percentile keeps a small textured object on a
+    plain background (most pixels flat) well above the rejection threshold.
     """
     gy, gx = np.gradient(gray.astype(np.float64))
     mag = np.hypot(gx, gy)
-    return float(np.percentile(mag, 90))
+    return float(np.percentile(mag, 99))
 
 
 def resolve_views(images_dir: Path, views: Optional[Sequence[Union[str, int]]] = None) -> List[Path]:
@@ -101,7 +102,7 @@ def check_input_images(
     """Reject inputs the front end cannot work with, naming the failing images.
 
     Checks: at least 3 images; no two files with identical bytes; every image readable and with
-    some texture (90th-percentile gradient magnitude ``>= min_texture``, intensities in [0, 1]).
+    some texture (99th-percentile gradient magnitude ``>= min_texture``, intensities in [0, 1]).
 
     Returns ``{"sha256": [...], "images": [(H, W, 3) uint8, ...]}`` so files are read once.
     """

@@ -364,7 +364,10 @@ def load_prior(prior_dir: Path, images_dir: Optional[Path] = None, verify_images
 
 def prior_matches(prior_dir: Path, image_paths: Sequence[Path], settings: Dict[str, Any]) -> bool:
     """True when the complete prior at ``prior_dir`` was computed from exactly these image files
-    (same names, same bytes, same order) with these settings — the cache-reuse test."""
+    (same names, same bytes, same order) with these settings — the cache-reuse test.
+
+    A prior that lists ``unregistered`` views matches when its views plus those names are exactly
+    the requested files (registered ones in the requested order, their bytes unchanged)."""
     if not is_prior_dir(prior_dir):
         return False
     try:
@@ -372,9 +375,14 @@ def prior_matches(prior_dir: Path, image_paths: Sequence[Path], settings: Dict[s
     except SparsePoseInputError:
         return False
     views = manifest.get("views", [])
-    if manifest.get("settings_hash") != settings_hash(settings) or len(views) != len(image_paths):
+    unregistered = list(manifest.get("unregistered", []))
+    if manifest.get("settings_hash") != settings_hash(settings) or len(views) + len(unregistered) != len(image_paths):
         return False
-    for view, path in zip(views, image_paths):
-        if view["name"] != Path(path).name or view.get("sha256") != sha256_of_file(Path(path)):
+    names = [Path(p).name for p in image_paths]
+    if not set(unregistered) <= set(names):
+        return False
+    kept = [(n, p) for n, p in zip(names, image_paths) if n not in unregistered]
+    for view, (name, path) in zip(views, kept):
+        if view["name"] != name or view.get("sha256") != sha256_of_file(Path(path)):
             return False
     return True

@@ -1,17 +1,24 @@
 """Sparse-view structure from motion for the classical front end.
 
-Built from pycolmap's robust estimators (essential matrix, absolute pose) and a scipy bundle
-adjustment, for the few-view case incremental mappers handle badly: one shared pinhole camera
-(focal length in units of the longer image side, principal point at the centre), several focal
-initializations tried and the best-supported model kept, relaxed thresholds, and a rays-
-intersection fallback that places a view from its relative poses to two registered views when it
-shares too few tracks for absolute pose.
+Built from pycolmap's robust estimators (LO-RANSAC essential matrix, absolute pose) and a
+Levenberg-Marquardt bundle adjustment with Schur complement, for the few-view case that incremental
+mappers handle badly:
+
+- one shared pinhole camera (focal in units of the longer image side, principal point at the
+  centre), reconstructed from several focal starts, the best-supported model kept (few views
+  constrain the focal weakly, so a single start stays in its valley);
+- an a-contrario (NFA) test on every pair's inliers instead of a bare inlier count, so that views
+  sharing no content are not "registered" from 15-20 chance matches;
+- guided re-matching along the epipolar lines of a first model (many more correct matches across
+  40-80 degree baselines);
+- three ways to place a further view: absolute pose from tracks; the meeting point of the baseline
+  directions of its relative poses to two registered views; or, with one such partner, a 1-D search
+  over the unknown baseline length scored by guided descriptor matches of the triangulated points.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from itertools import combinations
 from typing import Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
@@ -24,21 +31,15 @@ class SfmSettings:
     """Options of :func:`reconstruct_sparse`."""
 
     focal_guess: float = 1.2
-    """Initial focal length in units of the longer image side (COLMAP's default prior); bundle
-    adjustment refines it once 3 views are registered and the reconstruction is redone from the
-    refined value while it moves by more than 5%."""
-    focal_search_range: Tuple[float, float] = (0.4, 4.0)
-    """Focal lengths (relative to the longer side) searched by the focal profile."""
-    focal_search_steps: int = 11
-    """Log-spaced steps of the focal profile."""
-    profile_max_tracks: int = 300
-    """Tracks used by the focal profile (a random subset beyond this)."""
-    focal_local_steps: int = 7
-    """Steps of the local focal profile (x0.67 to x1.5 around the previous estimate) after guided matching."""
-    guided_rounds: int = 2
-    """Rounds of guided re-matching + local focal profile."""
-    profile_max_nfev: int = 40
-    """Cost evaluations of each fixed-focal bundle adjustment of the focal profile."""
+    """Focal length (units of the longer image side, COLMAP's default prior) of the first pass, which
+    finds the overlapping pairs and guides the re-matching."""
+    focal_starts: Tuple[float, ...] = (0.6, 0.9, 1.35, 2.0, 3.0)
+    """Focal lengths (units of the longer side, x1.5 apart) each reconstruction is started from when
+    the focal is not given; each is refined by free-focal bundle adjustment and the model explaining
+    most observations within ``focal_select_px`` wins. Few views constrain the focal weakly, so a
+    single start stays in the valley it starts in."""
+    focal_select_px: float = 0.5
+    """Reprojection error (pixels) under which an observation counts for choosing among focal starts."""
     guided_epipolar: float = 0.006
     """Guided re-matching: largest epipolar distance, fraction of the longer side (3 px at 504)."""
     guided_ratio: float = 0.9
@@ -59,6 +60,8 @@ class SfmSettings:
     """Keep the focal length fixed in bundle adjustment."""
     ransac_max_error: float = 0.004
     """Essential-matrix RANSAC threshold, as a fraction of the longer image side (2 px at 504)."""
+    ransac_max_trials: int = 5000
+    """Essential-matrix RANSAC iterations at most (pairs sharing no content otherwise run 100k)."""
     min_pair_inliers: int = 15
     """Fewest essential-matrix inliers for a pair to count as overlapping."""
     min_pnp_inliers: int = 12
@@ -102,6 +105,18 @@ class SparseModel:
     @property
     def num_registered(self) -> int:
         return int(self.registered.sum())
+
+    def triangulation_angles_deg(self) -> np.ndarray:
+        """``(M,)`` largest angle between the viewing rays of each point (0 for single-view points)."""
+        centres = self.cam_to_world[:, :3, 3]
+        rays = self.points[self.obs_point] - centres[self.obs_view]
+        rays /= np.maximum(np.linalg.norm(rays, axis=1, keepdims=True), 1e-12)
+        angles = np.zeros(len(self.points))
+        for p in range(len(self.points)):
+            r = rays[self.obs_point == p]
+            if len(r) >= 2:
+                angles[p] = np.degrees(np.arccos(np.clip((r @ r.T).min(), -1.0, 1.0)))
+        return angles
 
 
 # ------------------------------------------------------------------------------------------ helpers
@@ -181,37 +196,6 @@ def _tracks_from_matches(
     return [t for r, t in groups.items() if r not in bad and len(t) >= 2]
 
 
-def triangulate_track(w2c: np.ndarray, k_inv: np.ndarray, uv: np.ndarray) -> np.ndarray:
-    """Linear (DLT) triangulation of one point from ``V`` views.
-
-    Args:
-        w2c: ``(V, 4, 4)`` world-to-camera; k_inv: ``(V, 3, 3)``; uv: ``(V, 2)`` pixels.
-
-    Returns:
-        ``(3,)`` world point (may be behind a camera; callers check cheirality).
-    """
-    rays = np.einsum("vab,vb->va", k_inv, np.c_[uv, np.ones(len(uv))])
-    rows = []
-    for v in range(len(uv)):
-        p = w2c[v, :3]
-        x, y = rays[v, 0] / rays[v, 2], rays[v, 1] / rays[v, 2]
-        rows.append(x * p[2] - p[0])
-        rows.append(y * p[2] - p[1])
-    _, _, vt = np.linalg.svd(np.asarray(rows))
-    h = vt[-1]
-    return h[:3] / h[3] if abs(h[3]) > 1e-12 else np.full(3, np.nan)
-
-
-def _project(points: np.ndarray, w2c: np.ndarray, k: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
-    cam = points @ w2c[:3, :3].T + w2c[:3, 3]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        uv = cam[:, :2] / cam[:, 2:3] * k[[0, 1], [0, 1]] + k[:2, 2]
-    return uv, cam[:, 2]
-
-
-# ------------------------------------------------------------------------------- bundle adjustment
-
-
 def triangulate_batch(w2c: np.ndarray, intrinsics: np.ndarray, uv: np.ndarray, mask: np.ndarray) -> np.ndarray:
     """Linear (DLT) triangulation of ``T`` tracks at once.
 
@@ -289,6 +273,15 @@ def project_batch(points: np.ndarray, w2c: np.ndarray, intrinsics: np.ndarray) -
     return uv, z
 
 
+def _skew(v: np.ndarray) -> np.ndarray:
+    """``(..., 3)`` -> ``(..., 3, 3)`` cross-product matrices."""
+    out = np.zeros(v.shape[:-1] + (3, 3))
+    out[..., 0, 1], out[..., 0, 2] = -v[..., 2], v[..., 1]
+    out[..., 1, 0], out[..., 1, 2] = v[..., 2], -v[..., 0]
+    out[..., 2, 0], out[..., 2, 1] = -v[..., 1], v[..., 0]
+    return out
+
+
 def bundle_adjust(
     w2c: np.ndarray,
     focal_rel: float,
@@ -299,59 +292,135 @@ def bundle_adjust(
     moving: np.ndarray,
     refine_focal: bool,
     loss_scale_px: float = 2.0,
-    max_nfev: int = 200,
+    max_nfev: int = 50,
     return_cost: bool = False,
 ):
-    r"""Structure-less robust bundle adjustment of poses and the shared focal length.
+    r"""Robust bundle adjustment of poses, points and optionally the shared focal length.
 
-    The points are eliminated: for the current cameras each track is re-triangulated linearly and
-    the residuals are its reprojection errors, so only :math:`6 (V - 1) + 1` parameters are solved
-    for (scipy trust-region, soft-L1 loss on pixels). Minimizes
-    :math:`\sum_{t, v} \rho(\| \pi(K, R_v X_t(R, t, K) + t_v) - u_{tv} \|^2)`.
+    Minimizes :math:`\frac{1}{2}\sum_{t, v} \delta^2 \rho(\| \pi(K, R_v X_t + t_v) - u_{tv} \|^2 / \delta^2)`
+    with the soft-L1 loss :math:`\rho(s) = 2(\sqrt{1 + s} - 1)`, :math:`\delta` = ``loss_scale_px``, by
+    Levenberg-Marquardt on iteratively reweighted normal equations, the points eliminated by the
+    Schur complement (3x3 blocks), so each step solves a dense ``(1 + 6 V) x (1 + 6 V)`` system.
+    Rotations are updated on the left, :math:`R_v \leftarrow \exp(\delta\omega_v) R_v`
+    (:math:`\partial (R_v X) / \partial \delta\omega = -[R_v X]_\times`); the focal as its logarithm.
+    Points start from linear triangulation + Gauss-Newton refinement; tracks that cannot be
+    triangulated are ignored.
 
     Args:
         w2c: ``(N, 4, 4)`` world-to-camera.
         focal_rel: focal / longer side; sizes ``(N, 2)`` (width, height).
         uv: ``(T, N, 2)``; mask ``(T, N)`` observations used.
         fixed_view: pose held fixed (gauge); moving: ``(N,)`` bool poses that are optimized.
+        max_nfev: most Levenberg-Marquardt iterations.
 
     Returns:
         ``(w2c, focal_rel)``, plus the final robust cost when ``return_cost``.
     """
-    from scipy.optimize import least_squares
     from scipy.spatial.transform import Rotation
 
-    views = [v for v in np.flatnonzero(moving) if v != fixed_view]
-    longer = sizes.max(axis=1).astype(np.float64)
-
-    def cams_from(x):
-        f_rel = float(np.exp(x[0])) if refine_focal else focal_rel
-        out = w2c.copy()
-        for i, v in enumerate(views):
-            out[v, :3, :3] = Rotation.from_rotvec(x[1 + 6 * i : 4 + 6 * i]).as_matrix()
-            out[v, :3, 3] = x[4 + 6 * i : 7 + 6 * i]
-        k = np.stack([_intrinsics(f_rel, size) for size in sizes])
-        return out, f_rel, k
-
-    obs = np.nonzero(mask)
-
-    def residuals(x):
-        cams, _, k = cams_from(x)
-        points = refine_points(triangulate_batch(cams, k, uv, mask), cams, k, uv, mask)
-        proj, z = project_batch(np.nan_to_num(points), cams, k)
-        res = proj[obs] - uv[obs]
-        res[~np.isfinite(res)] = 1e3
-        res[z[obs] <= 0] = 1e3
-        return res.ravel()
-
-    x0 = np.concatenate(
-        [[np.log(focal_rel)]] + [np.r_[Rotation.from_matrix(w2c[v, :3, :3]).as_rotvec(), w2c[v, :3, 3]] for v in views]
-    )
-    if len(obs[0]) == 0:
+    k0 = np.stack([_intrinsics(focal_rel, size) for size in sizes])
+    points = refine_points(triangulate_batch(w2c, k0, uv, mask), w2c, k0, uv, mask)
+    good = np.isfinite(points).all(axis=1)
+    t_idx, v_idx = np.nonzero(mask & good[:, None])
+    if len(t_idx) == 0:
         return (w2c, focal_rel, 0.0) if return_cost else (w2c, focal_rel)
-    result = least_squares(residuals, x0, loss="soft_l1", f_scale=loss_scale_px, method="trf", max_nfev=max_nfev)
-    cams, f_rel, _ = cams_from(result.x)
-    return (cams, f_rel, float(result.cost)) if return_cost else (cams, f_rel)
+    used = np.unique(t_idx)
+    slot = -np.ones(len(uv), dtype=np.int64)
+    slot[used] = np.arange(len(used))
+    p_idx = slot[t_idx]
+    pts = points[used].copy()
+    views = [int(v) for v in np.flatnonzero(moving) if v != fixed_view]
+    cam_slot = -np.ones(len(w2c), dtype=np.int64)
+    cam_slot[views] = np.arange(len(views))
+    c_idx = cam_slot[v_idx]
+    n_c = 1 + 6 * len(views)
+    n_p = len(used)
+    longer = sizes.max(axis=1).astype(np.float64)[v_idx]
+    centre = (sizes / 2.0)[v_idx]
+    target = uv[t_idx, v_idx]
+    rot, trans = w2c[:, :3, :3].copy(), w2c[:, :3, 3].copy()
+    log_f = float(np.log(focal_rel))
+    delta2 = float(loss_scale_px) ** 2
+
+    def evaluate(rot, trans, log_f, pts):
+        rx = np.einsum("oab,ob->oa", rot[v_idx], pts[p_idx])
+        cam = rx + trans[v_idx]
+        z = np.where(np.abs(cam[:, 2]) < 1e-9, 1e-9, cam[:, 2])
+        f = np.exp(log_f) * longer
+        res = cam[:, :2] / z[:, None] * f[:, None] + centre - target
+        sq = (res**2).sum(axis=1)
+        cost = 0.5 * delta2 * (2.0 * (np.sqrt(1.0 + sq / delta2) - 1.0)).sum()
+        return res, sq, cost, rx, cam, z, f
+
+    res, sq, cost, rx, cam, z, f = evaluate(rot, trans, log_f, pts)
+    lam = 1e-3
+    moving_obs = c_idx >= 0
+    for _ in range(max(1, max_nfev)):
+        weight = 1.0 / np.sqrt(1.0 + sq / delta2)  # soft-L1 IRLS weights
+        d_proj = np.zeros((len(t_idx), 2, 3))
+        d_proj[:, 0, 0] = f / z
+        d_proj[:, 1, 1] = f / z
+        d_proj[:, 0, 2] = -f * cam[:, 0] / z**2
+        d_proj[:, 1, 2] = -f * cam[:, 1] / z**2
+        j_p = d_proj @ rot[v_idx]  # (O, 2, 3)
+        j_c = np.zeros((len(t_idx), 2, n_c))
+        if refine_focal:
+            j_c[:, :, 0] = cam[:, :2] / z[:, None] * f[:, None]
+        if moving_obs.any():
+            base = 1 + 6 * c_idx[moving_obs]
+            block = np.concatenate([d_proj[moving_obs] @ -_skew(rx[moving_obs]), d_proj[moving_obs]], axis=2)
+            rows = np.nonzero(moving_obs)[0]
+            for k in range(6):
+                j_c[rows, :, base + k] = block[:, :, k]
+        wj_c = j_c * weight[:, None, None]
+        wj_p = j_p * weight[:, None, None]
+        h_cc = np.einsum("ori,orj->ij", wj_c, j_c)
+        g_c = np.einsum("ori,or->i", wj_c, res)
+        h_pp = np.zeros((n_p, 3, 3))
+        np.add.at(h_pp, p_idx, np.einsum("ori,orj->oij", wj_p, j_p))
+        h_cp = np.zeros((n_p, n_c, 3))
+        np.add.at(h_cp, p_idx, np.einsum("ori,orj->oij", wj_c, j_p))
+        g_p = np.zeros((n_p, 3))
+        np.add.at(g_p, p_idx, np.einsum("ori,or->oi", wj_p, res))
+        if not refine_focal:
+            h_cc[0, 0] = 1.0
+        improved = False
+        for _attempt in range(8):
+            a_cc = h_cc + lam * np.diag(np.diag(h_cc) + 1e-9)
+            a_pp = h_pp + lam * (np.eye(3)[None] * (np.diagonal(h_pp, axis1=1, axis2=2)[:, None, :] + 1e-9))
+            inv_pp = np.linalg.inv(a_pp)
+            tmp = h_cp @ inv_pp  # (P, C, 3)
+            schur = a_cc - np.einsum("pci,pdi->cd", tmp, h_cp)
+            rhs = g_c - np.einsum("pci,pi->c", tmp, g_p)
+            try:
+                step_c = -np.linalg.solve(schur, rhs)
+            except np.linalg.LinAlgError:
+                lam *= 10
+                continue
+            step_p = -np.einsum("pij,pj->pi", inv_pp, g_p + np.einsum("pci,c->pi", h_cp, step_c))
+            new_rot, new_trans = rot.copy(), trans.copy()
+            for v in views:
+                i = 1 + 6 * cam_slot[v]
+                new_rot[v] = Rotation.from_rotvec(step_c[i : i + 3]).as_matrix() @ rot[v]
+                new_trans[v] = trans[v] + step_c[i + 3 : i + 6]
+            new_log_f = log_f + (step_c[0] if refine_focal else 0.0)
+            new_pts = pts + step_p
+            out = evaluate(new_rot, new_trans, new_log_f, new_pts)
+            if out[2] < cost:
+                rot, trans, log_f, pts = new_rot, new_trans, new_log_f, new_pts
+                converged = (cost - out[2]) < 1e-7 * cost
+                res, sq, cost, rx, cam, z, f = out
+                lam = max(lam / 3.0, 1e-9)
+                improved = True
+                break
+            lam *= 5.0
+        if not improved or converged:
+            break
+    result = w2c.copy()
+    result[:, :3, :3] = rot
+    result[:, :3, 3] = trans
+    f_rel = float(np.exp(log_f))
+    return (result, f_rel, float(cost)) if return_cost else (result, f_rel)
 
 
 # ------------------------------------------------------------------------------------ reconstruction
@@ -381,7 +450,10 @@ class _Builder:
             self.pair_inliers[(i, j)] = 0
             if len(m) < settings.min_pair_inliers:
                 continue
-            opts = pycolmap.RANSACOptions(max_error=settings.ransac_max_error * self.longer, random_seed=settings.seed)
+            opts = pycolmap.RANSACOptions(
+                max_error=settings.ransac_max_error * self.longer, random_seed=settings.seed,
+                max_num_trials=settings.ransac_max_trials, min_num_trials=100,
+            )
             est = pycolmap.estimate_essential_matrix(
                 features[i].keypoints[m[:, 0]], features[j].keypoints[m[:, 1]],
                 _camera(focal_rel, sizes[i]), _camera(focal_rel, sizes[j]), opts,
@@ -440,13 +512,14 @@ class _Builder:
         points[(mask.sum(axis=1) < 2) | (angle < s.min_triangulation_angle_deg)] = np.nan
         self.points = points
 
-    def adjust(self, refine_focal: bool) -> None:
+    def adjust(self, refine_focal: bool, iterations: int = 50) -> None:
         mask = self.active() & np.isfinite(self.points).all(axis=1)[:, None]
         keep = mask.sum(axis=1) >= 2
         if not keep.any():
             return
         w2c, f_rel = bundle_adjust(
-            self.w2c, self.focal_rel, self.sizes, self.uv[keep], mask[keep], self.fixed, self.registered, refine_focal
+            self.w2c, self.focal_rel, self.sizes, self.uv[keep], mask[keep], self.fixed, self.registered, refine_focal,
+            max_nfev=iterations,
         )
         # Scale gauge: unit mean distance of the registered centres from the fixed view.
         centres = np.linalg.inv(w2c)[:, :3, 3]
@@ -526,16 +599,21 @@ class _Builder:
         finite = np.flatnonzero(np.isfinite(self.points).all(axis=1) & (self.track_kp[:, v] < 0))
         if len(finite) < s.min_guided_matches:
             return False
-        tree = cKDTree(self.features[v].keypoints)
-        desc_v = self.features[v].descriptors
+        keypoints_v = self.features[v].keypoints
+        tree = cKDTree(keypoints_v)
+        desc_v = np.concatenate([self.features[v].descriptors, np.zeros((1, self.features[v].descriptors.shape[1]), np.float32)])
         centres = np.linalg.inv(self.w2c[self.registered])[:, :3, 3]
         spread = np.linalg.norm(centres - centres.mean(axis=0), axis=1).max()
         points = self.points[finite]
-        track_desc = [
-            np.stack([self.features[u].descriptors[self.track_kp[t, u]] for u in np.flatnonzero(self.use[t] & self.registered)])
-            for t in finite
-        ]
-        best: Tuple[int, Optional[np.ndarray], Dict[int, int]] = (0, None, {})
+        # Descriptors of each track in its registered views: (P, N, D), zeros where absent.
+        dim = desc_v.shape[1]
+        track_desc = np.zeros((len(finite), self.n, dim), dtype=np.float32)
+        for u in np.flatnonzero(self.registered):
+            has = self.use[finite, u]
+            track_desc[has, u] = self.features[u].descriptors[self.track_kp[finite[has], u]]
+        present = np.abs(track_desc).sum(axis=-1) > 0  # (P, N)
+        best: Tuple[int, Optional[np.ndarray], np.ndarray, np.ndarray] = (0, None, np.zeros(0, int), np.zeros(0, int))
+        radius = s.guided_radius * self.longer
         for a in np.flatnonzero(self.registered):
             if self.relative_from(a, v) is None:
                 continue
@@ -546,27 +624,26 @@ class _Builder:
                 w2c[:3, 3] = -rot @ (origin + length * direction)
                 uv, z = project_batch(points, w2c[None], self.k(v)[None])
                 uv, z = uv[:, 0], z[:, 0]
-                front = np.flatnonzero(z > 0)
+                front = np.flatnonzero((z > 0) & np.isfinite(uv).all(axis=1))
                 if len(front) < s.min_guided_matches:
                     continue
-                found: Dict[int, int] = {}
-                taken = set()
-                for idx, near in zip(front, tree.query_ball_point(uv[front], s.guided_radius * self.longer)):
-                    if not near:
-                        continue
-                    dist = np.linalg.norm(desc_v[near][:, None, :] - track_desc[idx][None], axis=-1).min(axis=1)
-                    j = int(np.argmin(dist))
-                    if dist[j] <= s.guided_max_descriptor_distance and near[j] not in taken:
-                        found[idx] = near[j]
-                        taken.add(near[j])
-                if len(found) > best[0]:
-                    best = (len(found), w2c, found)
+                _, cand = tree.query(uv[front], k=4, distance_upper_bound=radius)  # (F, 4), len = missing
+                # Descriptor distance of each candidate to the track's nearest registered descriptor.
+                dots = np.einsum("fkd,fnd->fkn", desc_v[cand], track_desc[front])
+                dist = np.sqrt(np.clip(2.0 - 2.0 * dots, 0.0, None))
+                dist = np.where(present[front][:, None, :] & (cand < len(keypoints_v))[:, :, None], dist, np.inf).min(axis=2)
+                pick = dist.argmin(axis=1)
+                ok = dist[np.arange(len(front)), pick] <= s.guided_max_descriptor_distance
+                kp = cand[np.arange(len(front)), pick][ok]
+                kp, first = np.unique(kp, return_index=True)  # one track per keypoint
+                if len(kp) > best[0]:
+                    best = (len(kp), w2c, front[ok][first], kp)
         if best[0] < s.min_guided_matches or best[1] is None:
             return False
-        for idx, kp in best[2].items():
+        for idx, kp in zip(best[2], best[3]):
             t = finite[idx]
             self.track_kp[t, v] = kp
-            self.uv[t, v] = self.features[v].keypoints[kp]
+            self.uv[t, v] = keypoints_v[kp]
             self.use[t, v] = True
         self.w2c[v] = best[1]
         self.registered[v] = True
@@ -578,9 +655,8 @@ class _Builder:
         i, j = max(self.pair_pose, key=lambda p: self.pair_inliers[p])
         self.fixed = i
         self.registered[[i, j]] = True
-        self.w2c[j] = self.pair_pose[(i, j)]
+        self.w2c[j] = self.pair_pose[(i, j)]  # already refined by the estimator's local optimization
         self.triangulate()
-        self.adjust(refine_focal=False)
         while not self.registered.all():
             pending = [v for v in range(self.n) if not self.registered[v]]
             added = False
@@ -591,7 +667,7 @@ class _Builder:
             if not added:
                 break
             self.triangulate()
-            self.adjust(refine_focal=False)
+            self.adjust(refine_focal=False, iterations=20)
         if not self.settings.fix_focal and self.registered.sum() >= 3:
             self.adjust(refine_focal=True)
 
@@ -672,78 +748,36 @@ def _reconstruct_sparse(features, matches, image_sizes, settings) -> SparseModel
     first = build(matches, focal_rel, fixed)
     if first.registered.sum() < 2:
         return first.model()
-
-    def rematch(builder: _Builder) -> Dict[Tuple[int, int], np.ndarray]:
-        """Guided re-matching of every registered pair along the epipolar lines of ``builder``."""
-        out = dict(matches)
-        k = builder.k_all()
-        for (i, j) in matches:
-            if builder.registered[i] and builder.registered[j]:
-                fmat = fundamental_from_poses(k[i], builder.w2c[i], k[j], builder.w2c[j])
-                found = guided_matches(features[i], features[j], fmat, settings.guided_epipolar * longer, settings.guided_ratio)
-                if len(found) > len(matches[(i, j)]):
-                    out[(i, j)] = found
-        return out
-
-    current = first
-    if not known and first.registered.sum() >= 3:
-        focal_rel = _focal_profile(first, settings)
-        current = build(matches, focal_rel, fixed)
-    for _ in range(max(1, settings.guided_rounds)):
-        guided = rematch(current)
-        candidate = build(guided, focal_rel, fixed)
-        if candidate.registered.sum() < current.registered.sum():
-            break
-        current = candidate
-        if known or current.registered.sum() < 3:
-            break
-        new_focal = _focal_profile(current, settings, around=focal_rel)
-        moved = abs(np.log(new_focal / focal_rel))
-        focal_rel = new_focal
-        if moved < np.log(1.02):
-            break
-    final = build(guided if current is not first else matches, focal_rel, settings)
-    if (final.registered.sum(), final.active().sum()) < (current.registered.sum(), 0):
-        final = current
-    return final.model()
+    # Guided matching along the first model's epipolar lines: its fundamental matrices fit the data
+    # whatever the focal guess, so one round serves every focal start below.
+    guided = dict(matches)
+    k_first = first.k_all()
+    for (i, j) in matches:
+        if first.registered[i] and first.registered[j]:
+            fmat = fundamental_from_poses(k_first[i], first.w2c[i], k_first[j], first.w2c[j])
+            found = guided_matches(features[i], features[j], fmat, settings.guided_epipolar * longer, settings.guided_ratio)
+            if len(found) > len(matches[(i, j)]):
+                guided[(i, j)] = found
+    # With two views the focal is not observable: keep the guess rather than pick among starts.
+    starts = [focal_rel] if known or first.registered.sum() < 3 else list(settings.focal_starts)
+    best, best_key = None, None
+    for start in starts:
+        builder = build(guided, start, fixed)
+        if builder.registered.sum() < first.registered.sum():
+            builder = build(matches, start, fixed)
+        if not settings.fix_focal and builder.registered.sum() >= 3:
+            builder.adjust(refine_focal=True)
+        model = builder.model()
+        err = _reprojection_errors(model)
+        key = (model.num_registered, int((err < settings.focal_select_px).sum()))
+        if best_key is None or key > best_key:
+            best, best_key = model, key
+    return best
 
 
-def _focal_profile(builder: "_Builder", settings: SfmSettings, around: Optional[float] = None) -> float:
-    """Focal (relative) minimizing the robust reprojection cost of a fixed set of observations over
-    a log grid, each point of the profile a fixed-focal structure-less BA warm-started from the
-    previous one; the minimum is refined by a parabola in log focal.
-
-    Free-focal bundle adjustment from a wrong initial focal stalls in the long, curved valley that
-    focal and poses form for few views, so the 1-D profile is searched explicitly.
-    """
-    mask = builder.active() & np.isfinite(builder.points).all(axis=1)[:, None]
-    keep = mask.sum(axis=1) >= 2
-    if keep.sum() < 8:
-        return builder.focal_rel
-    uv, mask = builder.uv[keep], mask[keep]
-    if len(uv) > settings.profile_max_tracks:
-        pick = np.random.default_rng(settings.seed).choice(len(uv), settings.profile_max_tracks, replace=False)
-        uv, mask = uv[pick], mask[pick]
-    if around is None:
-        grid = np.geomspace(settings.focal_search_range[0], settings.focal_search_range[1], settings.focal_search_steps)
-    else:  # a local profile around an earlier estimate
-        grid = around * np.geomspace(1 / 1.5, 1.5, settings.focal_local_steps)
-    start = int(np.argmin(np.abs(np.log(grid / builder.focal_rel))))
-    costs = np.full(len(grid), np.inf)
-    for order in (range(start, len(grid)), range(start - 1, -1, -1)):
-        w2c = builder.w2c.copy()
-        for g in order:
-            w2c, _, cost = bundle_adjust(
-                w2c, grid[g], builder.sizes, uv, mask, builder.fixed, builder.registered, False,
-                loss_scale_px=1.0, max_nfev=settings.profile_max_nfev, return_cost=True,
-            )
-            costs[g] = cost
-    best = int(np.argmin(costs))
-    log_grid = np.log(grid)
-    if 0 < best < len(grid) - 1 and np.isfinite(costs[best - 1 : best + 2]).all():
-        c0, c1, c2 = costs[best - 1 : best + 2]
-        denom = c0 - 2 * c1 + c2
-        if denom > 0:
-            step = log_grid[best + 1] - log_grid[best]
-            return float(np.exp(log_grid[best] + np.clip(0.5 * (c0 - c2) / denom, -0.5, 0.5) * step))
-    return float(grid[best])
+def _reprojection_errors(model: SparseModel) -> np.ndarray:
+    """``(O,)`` pixel reprojection errors of a model's observations."""
+    if len(model.obs_point) == 0:
+        return np.zeros(0)
+    proj, _ = project_batch(model.points, np.linalg.inv(model.cam_to_world), model.intrinsics)
+    return np.linalg.norm(proj[model.obs_point, model.obs_view] - model.obs_uv, axis=1)

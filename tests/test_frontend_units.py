@@ -1,0 +1,190 @@
+"""Front-end building blocks in isolation: reader conventions, matching, SfM pieces, plane sweep, MASt3R conversion."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from sparsepose_method.data.scene_readers import read_posed_views
+from sparsepose_method.frontend.api import FrontendSettings, limit_threads, resolve_backend
+from sparsepose_method.frontend.dense import DenseSettings, estimate_dense_depths
+from sparsepose_method.frontend.features import (
+    epipolar_distance,
+    extract_sift,
+    fundamental_from_poses,
+    guided_matches,
+    mutual_nn_ratio_matches,
+)
+from sparsepose_method.frontend.images import load_rgb, to_gray
+from sparsepose_method.frontend.mast3r import dust3r_crop_geometry, mast3r_available, prior_arrays_from_mast3r, run_mast3r
+from sparsepose_method.frontend.sfm import log10_nfa, project_batch, refine_points, triangulate_batch
+
+from conftest import SHARED_DATA
+
+
+@pytest.mark.parametrize(
+    "folder, names",
+    [
+        ("fern_llff", ["image001.png", "image002.png"]),
+        ("lego", ["train/r_2.png", "train/r_52.png"]),
+        ("dtu_scan24", ["000025_rgb.png", "000024_rgb.png"]),
+        ("middlebury_temple", ["templeSR0001.png", "templeSR0002.png"]),
+    ],
+)
+def test_reader_conventions_agree_with_image_content(folder, names):
+    """Matches between neighbouring views must lie on the epipolar lines of the ground-truth cameras:
+    checks axes, world-to-camera vs camera-to-world and intrinsics of every reader numerically."""
+    views = read_posed_views(SHARED_DATA / folder)
+    idx = [views.index_of(n) for n in names]
+    feats = extract_sift([to_gray(load_rgb(views.image_paths[i])) for i in idx], max_features=4000)
+    matches = mutual_nn_ratio_matches(feats[0].descriptors, feats[1].descriptors, 0.8)
+    w2c = np.linalg.inv(views.cam_to_world[idx])
+    fmat = fundamental_from_poses(views.intrinsics[idx[0]], w2c[0], views.intrinsics[idx[1]], w2c[1])
+    x1, x2 = feats[0].keypoints[matches[:, 0]], feats[1].keypoints[matches[:, 1]]
+    dist = epipolar_distance(fmat, x1, x2, pairwise=True)
+    np.testing.assert_allclose(dist[:20], np.diag(epipolar_distance(fmat, x1[:20], x2[:20])))
+    assert len(matches) >= 50
+    assert (dist < 2.0).mean() > 0.6, f"{folder}: only {(dist < 2.0).mean():.0%} of matches on GT epipolar lines"
+    # A wrong convention (e.g. a transposed rotation) puts almost no match on its epipolar line.
+    wrong = fundamental_from_poses(views.intrinsics[idx[0]], np.linalg.inv(w2c[0]), views.intrinsics[idx[1]], np.linalg.inv(w2c[1]))
+    assert (epipolar_distance(wrong, x1, x2, pairwise=True) < 2.0).mean() < 0.3
+
+
+def test_mutual_nn_ratio_matches_hand_made():
+    a = np.eye(4, dtype=np.float32)
+    b = np.eye(4, dtype=np.float32)[[2, 0, 1, 3]]
+    m = mutual_nn_ratio_matches(a, b, 0.9)
+    assert sorted(map(tuple, m)) == [(0, 1), (1, 2), (2, 0), (3, 3)]
+    assert mutual_nn_ratio_matches(a[:1], b).shape == (0, 2)
+
+
+def _two_cameras():
+    k = np.array([[300.0, 0, 160], [0, 300.0, 120], [0, 0, 1]])
+    w2c1 = np.eye(4)
+    w2c2 = np.eye(4)
+    w2c2[:3, :3] = np.array([[np.cos(0.2), 0, np.sin(0.2)], [0, 1, 0], [-np.sin(0.2), 0, np.cos(0.2)]])
+    w2c2[:3, 3] = [-0.5, 0.05, 0.1]
+    return k, w2c1, w2c2
+
+
+def test_triangulation_and_refinement_recover_points():
+    k, w2c1, w2c2 = _two_cameras()
+    rng = np.random.default_rng(0)
+    pts = rng.uniform([-1, -1, 4], [1, 1, 6], size=(50, 3))
+    w2c = np.stack([w2c1, w2c2])
+    ks = np.stack([k, k])
+    uv, z = project_batch(pts, w2c, ks)
+    assert (z > 0).all()
+    mask = np.ones((50, 2), bool)
+    np.testing.assert_allclose(triangulate_batch(w2c, ks, uv, mask), pts, atol=1e-8)
+    noisy = uv + rng.normal(scale=0.5, size=uv.shape)
+    dlt = triangulate_batch(w2c, ks, noisy, mask)
+    refined = refine_points(dlt, w2c, ks, noisy, mask)
+    err = lambda p: np.linalg.norm(project_batch(p, w2c, ks)[0] - noisy, axis=-1).sum()  # noqa: E731
+    assert err(refined) <= err(dlt) + 1e-9
+    one_view = mask.copy()
+    one_view[:, 1] = False
+    assert np.isnan(triangulate_batch(w2c, ks, uv, one_view)).all()
+
+
+def test_guided_matching_respects_the_epipolar_constraint():
+    from sparsepose_method.frontend.features import ImageFeatures
+
+    k, w2c1, w2c2 = _two_cameras()
+    rng = np.random.default_rng(1)
+    pts = rng.uniform([-1, -1, 4], [1, 1, 6], size=(40, 3))
+    uv, _ = project_batch(pts, np.stack([w2c1, w2c2]), np.stack([k, k]))
+    desc = rng.normal(size=(40, 8)).astype(np.float32)
+    desc /= np.linalg.norm(desc, axis=1, keepdims=True)
+    # Image 2's descriptors are shuffled among near-duplicates so plain NN would often fail; the true
+    # partner is the only candidate on the epipolar line.
+    noisy = desc + 0.3 * rng.normal(size=desc.shape).astype(np.float32)
+    noisy /= np.linalg.norm(noisy, axis=1, keepdims=True)
+    fmat = fundamental_from_poses(k, w2c1, k, w2c2)
+    m = guided_matches(ImageFeatures(uv[:, 0], desc), ImageFeatures(uv[:, 1], noisy), fmat, 1.0)
+    assert len(m) >= 30
+    assert (m[:, 0] == m[:, 1]).all()
+
+
+def test_nfa_separates_chance_from_structure():
+    # 16 of 75 matches agreeing by chance is not significant; 40 of 70 is overwhelmingly.
+    assert log10_nfa(75, 16, 3.2, (800, 800)) > -5
+    assert log10_nfa(70, 40, 2.0, (504, 378)) < -20
+    assert log10_nfa(5, 5, 2.0, (504, 378)) == float("inf")
+
+
+def test_plane_sweep_recovers_a_textured_plane():
+    """Three cameras see a random-textured plane at z = 5; the confident depth must be within 2%."""
+    height, width = 96, 128
+    k = np.array([[120.0, 0, width / 2], [0, 120.0, height / 2], [0, 0, 1]])
+    rng = np.random.default_rng(0)
+    texture = torch.from_numpy(rng.random((1, 1, 64, 64)).astype(np.float32))
+    texture = torch.nn.functional.interpolate(texture, size=(512, 512), mode="bilinear", align_corners=False)
+    c2ws = []
+    for x in (-0.4, 0.0, 0.4):
+        c2w = np.eye(4)
+        c2w[0, 3] = x
+        c2ws.append(c2w)
+    c2ws = np.stack(c2ws)
+    grays = []
+    ys, xs = np.mgrid[0:height, 0:width] + 0.5
+    for c2w in c2ws:
+        # Ray through each pixel hits z = 5 at X = c + 5 * (u - cx) / f; texture spans [-4, 4]^2.
+        wx = c2w[0, 3] + 5.0 * (xs - k[0, 2]) / k[0, 0]
+        wy = 5.0 * (ys - k[1, 2]) / k[1, 1]
+        grid = torch.from_numpy(np.stack([wx / 4.0, wy / 4.0], axis=-1)[None].astype(np.float32))
+        img = torch.nn.functional.grid_sample(texture, grid, align_corners=False)[0, 0].numpy()
+        grays.append(img)
+    with limit_threads(1):
+        depths, confs = estimate_dense_depths(grays, np.stack([k] * 3), c2ws, np.array([[3.0, 8.0]] * 3),
+                                              DenseSettings(max_side=128, num_depths=48))
+    for depth, conf in zip(depths, confs):
+        good = conf >= 0.3
+        assert good.mean() > 0.5
+        assert np.median(np.abs(depth[good] - 5.0) / 5.0) < 0.02
+        assert conf.min() >= 0 and conf.max() <= 1 and np.isfinite(depth).all()
+
+
+# ------------------------------------------------------------------------------------------- MASt3R
+
+
+def test_dust3r_crop_geometry():
+    assert dust3r_crop_geometry(640, 480) == (0.8, (0.0, 0.0), (512, 384))
+    scale, offset, size = dust3r_crop_geometry(800, 800)
+    assert scale == pytest.approx(0.64) and size == (512, 384) and offset == (0.0, 64.0)
+
+
+def test_prior_arrays_from_mast3r_synthetic_outputs():
+    """Arrays shaped like SparseGA's outputs (flattened maps at 512x384 for an 800x800 square image)."""
+    f_orig, cx, cy = 1000.0, 400.0, 410.0
+    scale, (ox, oy), (cw, ch) = dust3r_crop_geometry(800, 800)
+    focals = np.array([[f_orig * scale]] * 2)
+    pps = np.array([[cx * scale - ox, cy * scale - oy]] * 2)
+    rows = np.arange(ch, dtype=np.float32)[:, None].repeat(cw, axis=1)
+    depth = (2.0 + 0.01 * rows).reshape(-1)
+    conf = np.full(cw * ch, 2.0, dtype=np.float32)
+    c2w = np.stack([np.eye(4), np.eye(4)])
+    c2w[1, 0, 3] = 0.3
+    out = prior_arrays_from_mast3r(focals, pps, c2w, [depth, depth], [conf, conf], np.array([[800, 800]] * 2))
+    np.testing.assert_allclose(out["intrinsics"][0], [[f_orig, 0, cx], [0, f_orig, cy], [0, 0, 1]], atol=1e-9)
+    np.testing.assert_allclose(out["cam_to_world"], c2w)
+    d, c = out["depths"][0], out["confidences"][0]
+    assert d.shape == (800, 800) and c.shape == (800, 800)
+    # Rows above/below the crop (y * 0.64 < 64, i.e. y < 100, and y >= 700) are unknown.
+    assert np.isnan(d[:100]).all() and (c[:100] == 0).all() and np.isnan(d[700:]).all()
+    # Original row 400 -> processed row round(400.5 * 0.64 - 64 - 0.5) = 192.
+    assert d[400, 123] == pytest.approx(2.0 + 0.01 * 192)
+    assert c[400, 123] == pytest.approx(0.5)  # 1 - 1/c for c = 2
+
+
+def test_mast3r_unavailable_is_reported_and_auto_falls_back(tmp_path, capsys):
+    usable, why = mast3r_available(None)
+    assert not usable and why
+    messages = []
+    assert resolve_backend(FrontendSettings(backend="auto"), messages.append) == "classical"
+    assert "auto -> classical" in messages[0]
+    from sparsepose_method.errors import SparsePoseInputError
+
+    with pytest.raises(SparsePoseInputError, match="mast3r backend cannot run"):
+        run_mast3r([], [], [], FrontendSettings(backend="mast3r", mast3r_checkpoint=str(tmp_path / "none.pth")), None)

@@ -11,6 +11,20 @@ SHARED_DATA = (REPO / ".." / "shared" / "data").resolve()
 EXAMPLE = REPO / "examples" / "fern"
 
 
+@pytest.fixture(scope="session", autouse=True)
+def hermetic_cache(tmp_path_factory):
+    """Front-end caches for read-only data go to a per-session folder, not the user's ~/.cache."""
+    import os
+
+    previous = os.environ.get("XDG_CACHE_HOME")
+    os.environ["XDG_CACHE_HOME"] = str(tmp_path_factory.mktemp("xdg-cache"))
+    yield
+    if previous is None:
+        os.environ.pop("XDG_CACHE_HOME", None)
+    else:
+        os.environ["XDG_CACHE_HOME"] = previous
+
+
 def shared_scene(name: str) -> Path:
     path = SHARED_DATA / name
     if not path.is_dir():
@@ -113,6 +127,7 @@ def tiny_trainer_config(data: Path, output_dir: Path, steps: int = 30, **datapar
     ]
     config.pipeline.datamanager.dataparser.data = data
     config.pipeline.datamanager.dataparser.max_image_side = dataparser_kwargs.pop("max_image_side", 64)
+    config.pipeline.datamanager.dataparser.depth_prior = dataparser_kwargs.pop("depth_prior", "none")
     for key, value in dataparser_kwargs.items():
         setattr(config.pipeline.datamanager.dataparser, key, value)
     return config

@@ -20,6 +20,7 @@ from sparsepose_method.errors import SparsePoseInputError
 
 
 def outputs(data: Path, split: str = "train", **kwargs):
+    kwargs.setdefault("depth_prior", "none")  # these tests are about cameras and splits, not the front end
     return SparsePoseDataParserConfig(data=data, **kwargs).setup().get_dataparser_outputs(split=split)
 
 

@@ -144,6 +144,8 @@ def test_plane_sweep_recovers_a_textured_plane():
         assert good.mean() > 0.5
         assert np.median(np.abs(depth[good] - 5.0) / 5.0) < 0.02
         assert conf.min() >= 0 and conf.max() <= 1 and np.isfinite(depth).all()
+    # The sweep runs without autograd but must not switch it off for the rest of the process.
+    assert torch.is_grad_enabled()
 
 
 # ------------------------------------------------------------------------------------------- MASt3R

@@ -88,12 +88,29 @@ def test_refinement_recovers_a_perturbed_test_pose(fern_dir, tmp_path):
     start[0] = (torch.cat([truth[0], torch.tensor([[0, 0, 0, 1.0]])]) @ perturbation)[:3]
     cameras.camera_to_worlds.copy_(start)
 
-    def errors(c2w):
-        rot = torch.linalg.matrix_norm(c2w[0, :3, :3] - truth[0, :3, :3]).item()
-        return rot, torch.linalg.norm(c2w[0, :3, 3] - truth[0, :3, 3]).item()
+    # Pose error as the refinement sees it: the pixel offset of scene points (rendered depth at the
+    # true pose) between the true camera and the current one.
+    with torch.no_grad():
+        cameras.camera_to_worlds.copy_(truth)
+        depth = pipeline.model.get_outputs_for_camera(cameras[0:1])["expected_depth"][..., 0]
+        ray_bundle = cameras[0:1].generate_rays(0, keep_shape=True)
+        cameras.camera_to_worlds.copy_(start)
+    height, width = depth.shape
+    ys, xs = torch.meshgrid(torch.arange(4, height, 8), torch.arange(4, width, 8), indexing="ij")
+    origins, directions = ray_bundle.origins[ys, xs].reshape(-1, 3), ray_bundle.directions[ys, xs].reshape(-1, 3)
+    points = origins + directions * depth[ys, xs].reshape(-1, 1)
+    pixels_true = torch.stack([xs, ys], -1).reshape(-1, 2).float() + 0.5
 
-    rot0, trans0 = errors(cameras.camera_to_worlds)
+    def pixel_error(c2w_gl):
+        rot, center = c2w_gl[:3, :3], c2w_gl[:3, 3]
+        cam = (points - center) @ rot  # OpenGL camera coordinates (x right, y up, z back)
+        fx, fy, cx, cy = (float(getattr(cameras, k)[0]) for k in ("fx", "fy", "cx", "cy"))
+        u = fx * cam[:, 0] / -cam[:, 2] + cx
+        v = -fy * cam[:, 1] / -cam[:, 2] + cy
+        return float((torch.stack([u, v], -1) - pixels_true).norm(dim=-1).mean())
+
+    assert pixel_error(truth[0]) < 0.05  # the projection model above is right
+    error0 = pixel_error(cameras.camera_to_worlds[0])
     refine_test_poses(pipeline, steps=60, learning_rate=4e-3, num_rays=512)
-    rot1, trans1 = errors(cameras.camera_to_worlds)
-    assert rot1 < 0.6 * rot0, (rot0, rot1)
-    assert trans1 < trans0 or trans1 < 5e-3, (trans0, trans1)
+    error1 = pixel_error(cameras.camera_to_worlds[0])
+    assert error0 > 1.0 and error1 < 0.5 * error0, (error0, error1)

@@ -40,9 +40,10 @@ class SparsePoseDataParserConfig(DataParserConfig):
     cameras.npz, Middlebury *_par.txt) or a prior folder written by sparsepose-estimate."""
     scene_format: Literal["auto", "prior", "blender", "nerfstudio", "llff", "colmap", "dtu", "middlebury"] = "auto"
     """Layout of --data; auto detects it from the files present."""
-    train_views: Tuple[str, ...] = ("3",)
+    train_views: Tuple[str, ...] = ("auto",)
     """Training views: a count spread evenly over the non-test views (e.g. 3), indices into the image
-    list sorted by name (e.g. 25 22 28; a single index as 7,), image file names, or all."""
+    list sorted by name (e.g. 25 22 28; a single index as 7,), image file names, or all. auto: all views
+    of a photo folder or prior, 3 of a posed dataset (the sparse-view protocol)."""
     test_every: int = 8
     """Hold out every N-th image for testing (LLFF convention); ignored when the scene defines a test
     split (Blender) or --test-views is given. 0 holds out nothing."""
@@ -51,7 +52,13 @@ class SparsePoseDataParserConfig(DataParserConfig):
     images_subdir: Optional[str] = None
     """LLFF: images folder to use (default: the largest images* folder with sides <= 1600 px)."""
     depth_prior: str = "auto"
-    """Depth prior: auto (the prior folder given as --data, else none), none, or a prior folder path."""
+    """Depth prior: auto (the prior of a photo folder or prior folder; for a posed dataset, dense depth
+    estimated on its poses by the front end's given backend, cached), none, or a prior folder path."""
+    frontend_backend: Literal["auto", "classical", "mast3r", "given"] = "auto"
+    """Front end run on a folder of photos: auto (mast3r when installed with --mast3r-checkpoint, else
+    classical), classical, mast3r, or given (poses from a dataset next to the photos)."""
+    mast3r_checkpoint: Optional[str] = None
+    """Local MASt3R checkpoint for the mast3r front end (nothing is ever downloaded)."""
     near_far_margin: float = 0.05
     """Margin xi added to the cloud's depth range on both sides for near/far (paper: 5%)."""
     max_image_side: int = 1600
@@ -101,35 +108,103 @@ class SparsePoseDataParser(DataParser):
             return self._inputs
         data = Path(self.config.data)
         scene_format = detect_scene_format(data) if self.config.scene_format == "auto" else self.config.scene_format
-        if scene_format == "images":
-            raise SparsePoseInputError(
-                f"The folder {data} holds photos without camera poses, and this build of sparsepose-data "
-                "cannot estimate poses inside ns-train.",
-                f"Run `sparsepose-estimate {data} -o PRIOR_DIR` and pass --data PRIOR_DIR.",
-            )
+        gt = read_posed_views(Path(self.config.test_poses_from)) if self.config.test_poses_from is not None else None
         prior: Optional[ScenePrior] = None
-        if scene_format == "prior":
+        if scene_format == "images":
+            prior = self._prior_from_photos(data, gt)
+            scene_format = "prior"
+            views = prior.as_posed_views()
+        elif scene_format == "prior":
             prior = load_prior(data)
             views = prior.as_posed_views()
         else:
             kwargs = {"images_subdir": self.config.images_subdir} if scene_format == "llff" else {}
             views = read_posed_views(data, scene_format, **kwargs)
         self.test_alignment: Optional[Dict[str, float]] = None
-        if self.config.test_poses_from is not None:
+        if gt is not None:
             if scene_format != "prior":
                 raise SparsePoseInputError(
-                    "--test-poses-from is for a prior folder given as --data (estimated training poses).",
-                    "Pass the prior folder as --data, or drop --test-poses-from to use the dataset's own poses.",
+                    "--test-poses-from is for photos or a prior folder given as --data (estimated training poses).",
+                    "Pass the photos or the prior folder as --data, or drop --test-poses-from to use the dataset's "
+                    "own poses.",
                 )
             views, self.test_alignment = views_with_aligned_test_poses(
-                views, Path(self.config.test_poses_from), self.config.test_every, self.config.test_views
+                views, gt, self.config.test_every, self.config.test_views
             )
-        if self.config.depth_prior not in ("auto", "none") and prior is None:
-            prior = load_prior(Path(self.config.depth_prior))
         if self.config.depth_prior == "none":
             prior = None
+        elif self.config.depth_prior != "auto":
+            prior = load_prior(Path(self.config.depth_prior))
+        elif prior is None:
+            prior = self._prior_on_dataset_poses(data, views, scene_format)
         self._inputs = _SceneInputs(views=views, prior=prior, scene_format=scene_format)
         return self._inputs
+
+    def _train_spec(self, scene_format: str) -> Tuple[str, ...]:
+        if tuple(self.config.train_views) != ("auto",):
+            return tuple(self.config.train_views)
+        return ("all",) if scene_format in ("images", "prior") else ("3",)
+
+    def _splits(self, views: PosedViews, scene_format: str) -> Dict[str, List[int]]:
+        return split_views(
+            views.names,
+            self._train_spec(scene_format),
+            test_every=self.config.test_every,
+            test_indices=() if self.config.test_poses_from is not None else self.config.test_views,
+            predefined=views.splits,
+        )
+
+    def _frontend_settings(self, **overrides):
+        from sparsepose_method.frontend.api import FrontendSettings
+
+        settings = FrontendSettings(
+            backend=self.config.frontend_backend,
+            mast3r_checkpoint=self.config.mast3r_checkpoint,
+            near_far_margin=self.config.near_far_margin,
+        )
+        for key, value in overrides.items():
+            setattr(settings, key, value)
+        return settings
+
+    def _prior_from_photos(self, data: Path, gt: Optional[PosedViews]) -> ScenePrior:
+        """Run (or reuse) the front end on the training photos of a plain photo folder."""
+        from sparsepose_method.data.scene_readers import list_images
+        from sparsepose_method.frontend.api import get_or_compute_prior
+
+        photos_dir = data if list_images(data) else data / "images"
+        names = [p.name for p in list_images(photos_dir)]
+        held_out: List[int] = []
+        if gt is not None:
+            gt_test = split_views(gt.names, ("all",), self.config.test_every, self.config.test_views, gt.splits)["test"]
+            test_names = {Path(gt.names[i]).name for i in gt_test}
+            held_out = [i for i, n in enumerate(names) if n in test_names]
+        # Held-out views (ground truth given) are never shown to the front end.
+        train = split_views(names, self._train_spec("images"), test_every=0, test_indices=held_out)["train"]
+        CONSOLE.print(f"sparsepose: estimating the scene prior from {len(train)} photos in {photos_dir}")
+        prior, prior_dir = get_or_compute_prior(
+            photos_dir, [names[i] for i in train], self._frontend_settings(), progress=CONSOLE.print
+        )
+        self.prior_dir = prior_dir
+        return prior
+
+    def _prior_on_dataset_poses(self, data: Path, views: PosedViews, scene_format: str) -> Optional[ScenePrior]:
+        """Dense depth for the training views of a posed dataset, on its own poses (given backend)."""
+        from sparsepose_method.frontend.api import get_or_compute_prior
+
+        train = self._splits(views, scene_format)["train"]
+        folders = {views.image_paths[i].parent for i in train}
+        if len(folders) != 1:
+            CONSOLE.print("[yellow]sparsepose: training images are in several folders; no depth prior estimated.")
+            return None
+        CONSOLE.print(f"sparsepose: estimating dense depth for {len(train)} training views on the dataset's poses")
+        prior, prior_dir = get_or_compute_prior(
+            folders.pop(),
+            [views.image_paths[i].name for i in train],
+            self._frontend_settings(backend="given", given_poses=str(Path(data).resolve())),
+            progress=CONSOLE.print,
+        )
+        self.prior_dir = prior_dir
+        return prior
 
     def _check_sizes(self, inputs: _SceneInputs, indices: List[int]) -> None:
         sizes = inputs.views.image_sizes[indices]
@@ -159,13 +234,7 @@ class SparsePoseDataParser(DataParser):
     def _generate_dataparser_outputs(self, split: str = "train", **kwargs) -> DataparserOutputs:
         inputs = self._read_inputs()
         views = inputs.views
-        splits = split_views(
-            views.names,
-            self.config.train_views,
-            test_every=self.config.test_every,
-            test_indices=() if self.config.test_poses_from is not None else self.config.test_views,
-            predefined=views.splits,
-        )
+        splits = self._splits(views, inputs.scene_format)
         if split not in splits:
             raise ValueError(f"unknown split {split!r}; expected one of {sorted(splits)}")
         train_idx, split_idx = splits["train"], splits[split]
@@ -286,7 +355,7 @@ class SparsePoseDataParser(DataParser):
 
 
 def views_with_aligned_test_poses(
-    prior_views: PosedViews, gt_path: Path, test_every: int, test_views: Tuple[int, ...]
+    prior_views: PosedViews, gt: PosedViews, test_every: int, test_views: Tuple[int, ...]
 ) -> Tuple[PosedViews, Dict[str, float]]:
     """The prior's views followed by ground-truth held-out views mapped into the prior's frame.
 
@@ -297,12 +366,11 @@ def views_with_aligned_test_poses(
     """
     from sparsepose_method.eval.alignment import DegenerateAlignmentError, umeyama_sim3
 
-    gt = read_posed_views(gt_path)
     gt_index = {Path(n).name: i for i, n in enumerate(gt.names)}
     missing = [n for n in prior_views.names if Path(n).name not in gt_index]
     if missing:
         raise SparsePoseInputError(
-            f"--test-poses-from {gt_path} has no ground truth for the prior's view(s) {', '.join(missing)}.",
+            f"--test-poses-from ({gt.source_format}) has no ground truth for the prior's view(s) {', '.join(missing)}.",
             "Use the dataset the prior's images come from (views are matched by file name).",
         )
     gt_test = split_views(gt.names, ("all",), test_every=test_every, test_indices=test_views, predefined=gt.splits)["test"]

@@ -169,6 +169,7 @@ def fill_unreliable(depth: torch.Tensor, conf: torch.Tensor, guide: torch.Tensor
     return 1.0 / filled.clamp(min=1e-9)
 
 
+@torch.no_grad()
 def estimate_dense_depths(
     grays: Sequence[np.ndarray], intrinsics: np.ndarray, cam_to_world: np.ndarray,
     depth_ranges: np.ndarray, settings: DenseSettings,
@@ -183,7 +184,6 @@ def estimate_dense_depths(
     Returns:
         ``N`` depth maps ``(H_i, W_i)`` float32 (finite, > 0) and ``N`` confidences in [0, 1].
     """
-    torch.set_grad_enabled(False)
     n = len(grays)
     small, ks = [], []
     for gray, k in zip(grays, intrinsics):

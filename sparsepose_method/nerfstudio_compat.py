@@ -52,8 +52,10 @@ def make_checkpoint_saving_atomic(trainer) -> None:
             original(self, step)
         finally:
             self.checkpoint_dir = final_dir
-        final_dir.mkdir(parents=True, exist_ok=True)
         name = f"step-{step:09d}.ckpt"
+        if not (staging / name).exists():  # nerfstudio saves on the main process only
+            return
+        final_dir.mkdir(parents=True, exist_ok=True)
         os.replace(staging / name, final_dir / name)
         if self.config.save_only_latest_checkpoint:
             for old in final_dir.glob("*.ckpt"):

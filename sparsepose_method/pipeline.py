@@ -112,8 +112,12 @@ class SparsePosePipeline(VanillaPipeline):
         self.model.to(device)
         self.world_size = world_size
         if world_size > 1:
-            self._model = typing.cast(Model, DDP(self._model, device_ids=[local_rank], find_unused_parameters=True))
-            dist.barrier(device_ids=[local_rank])
+            on_cuda = str(device).startswith("cuda")
+            # device_ids are for CUDA modules only; on the CPU (gloo) DDP takes None.
+            self._model = typing.cast(
+                Model, DDP(self._model, device_ids=[local_rank] if on_cuda else None, find_unused_parameters=True)
+            )
+            dist.barrier(device_ids=[local_rank]) if on_cuda else dist.barrier()
 
     def get_training_callbacks(self, training_callback_attributes: TrainingCallbackAttributes) -> List[TrainingCallback]:
         trainer = training_callback_attributes.trainer

@@ -69,7 +69,9 @@ class SparsePoseDataManager(VanillaDataManager[SparsePoseDataset]):
         **kwargs,
     ):
         self._phase_fn: Optional[Callable[[int], bool]] = None
-        self._generator = torch.Generator().manual_seed(config.seed + local_rank)
+        # Each process of a distributed run draws its own rays and patches.
+        rank = torch.distributed.get_rank() if torch.distributed.is_initialized() else local_rank
+        self._generator = torch.Generator().manual_seed(config.seed + rank)
         super().__init__(config, device, test_mode, world_size, local_rank, **kwargs)
 
     def create_train_dataset(self) -> SparsePoseDataset:

@@ -1,0 +1,62 @@
+"""Two-process (torch.distributed, gloo) training of the sparsepose pipeline on the CPU.
+
+nerfstudio's own launcher asserts CUDA for more than one device, so this drives the same pieces it
+would (process group, Trainer with world_size=2, DDP-wrapped model) from a CPU test; the GPU launcher
+path is exercised by benchmarks/gpu_check.sh.
+"""
+
+from __future__ import annotations
+
+import os
+import socket
+from pathlib import Path
+
+import pytest
+import torch
+import torch.distributed as dist
+import torch.multiprocessing as mp
+
+pytestmark = pytest.mark.slow
+
+
+def _free_port() -> int:
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
+def _worker(rank: int, port: int, data: str, out: str, results) -> None:
+    import sys
+
+    sys.path.insert(0, str(Path(__file__).parent))
+    os.environ["OMP_NUM_THREADS"] = "1"
+    torch.set_num_threads(1)
+    dist.init_process_group("gloo", init_method=f"tcp://127.0.0.1:{port}", world_size=2, rank=rank)
+    from conftest import tiny_trainer_config
+
+    config = tiny_trainer_config(Path(data), Path(out), steps=8, depth_prior="none")
+    config.pipeline.progress_eval_points = 0
+    trainer = config.setup(local_rank=rank, world_size=2)
+    trainer.setup()
+    first_batch = trainer.pipeline.datamanager.next_train(0)[1]["indices"][:16].clone()
+    trainer.train()
+    model = trainer.pipeline.model
+    checksum = torch.stack([p.detach().double().sum() for p in model.parameters()]).sum()
+    results[rank] = {
+        "checksum": float(checksum),
+        "first_indices": first_batch.tolist(),
+        "band_weights": model.field.position_encoding.band_weights.tolist(),
+        "train_step": int(model.train_step),
+    }
+    dist.barrier()
+    dist.destroy_process_group()
+
+
+def test_two_process_training_keeps_replicas_in_sync(fern_dir: Path, tmp_path: Path):
+    manager = mp.Manager()
+    results = manager.dict()
+    mp.spawn(_worker, args=(_free_port(), str(fern_dir), str(tmp_path), results), nprocs=2, join=True)
+    a, b = results[0], results[1]
+    assert a["checksum"] == pytest.approx(b["checksum"], rel=1e-6)  # DDP kept the weights identical
+    assert a["first_indices"] != b["first_indices"]  # each rank samples its own rays
+    assert a["band_weights"] == b["band_weights"] and a["train_step"] == b["train_step"] == 7

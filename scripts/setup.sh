@@ -4,7 +4,9 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
-DEBIAN_PACKAGES=(libusb-1.0-0 ffmpeg)   # open3d needs libusb; ns-render needs ffmpeg
+# open3d needs libusb; ns-render needs ffmpeg; the viewer's browser test drives Debian's chromium
+# through its matching chromedriver (nothing is downloaded at test time).
+DEBIAN_PACKAGES=(libusb-1.0-0 ffmpeg chromium chromium-driver)
 missing=()
 for pkg in "${DEBIAN_PACKAGES[@]}"; do
   dpkg -s "$pkg" >/dev/null 2>&1 || missing+=("$pkg")

@@ -127,7 +127,8 @@ def tiny_trainer_config(data: Path, output_dir: Path, steps: int = 30, **datapar
     ]
     config.pipeline.datamanager.dataparser.data = data
     config.pipeline.datamanager.dataparser.max_image_side = dataparser_kwargs.pop("max_image_side", 64)
-    config.pipeline.datamanager.dataparser.depth_prior = dataparser_kwargs.pop("depth_prior", "none")
+    if "depth_prior" in dataparser_kwargs:
+        config.pipeline.datamanager.dataparser.depth_prior = dataparser_kwargs.pop("depth_prior")
     for key, value in dataparser_kwargs.items():
         setattr(config.pipeline.datamanager.dataparser, key, value)
     return config

@@ -74,7 +74,7 @@ def test_refinement_recovers_a_perturbed_test_pose(fern_dir, tmp_path):
 
     from sparsepose_method.eval.nvs import refine_test_poses
 
-    config = tiny_trainer_config(fern_dir, tmp_path, steps=150, max_image_side=64)
+    config = tiny_trainer_config(fern_dir, tmp_path, steps=150, max_image_side=64, depth_prior="none")
     config.pipeline.datamanager.train_num_rays_per_batch = 512
     config.pipeline.progress_eval_points = 0
     train(config)

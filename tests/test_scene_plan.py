@@ -52,8 +52,8 @@ def test_uniform_background_detection():
     assert uniform_background(mostly)[0] == "white"
 
 
-def plan_for(data: Path, tmp_path: Path, train_views, **model_overrides):
-    config = tiny_trainer_config(data, tmp_path, train_views=train_views)
+def plan_for(data: Path, tmp_path: Path, train_views, depth_prior="none", **model_overrides):
+    config = tiny_trainer_config(data, tmp_path, train_views=train_views, depth_prior=depth_prior)
     for key, value in model_overrides.items():
         setattr(config.pipeline.model, key, value)
     pipeline = config.pipeline.setup(device="cpu", test_mode="val")

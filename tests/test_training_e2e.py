@@ -84,3 +84,16 @@ def test_resume_continues_at_the_saved_step(trained_run, tmp_path: Path):
     model = trainer.pipeline.model
     # The schedules keep the T of the original run.
     assert int(model.schedule_total_steps) == 30 and int(model.train_step) == 39
+
+
+def test_ns_export_pointcloud_works_on_a_sparsepose_run(trained_run, tmp_path: Path):
+    import numpy as np
+    import open3d as o3d
+
+    subprocess.run(
+        [str(BIN / "ns-export"), "pointcloud", "--load-config", str(trained_run["config_path"]), "--output-dir",
+         str(tmp_path), "--num-points", "2000", "--normal-method", "open3d", "--remove-outliers", "False"],
+        check=True, cwd=REPO, timeout=600, capture_output=True,
+    )
+    points = np.asarray(o3d.io.read_point_cloud(str(tmp_path / "point_cloud.ply")).points)
+    assert len(points) >= 2000 and np.isfinite(points).all()

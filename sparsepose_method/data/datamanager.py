@@ -35,10 +35,18 @@ class SparsePoseDataManagerConfig(VanillaDataManagerConfig):
     """Side P of the P x P patches used by the Pearson depth loss."""
     depth_patches_per_batch: int = 16
     """Patches per training batch while the low-frequency phase is on."""
-    low_frequency_threshold: float = 0.02
-    """Smoothed gradient magnitude below which a pixel counts as low-frequency (textureless)."""
+    low_frequency_threshold: float = 0.035
+    """Smoothed gradient magnitude (intensity per pixel at 512 px on the longer side) below which a pixel
+    counts as low-frequency (textureless)."""
     seed: int = 0
     """Seed of the ray sampler (offset by the process rank, so each rank draws its own rays)."""
+
+
+@dataclass
+class RayBatchSize:
+    """Rays per batch, where nerfstudio looks for its pixel sampler's ``num_rays_per_batch``."""
+
+    num_rays_per_batch: int
 
 
 def image_statistics(images: List[Dict]) -> Dict:
@@ -81,6 +89,8 @@ class SparsePoseDataManager(VanillaDataManager[SparsePoseDataset]):
 
     def setup_train(self) -> None:
         CONSOLE.print("Setting up training dataset...")
+        # nerfstudio tools (e.g. ns-export pointcloud) size batches through train_pixel_sampler.
+        self.train_pixel_sampler = RayBatchSize(self.config.train_num_rays_per_batch)
         images = [self.train_dataset[i] for i in range(len(self.train_dataset))]
         self.train_image_stats = image_statistics(images)
         self.train_pool = PixelPool(images, camera_indices=range(len(images)), patch_size=self.config.depth_patch_size)
@@ -113,8 +123,9 @@ class SparsePoseDataManager(VanillaDataManager[SparsePoseDataset]):
     def next_train(self, step: int) -> Tuple[RayBundle, Dict]:
         self.train_count += 1
         patches = self.config.depth_patches_per_batch if (self._phase_fn is not None and self._phase_fn(step)) else 0
-        patches = min(patches, self.config.train_num_rays_per_batch // self.config.depth_patch_size**2)
-        batch = self.train_pool.sample(self.config.train_num_rays_per_batch, patches, self._generator)
+        num_rays = self.train_pixel_sampler.num_rays_per_batch
+        patches = min(patches, num_rays // self.config.depth_patch_size**2)
+        batch = self.train_pool.sample(num_rays, patches, self._generator)
         batch = self._to_device(batch)
         return self.train_ray_generator(batch["indices"]), batch
 

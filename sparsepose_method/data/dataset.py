@@ -34,7 +34,7 @@ class SparsePoseDataset(InputDataset):
     """Per image: ``image`` ``(H, W, 3)`` float; with a prior also ``depth`` ``(H, W, 1)`` (normalized
     z-depth, NaN where unknown), ``confidence`` ``(H, W, 1)`` and ``low_frequency`` ``(H, W, 1)`` bool."""
 
-    low_frequency_threshold: float = 0.02
+    low_frequency_threshold: float = 0.035
 
     def get_numpy_image(self, image_idx: int) -> npt.NDArray[np.uint8]:
         return load_camera_sized_image(self, image_idx)

@@ -2,20 +2,25 @@
 
 from __future__ import annotations
 
+from typing import Optional
+
 import torch
 import torch.nn.functional as F
 
 
 def low_frequency_map(
     image: torch.Tensor,
-    threshold: float = 0.02,
-    blur_sigma: float = 1.5,
+    threshold: float = 0.035,
+    blur_sigma: float = 2.5,
     window: int = 9,
+    working_side: Optional[int] = 512,
 ) -> torch.Tensor:
     r"""Pixels whose neighbourhood carries little image detail.
 
-    The image is converted to luminance, smoothed with a Gaussian (``blur_sigma``), and its Sobel
-    gradient magnitude :math:`\|\nabla I\|` averaged over a ``window`` x ``window`` box:
+    The image is converted to luminance (and, if its longer side exceeds ``working_side``, shrunk to
+    it, so that the measure does not depend on the photo's resolution), smoothed with a Gaussian
+    (``blur_sigma``), and its Sobel gradient magnitude :math:`\|\nabla I\|` averaged over a
+    ``window`` x ``window`` box:
 
     .. math:: E(p) = \frac{1}{w^2}\sum_{q \in W(p)} \|\nabla (G_\sigma * I)(q)\|, \qquad
               \text{map}(p) = E(p) < \tau
@@ -26,6 +31,8 @@ def low_frequency_map(
             no low-frequency region at all).
         blur_sigma: Gaussian standard deviation in pixels (0 disables smoothing).
         window: averaging box size in pixels (odd).
+        working_side: longer side at which the map is computed (None: the image's own); the result is
+            brought back to the image size by nearest neighbour.
 
     Returns:
         ``(H, W)`` bool.
@@ -43,6 +50,11 @@ def low_frequency_map(
     img = torch.nan_to_num(img, nan=0.0, posinf=1.0, neginf=0.0)
     gray = img.mean(dim=-1) if img.shape[-1] == 1 else kornia.color.rgb_to_grayscale(img.permute(2, 0, 1))[0]
     gray = gray[None, None]
+    full_size = gray.shape[-2:]
+    if working_side is not None and max(full_size) > working_side:
+        scale = working_side / max(full_size)
+        size = (max(1, round(full_size[0] * scale)), max(1, round(full_size[1] * scale)))
+        gray = F.interpolate(gray, size=size, mode="area")
     height, width = gray.shape[-2:]
     if blur_sigma > 0 and min(height, width) >= 3:
         ksize = max(3, int(2 * round(3 * blur_sigma) + 1))
@@ -52,7 +64,10 @@ def low_frequency_map(
     magnitude = grad.pow(2).sum(dim=2).sqrt()
     if window > 1:
         magnitude = F.avg_pool2d(F.pad(magnitude, [window // 2] * 4, mode="replicate"), window, stride=1)
-    return (magnitude[0, 0] < threshold) & finite
+    region = magnitude < threshold
+    if region.shape[-2:] != full_size:
+        region = F.interpolate(region.float(), size=tuple(full_size), mode="nearest") > 0.5
+    return region[0, 0] & finite
 
 
 def patch_origins(region: torch.Tensor, patch_size: int) -> torch.Tensor:

@@ -196,6 +196,10 @@ def save_prior(prior: ScenePrior, out_dir: Path) -> Path:
         )
     out_dir.parent.mkdir(parents=True, exist_ok=True)
     staging = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.partial-", dir=out_dir.parent))
+    # mkdtemp makes the folder private (0700); a prior is an ordinary folder of the user's.
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(staging, 0o777 & ~umask)
     try:
         (staging / "depth").mkdir()
         (staging / "confidence").mkdir()

@@ -349,7 +349,7 @@ class SparsePoseModel(Model):
         if not self.training:  # the median depth serves the viewer and renders, not any training loss
             outputs["depth"] = self.renderer_depth(weights=weights, ray_samples=ray_samples)
         metadata = ray_bundle.metadata or {}
-        if "directions_norm" in metadata:
+        if self.training and "directions_norm" in metadata:  # for the depth losses, not a viewer output
             outputs["directions_norm"] = metadata["directions_norm"]
         if self.training:
             outputs["weights_list"] = weights_list  # type: ignore[assignment]
@@ -430,13 +430,5 @@ class SparsePoseModel(Model):
         lpips = self.lpips(pred_chw, gt_chw)
         if lpips is not None:
             metrics["lpips"] = float(lpips.item())
-        if "depth" in batch:
-            prior = batch["depth"].to(self.device).reshape(-1)
-            rendered_z = (outputs["expected_depth"] / outputs["directions_norm"]).reshape(-1) if "directions_norm" in outputs else outputs["expected_depth"].reshape(-1)
-            valid = torch.isfinite(prior) & (prior > 0)
-            if valid.any():
-                metrics["depth_abs_rel_vs_prior"] = float(
-                    ((rendered_z[valid] - prior[valid]).abs() / prior[valid]).mean().item()
-                )
         images = {"img": torch.cat([gt_rgb, predicted_rgb], dim=1), "accumulation": acc, "depth": depth}
         return metrics, images

@@ -7,6 +7,7 @@ from typing import Dict, List, Optional, Sequence, Union
 
 import numpy as np
 
+from sparsepose_method.data.images import load_image_uint8
 from sparsepose_method.errors import SparsePoseInputError
 from sparsepose_method.frontend.scene_prior import sha256_of_file
 
@@ -14,29 +15,17 @@ MIN_VIEWS = 3
 
 
 def load_rgb(path: Path) -> np.ndarray:
-    """``(H, W, 3)`` uint8 RGB of an image file, EXIF orientation applied.
+    """``(H, W, 3)`` uint8 RGB of an image file, decoded by :func:`~sparsepose_method.data.images.load_image_uint8`
+    (EXIF orientation, grey/palette/16-bit handling, clear errors).
 
     Convention: an alpha channel (e.g. NeRF-synthetic renders) is composited onto white, the
     background NeRF methods train these scenes with.
     """
-    from PIL import Image, ImageOps
-
-    try:
-        with Image.open(path) as img:
-            img = ImageOps.exif_transpose(img)
-            if img.mode in ("RGBA", "LA", "PA") or (img.mode == "P" and "transparency" in img.info):
-                rgba = img.convert("RGBA")
-                canvas = Image.new("RGBA", rgba.size, (255, 255, 255, 255))
-                canvas.alpha_composite(rgba)
-                img = canvas
-            return np.asarray(img.convert("RGB"), dtype=np.uint8).copy()
-    except SparsePoseInputError:
-        raise
-    except Exception as exc:  # PIL raises many types for unreadable files
-        raise SparsePoseInputError(
-            f"The image {path} cannot be read ({type(exc).__name__}: {exc}).",
-            "Replace or remove that file, or leave it out with --views.",
-        ) from exc
+    image = load_image_uint8(Path(path), keep_alpha=True)
+    if image.shape[-1] == 4:
+        alpha = image[..., 3:].astype(np.float32) / 255.0
+        image = np.round(image[..., :3] * alpha + 255.0 * (1.0 - alpha)).astype(np.uint8)
+    return image
 
 
 def to_gray(rgb: np.ndarray) -> np.ndarray:

@@ -201,3 +201,19 @@ def test_training_killed_while_saving_resumes_from_a_complete_checkpoint(fern_di
     config.pipeline.progress_eval_points = 0
     trainer = train(config)
     assert trainer._start_step == 9
+
+
+def test_mixed_size_photos_are_registered_with_per_view_intrinsics(fern_photos: Path):
+    """Photos of different sizes from one camera: one shared relative focal, scaled per image."""
+    from sparsepose_method.frontend.api import FrontendSettings, estimate_prior
+    from sparsepose_method.frontend.dense import DenseSettings
+    from sparsepose_method.frontend.images import resolve_views
+
+    small = fern_photos / FERN_TRAIN[2]
+    Image.open(small).resize((378, 284)).save(small)
+    settings = FrontendSettings(backend="classical", dense=DenseSettings(max_side=128, num_depths=24))
+    prior = estimate_prior(resolve_views(fern_photos), settings, progress=None)
+    assert prior.image_sizes().tolist() == [[504, 378], [504, 378], [378, 284]]
+    focal = prior.intrinsics[:, 0, 0]
+    assert focal[2] == pytest.approx(focal[0] * 378 / 504, rel=1e-6)
+    assert [d.shape for d in prior.depths] == [(378, 504), (378, 504), (284, 378)]

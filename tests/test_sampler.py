@@ -115,3 +115,21 @@ def test_loss_terms_appear_exactly_in_their_phases(fern_dir: Path, tmp_path: Pat
     # Switching a component off removes its term.
     model.config.confidence_depth_loss = False
     assert model.confidence_loss_weight(15) == 0.0
+
+
+def test_depth_patches_are_a_share_of_the_batch(fern_dir: Path, tmp_path: Path):
+    """Most rays stay random, so the colour loss sees whole images (not only textureless patches)."""
+    views = read_posed_views(fern_dir)
+    names = ["image001.png", "image010.png", "image019.png"]
+    point = views.cam_to_world[1, :3, 3] + 20.0 * views.cam_to_world[1, :3, 2]
+    prior_dir = plane_prior(views, tmp_path / "prior", point, views.cam_to_world[1, :3, 2], names)
+    config = tiny_trainer_config(prior_dir, tmp_path / "out", steps=20, max_image_side=96)
+    config.pipeline.datamanager.low_frequency_threshold = 1.0
+    config.pipeline.datamanager.train_num_rays_per_batch = 1024
+    config.pipeline.datamanager.depth_patch_ray_fraction = 0.25
+    pipeline = config.pipeline.setup(device="cpu", test_mode="val")
+    datamanager = pipeline.datamanager
+    datamanager._phase_fn = lambda step: True
+    batch = datamanager.next_train(0)[1]
+    in_patches = int((batch["patch_index"] >= 0).sum())
+    assert in_patches == 256 and len(batch["patch_index"]) == 1024

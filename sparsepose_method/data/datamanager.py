@@ -33,8 +33,9 @@ class SparsePoseDataManagerConfig(VanillaDataManagerConfig):
     """Rays per evaluation batch."""
     depth_patch_size: int = 8
     """Side P of the P x P patches used by the Pearson depth loss."""
-    depth_patches_per_batch: int = 16
-    """Patches per training batch while the low-frequency phase is on."""
+    depth_patch_ray_fraction: float = 0.25
+    """Share of each training batch drawn as depth patches while the low-frequency phase is on; the rest
+    are random rays, so the colour loss keeps seeing the whole images."""
     low_frequency_threshold: float = 0.035
     """Smoothed gradient magnitude (intensity per pixel at 512 px on the longer side) below which a pixel
     counts as low-frequency (textureless)."""
@@ -122,9 +123,10 @@ class SparsePoseDataManager(VanillaDataManager[SparsePoseDataset]):
 
     def next_train(self, step: int) -> Tuple[RayBundle, Dict]:
         self.train_count += 1
-        patches = self.config.depth_patches_per_batch if (self._phase_fn is not None and self._phase_fn(step)) else 0
         num_rays = self.train_pixel_sampler.num_rays_per_batch
-        patches = min(patches, num_rays // self.config.depth_patch_size**2)
+        patches = 0
+        if self._phase_fn is not None and self._phase_fn(step):
+            patches = int(self.config.depth_patch_ray_fraction * num_rays) // self.config.depth_patch_size**2
         batch = self.train_pool.sample(num_rays, patches, self._generator)
         batch = self._to_device(batch)
         return self.train_ray_generator(batch["indices"]), batch

@@ -97,3 +97,13 @@ def test_ns_export_pointcloud_works_on_a_sparsepose_run(trained_run, tmp_path: P
     )
     points = np.asarray(o3d.io.read_point_cloud(str(tmp_path / "point_cloud.ply")).points)
     assert len(points) >= 2000 and np.isfinite(points).all()
+
+
+def test_sampled_psnr_estimates_the_full_evaluation(trained_run):
+    from sparsepose_method.eval.progress import sampled_psnr
+
+    pipeline = trained_run["trainer"].pipeline
+    full = pipeline.get_average_eval_image_metrics()["psnr"]
+    estimate = sampled_psnr(pipeline, 6000)
+    assert abs(estimate - full) < 0.75, (estimate, full)
+    assert sampled_psnr(pipeline, 300, seed=1) == sampled_psnr(pipeline, 300, seed=1)  # same pixels each time

@@ -170,6 +170,11 @@ class BenchSettings:
     rays_per_batch: int = 1024
     eval_points: int = 8
     baseline_lpips: str = "skip"
+    sampled_pixels: Optional[int] = None
+    """Intermediate evaluations compute PSNR on this many fixed held-out pixels only (the final one is
+    full); None: every evaluation is full."""
+    time_render: bool = False
+    """Also time the rendering of the first held-out view at full resolution."""
     seed: int = 0
     model_overrides: Dict[str, object] = field(default_factory=dict)
     """Applied to every sparsepose variant (e.g. a smaller hash table on a CPU)."""
@@ -239,10 +244,15 @@ def run_method(method: str, settings: BenchSettings) -> Dict:
             depth_maps=depth_maps,
             eval_times=times,
             time_budget=settings.seconds,
+            sampled_pixels=settings.sampled_pixels,
+            last_step=settings.iterations - 1,
         )
         trainer.train()
         final = dict(progress.rows[-1]) if progress.rows else {"method": method}
         final.update(status="ok", iterations=int(final.get("step", -1)) + 1, run_dir=str(config.get_base_dir()))
+        final["rays_per_second"] = final["iterations"] * settings.rays_per_batch / max(final.get("train_seconds", 0.0), 1e-9)
+        if settings.time_render:
+            final["render_seconds"] = time_first_test_view(trainer.pipeline)
     except Exception as exc:  # a failing method is a result, not the end of the benchmark
         final = {
             "method": method,
@@ -254,6 +264,18 @@ def run_method(method: str, settings: BenchSettings) -> Dict:
         writer.EVENT_STORAGE.clear()
     final["total_seconds"] = time.perf_counter() - started
     return final
+
+
+def time_first_test_view(pipeline) -> float:
+    """Wall seconds to render the first held-out view at its full resolution (eval mode, no gradients)."""
+    pipeline.eval()
+    model = getattr(pipeline.model, "module", pipeline.model)
+    camera = pipeline.datamanager.eval_dataset.cameras[0:1].to(model.device)
+    start = time.perf_counter()
+    model.get_outputs_for_camera(camera)
+    if torch.cuda.is_available():
+        torch.cuda.synchronize()
+    return time.perf_counter() - start
 
 
 def machine_description() -> str:
@@ -271,7 +293,10 @@ def machine_description() -> str:
     return f"{cpu}, {os.cpu_count()} CPU threads, {gpu}, torch {torch.__version__}"
 
 
-FINAL_COLUMNS = ("method", "status", "iterations", "train_seconds", "psnr", "ssim", "lpips", "depth_abs_rel_vs_prior", "time_ratio_vs_first")
+FINAL_COLUMNS = (
+    "method", "status", "iterations", "train_seconds", "rays_per_second", "render_seconds", "psnr", "ssim", "lpips",
+    "psnr_sampled", "depth_abs_rel_vs_prior", "time_ratio_vs_first",
+)
 
 
 def write_outputs(settings: BenchSettings, finals: List[Dict], command: str) -> Dict[str, Path]:
@@ -338,16 +363,19 @@ def plot_progress(rows: Sequence[Dict], out: Path, title: str) -> Dict[str, Path
 
     paths = {}
     methods = list(dict.fromkeys(r["method"] for r in rows))
+    sampled = any(r.get("psnr_sampled") is not None for r in rows)
     for metric in ("psnr", "ssim"):
+        # With sampled evaluation the PSNR curve is the sampled estimate (full evaluations only at the end).
+        column = "psnr_sampled" if metric == "psnr" and sampled else metric
         fig, ax = plt.subplots(figsize=(6, 4), dpi=120)
         for method in methods:
-            series = [(r["train_seconds"], r[metric]) for r in rows if r["method"] == method and r.get(metric) is not None]
+            series = [(r["train_seconds"], r[column]) for r in rows if r["method"] == method and r.get(column) is not None]
             if series:
                 xs, ys = zip(*series)
                 ax.plot(xs, ys, marker="o", label=method)
         ax.set_xscale("log")
         ax.set_xlabel("training wall time [s] (log)")
-        ax.set_ylabel(metric.upper())
+        ax.set_ylabel("PSNR on sampled held-out pixels" if column == "psnr_sampled" else metric.upper())
         ax.set_title(title)
         ax.grid(True, which="both", alpha=0.3)
         ax.legend()
@@ -389,6 +417,9 @@ def bench_entrypoint() -> None:
     parser.add_argument("--rays", type=int, default=1024, help="rays per batch, all methods")
     parser.add_argument("--eval-points", type=int, default=8)
     parser.add_argument("--baseline-lpips", choices=["skip", "require"], default="skip")
+    parser.add_argument("--sampled-pixels", type=int, default=None,
+                        help="intermediate evaluations: PSNR on this many fixed held-out pixels (final one full)")
+    parser.add_argument("--time-render", action="store_true", help="time one full-resolution held-out render")
     parser.add_argument("--model-override", action="append", default=[], metavar="KEY=VALUE",
                         help="sparsepose model option for every sparsepose variant (Python literal value)")
     args = parser.parse_args()
@@ -402,7 +433,8 @@ def bench_entrypoint() -> None:
         data=args.data, out=args.out, train_views=tuple(args.train_views), test_views=tuple(args.test_views),
         test_every=args.test_every, depth_prior=args.depth_prior, max_image_side=args.max_image_side,
         iterations=args.iterations, seconds=args.seconds, rays_per_batch=args.rays, eval_points=args.eval_points,
-        baseline_lpips=args.baseline_lpips, model_overrides=overrides,
+        baseline_lpips=args.baseline_lpips, model_overrides=overrides, sampled_pixels=args.sampled_pixels,
+        time_render=args.time_render,
     )
     result = run_benchmark(settings, [m.strip() for m in args.methods.split(",") if m.strip()], " ".join(sys.argv))
     print(Path(result["paths"]["summary"]).read_text())

@@ -35,9 +35,12 @@ PROGRESS_COLUMNS = (
     "psnr",
     "ssim",
     "lpips",
+    "psnr_sampled",
     "depth_abs_rel_vs_prior",
 )
-"""Columns of ``progress.csv``; a value a method does not have is left empty."""
+"""Columns of ``progress.csv``; a value a method does not have is left empty. ``psnr_sampled`` is the
+PSNR over a fixed random set of held-out pixels (the same set for every method of a benchmark), a cheap
+estimate used between full evaluations on a CPU."""
 
 
 def log_spaced_steps(total_steps: int, count: int) -> List[int]:
@@ -96,6 +99,32 @@ def depth_error_against_prior(
     return float(((z - prior_t).abs() / prior_t).mean().item())
 
 
+def sampled_psnr(pipeline, num_pixels: int, seed: int = 0, chunk: int = 4096) -> float:
+    """PSNR of the model over ``num_pixels`` held-out pixels drawn with ``seed`` (same pixels for any model
+    on the same eval images), rendered in eval mode without gradients."""
+    model = getattr(pipeline.model, "module", pipeline.model)
+    dataset = pipeline.datamanager.eval_dataset
+    generator = np.random.default_rng(seed)
+    per_image = max(1, num_pixels // len(dataset))
+    errors = []
+    was_training = model.training
+    model.eval()  # no sampling jitter, no training-only outputs
+    for i in range(len(dataset)):
+        image = dataset[i]["image"][..., :3]
+        height, width = image.shape[:2]
+        ys = generator.integers(0, height, per_image)
+        xs = generator.integers(0, width, per_image)
+        coords = torch.from_numpy(np.stack([ys, xs], -1) + 0.5).float()
+        cams = torch.full((per_image, 1), i, dtype=torch.long)
+        bundle = dataset.cameras.to(model.device).generate_rays(camera_indices=cams.to(model.device), coords=coords.to(model.device))
+        with torch.no_grad():
+            rgb = torch.cat([model(bundle[k : k + chunk])["rgb"] for k in range(0, per_image, chunk)])
+        errors.append(((rgb.cpu().clamp(0, 1) - image[torch.from_numpy(ys), torch.from_numpy(xs)]) ** 2).mean(dim=-1))
+    model.train(was_training)
+    mse = torch.cat(errors).mean()
+    return float(10.0 * torch.log10(1.0 / mse))
+
+
 class TrainingProgress:
     """Evaluate at ``eval_steps`` while ``trainer`` trains, writing rows to ``out_dir``.
 
@@ -108,6 +137,9 @@ class TrainingProgress:
         eval_times: training wall-time marks (seconds) at which to evaluate as well.
         time_budget: stop training (``trainer.stop_training``) once this much training time is spent,
             evaluating a last time.
+        sampled_pixels: when set, intermediate evaluations compute only ``psnr_sampled`` on this many
+            held-out pixels; the last one (the last step, or the time budget) is a full evaluation too.
+        last_step: the final step of the run (for ``sampled_pixels``).
     """
 
     def __init__(
@@ -119,7 +151,11 @@ class TrainingProgress:
         depth_maps: Optional[Sequence[np.ndarray]] = None,
         eval_times: Sequence[float] = (),
         time_budget: Optional[float] = None,
+        sampled_pixels: Optional[int] = None,
+        last_step: Optional[int] = None,
     ):
+        self.sampled_pixels = sampled_pixels
+        self.last_step = last_step
         self.trainer = trainer
         self.eval_times = sorted(float(t) for t in eval_times)
         self.time_budget = time_budget
@@ -149,20 +185,23 @@ class TrainingProgress:
         while self.eval_times and self.train_seconds >= self.eval_times[0]:
             self.eval_times.pop(0)
             due = True
+        final = step == self.last_step
         if self.time_budget is not None and self.train_seconds >= self.time_budget:
             self.trainer.stop_training = True
-            due = True
-        if due:
-            self.evaluate(step, {"loss_total": loss, **loss_dict})
+            due = final = True
+        if due or final:
+            self.evaluate(step, {"loss_total": loss, **loss_dict}, full=self.sampled_pixels is None or final)
         return loss, loss_dict, metrics_dict
 
-    def evaluate(self, step: int, losses: Dict[str, torch.Tensor]) -> Dict:
+    def evaluate(self, step: int, losses: Dict[str, torch.Tensor], full: bool = True) -> Dict:
         """Evaluate now and append a row (not counted as training time)."""
         start = time.perf_counter()
         pipeline = self.trainer.pipeline
         pipeline.eval()
         try:
-            metrics = pipeline.get_average_eval_image_metrics(step=step)
+            metrics = pipeline.get_average_eval_image_metrics(step=step) if full else {}
+            if self.sampled_pixels:
+                metrics["psnr_sampled"] = sampled_psnr(pipeline, self.sampled_pixels)
             model = getattr(pipeline.model, "module", pipeline.model)
             if self.depth_maps is not None:
                 error = depth_error_against_prior(model, pipeline.datamanager.train_dataset.cameras, self.depth_maps)

@@ -165,6 +165,61 @@ def target_report(rows) -> str:
     return "\n".join(lines)
 
 
+# Further 3-view subsets of the two object scenes (evenly spread indices, not tuned on): how often the
+# object-centric fallback places all views correctly beyond the standard splits.
+OBJECT_SPLITS = {
+    "lego": [[f"train/r_{i}.png" for i in t] for t in ((26, 86, 2), (0, 33, 66), (10, 45, 80), (5, 50, 95))],
+    "temple": [[f"templeSR{i:04d}.png" for i in t] for t in ((1, 5, 9), (2, 6, 10), (3, 8, 13), (4, 9, 14))],
+}
+
+
+def object_centric_splits(data: Path, out: Path) -> str:
+    """Classical backend on :data:`OBJECT_SPLITS`; writes ``out`` .csv/.md and returns the table."""
+    from sparsepose_method.data.scene_readers import read_posed_views
+    from sparsepose_method.eval.splits import SCENE_FOLDERS as folders
+    from sparsepose_method.frontend.api import FrontendSettings, estimate_prior
+    from sparsepose_method.frontend.dense import DenseSettings
+
+    rows = []
+    for scene, triples in OBJECT_SPLITS.items():
+        views = read_posed_views(data / folders[scene])
+        for names in triples:
+            gt = views.subset([views.index_of(n) for n in names])
+            messages = []
+            settings = FrontendSettings(backend="classical", allow_partial=True, dense=DenseSettings(max_side=64, num_depths=8))
+            try:
+                prior = estimate_prior(gt.image_paths, settings, progress=messages.append)
+                est = np.tile(np.eye(4), (len(gt), 1, 1))
+                reg = np.zeros(len(gt), dtype=bool)
+                for j, name in enumerate(prior.names):
+                    i = [Path(p).name for p in gt.image_paths].index(name)
+                    est[i], reg[i] = prior.cam_to_world[j], True
+                seconds = prior.seconds
+                focal_ratio = float(prior.intrinsics[0, 0, 0] / gt.intrinsics[0, 0, 0])
+            except Exception as exc:  # noqa: BLE001 - a failure is a result here
+                est, reg, seconds, focal_ratio = np.tile(np.eye(4), (len(gt), 1, 1)), np.zeros(len(gt), dtype=bool), {}, None
+                messages.append(str(exc))
+            m = pose_metrics(est, gt.cam_to_world, reg)
+            how = next((x.split(":", 1)[1].split("(")[0].strip() for x in messages if "object-centric fallback" in x), "features only")
+            rows.append({
+                "scene": scene, "views": " ".join(Path(n).name for n in names), "registered": f"{int(reg.sum())}/{len(reg)}",
+                "max_rot_err_deg": max((x for x in m["pair_rotation_deg"] if x is not None), default=None) if reg.all() else None,
+                "max_trans_err_deg": max((x for x in m["pair_translation_deg"] if x is not None), default=None) if reg.all() else None,
+                "rra@5": m["rra@5"], "rta@5": m["rta@5"], "rra@15": m["rra@15"], "focal_ratio": focal_ratio,
+                "pose_seconds": seconds.get("poses"), "fallback_seconds": seconds.get("object_centric"), "fallback": how,
+            })
+            print("  " + ", ".join(f"{k}={fmt(v)}" for k, v in rows[-1].items()), flush=True)
+    with open(out.with_suffix(".csv"), "w", newline="") as handle:
+        writer = csv.DictWriter(handle, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+    cols = list(rows[0])
+    pct = {"rra@5", "rta@5", "rra@15"}
+    lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+    lines += ["| " + " | ".join(fmt(r[c], c in pct) if c not in ("scene", "views", "registered", "fallback") else str(r[c]) for c in cols) + " |" for r in rows]
+    return "\n".join(lines)
+
+
 def fmt(x, pct=False):
     if x is None or (isinstance(x, float) and not np.isfinite(x)):
         return "-"
@@ -176,6 +231,9 @@ def main() -> int:
     parser.add_argument("--data", type=Path, default=ROOT.parent / "shared" / "data")
     parser.add_argument("--scenes", nargs="+", default=["fern", "lego", "dtu_scan24", "temple"])
     parser.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "frontend_poses")
+    parser.add_argument("--object-splits", action="store_true",
+                        help="also run the classical backend on further 3-view subsets of lego and temple "
+                             "(robustness of the object-centric fallback) -> frontend_object_centric.md")
     args = parser.parse_args()
     load_start = os.getloadavg()
     rows = []
@@ -199,6 +257,7 @@ def main() -> int:
                 "ate": m["ate"], "ate_percent": m["ate_percent"], "rra@5": m["rra@5"], "rta@5": m["rta@5"],
                 "rra@15": m["rra@15"], "rta@15": m["rta@15"], "maa@30": m["maa@30"],
                 "pose_seconds": None if method == "ours_given_gt_poses" else seconds.get("poses"),
+                "fallback_seconds": seconds.get("object_centric") if method == "ours_classical" else None,
                 "dense_seconds": seconds.get("dense"),
                 "depth_within5": None, "depth_within5_conf": None, "depth_within5_medscale": None,
                 "depth_scale_bias": None, "depth_points": None,
@@ -229,7 +288,7 @@ def main() -> int:
         writer.writeheader()
         writer.writerows(rows)
     cols = ["scene", "method", "registered", "ate_percent", "rra@5", "rta@5", "rra@15", "rta@15", "maa@30",
-            "pose_seconds", "pose_time_vs_pycolmap", "dense_seconds", "depth_within5", "depth_within5_conf", "depth_within5_medscale",
+            "pose_seconds", "pose_time_vs_pycolmap", "fallback_seconds", "dense_seconds", "depth_within5", "depth_within5_conf", "depth_within5_medscale",
             "depth_scale_bias"]
     pct = {"rra@5", "rta@5", "rra@15", "rta@15", "maa@30", "depth_within5", "depth_within5_conf", "depth_within5_medscale"}
     lines = ["| " + " | ".join(c.replace("ate_percent", "ATE % rig") for c in cols) + " |", "|" + "---|" * len(cols)]
@@ -248,13 +307,28 @@ def main() -> int:
          "median depth-ratio scale (shape accuracy without the global depth/baseline scale); depth_scale_bias: that " \
          "median GT/ours ratio. ours_given_gt_poses: the same dense stage on ground-truth cameras (given backend), " \
          "isolating depth quality from pose error. pose_seconds of ours = image loading and input checks + SIFT + " \
-         "matching + SfM (pycolmap's: extraction + exhaustive matching + incremental mapping); dense_seconds = plane " \
+         "matching + SfM (pycolmap's: extraction + exhaustive matching + incremental mapping), plus the " \
+         "object-centric fallback where it ran (fallback_seconds: that part alone; it runs only when feature " \
+         "registration leaves views out and every view shows one object on a clean background); dense_seconds = plane " \
          "sweep + consistency + completion (fusion not included). Times are wall clock on a shared 2-core machine; " \
          "compare them with the pycolmap row of the same run. pycolmap's own RANSAC is not seeded, so its fern " \
          "result varies between 2/3 and 3/3 registered across runs; ours is seeded and repeatable.\n"
     md += "\n" + target_report(rows) + "\n"
     args.out.with_suffix(".md").write_text(md)
     print(table)
+    if args.object_splits:
+        out = args.out.with_name("frontend_object_centric")
+        print("object-centric fallback on further 3-view subsets", flush=True)
+        extra = object_centric_splits(args.data, out)
+        out.with_suffix(".md").write_text(
+            f"# Object-centric fallback beyond the standard splits\n\n```\n{header}```\n\n{extra}\n\n"
+            "The first row of each scene is its standard split. Classical backend end to end (dense stage at a "
+            "tiny size; poses only are scored). max_rot_err_deg / max_trans_err_deg: worst pair over the 3 pairs; "
+            "focal_ratio: estimated / calibrated focal; fallback: what the object-centric stage did (or "
+            "'features only' when it did not run). A placed-but-wrong result is possible: the silhouettes of "
+            "3 views can be explained by more than one camera set (see the notes in the report).\n"
+        )
+        print(extra)
     return 0
 
 

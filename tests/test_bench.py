@@ -69,3 +69,28 @@ def test_benchmark_rows_plots_and_a_failing_baseline(fern_dir: Path, tmp_path: P
             assert image.format == "PNG" and image.size[0] > 300
     summary = Path(result["paths"]["summary"]).read_text()
     assert "broken-baseline | failed" in summary and "Machine:" in summary and "Command: `pytest`" in summary
+
+
+def test_report_tables_from_benchmark_outputs(tmp_path: Path):
+    """The paper-style tables are filled from the final.json files, failures and provenance included."""
+    import json
+
+    from sparsepose_method.eval.report import build_report
+
+    def bench_dir(scene, finals):
+        folder = tmp_path / scene
+        folder.mkdir()
+        (folder / "final.json").write_text(json.dumps({"command": "sparsepose-bench x", "machine": "cpu", "date": "2026-12-12", "finals": finals}))
+        return folder
+
+    ok = lambda m, p, s: {"method": m, "status": "ok", "psnr": p, "ssim": s, "lpips": None, "train_seconds": 10.0, "iterations": 5}  # noqa: E731
+    fern = bench_dir("fern", [ok("sparsepose", 20.0, 0.6), ok("nerfacto", 15.0, 0.4)])
+    dtu = bench_dir("dtu", [ok("sparsepose", 18.0, 0.7), {"method": "nerfacto", "status": "failed: RuntimeError: x"}])
+    poses = tmp_path / "poses.csv"
+    poses.write_text("scene,method,registered,rra@5,rta@5\nfern,ours_classical,3/3,100%,100%\n")
+    report = build_report([fern, dtu], poses, fern)
+    assert "| sparsepose | 20.00 | 0.600 | – | 18.00 | 0.700 | – | 19.00 | 0.650 | – |" in report
+    assert "| nerfacto | 15.00 | 0.400 | – | failed | failed | failed | – | – | – |" in report
+    assert "| nerfacto | 15.00 | -5.00 | 0.400 |" in report  # ablation row with its difference to the full model
+    assert "| fern | ours_classical | 3/3 | 100% | 100% |" in report
+    assert "Command: `sparsepose-bench x`" in report and "Machine: cpu" in report and "Date: 2026-12-12" in report

@@ -38,8 +38,9 @@ class SparsePoseDataParserConfig(DataParserConfig):
     data: Path = Path()
     """Scene folder: plain photos, a posed scene (LLFF, Blender, transforms.json, COLMAP sparse/0, DTU
     cameras.npz, Middlebury *_par.txt) or a prior folder written by sparsepose-estimate."""
-    scene_format: Literal["auto", "prior", "blender", "nerfstudio", "llff", "colmap", "dtu", "middlebury"] = "auto"
-    """Layout of --data; auto detects it from the files present."""
+    scene_format: Literal["auto", "images", "prior", "blender", "nerfstudio", "llff", "colmap", "dtu", "middlebury"] = "auto"
+    """Layout of --data; auto detects it from the files present. images treats the folder as plain photos
+    (the front end estimates the poses) even when it also holds a pose file."""
     train_views: Tuple[str, ...] = ("auto",)
     """Training views: a count spread evenly over the non-test views (e.g. 3), indices into the image
     list sorted by name (e.g. 25 22 28; a single index as 7,), image file names, or all. auto: all views

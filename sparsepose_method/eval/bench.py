@@ -147,6 +147,15 @@ METHODS: Dict[str, Callable] = {
     "sparsepose-no-annealing": _sparsepose(frequency_annealing=False),
     "sparsepose-no-lowfreq": _sparsepose(low_frequency_regularization=False),
     "sparsepose-no-lm": _sparsepose(confidence_depth_loss=False),
+    # Every component on whatever the scene (the scene plan's opposite), for the plan benchmark.
+    "sparsepose-everything-on": _sparsepose(
+        scene_contraction=True,
+        initial_sampler="piecewise",
+        low_frequency_regularization=True,
+        confidence_depth_loss=True,
+        appearance_embedding=True,
+        camera_refinement=True,
+    ),
     "nerfacto": _nerfstudio("nerfacto"),
     "depth-nerfacto": _nerfstudio("depth-nerfacto"),
 }
@@ -163,6 +172,9 @@ class BenchSettings:
     test_views: Tuple[int, ...] = ()
     test_every: int = 8
     depth_prior: str = "auto"
+    scene_format: str = "auto"
+    test_poses_from: Optional[Path] = None
+    """Pose-free protocol: ground truth for the held-out views (data = photos or a prior)."""
     max_image_side: int = 1600
     iterations: int = 1000
     seconds: Optional[float] = None
@@ -207,6 +219,8 @@ def configure(method: str, settings: BenchSettings):
         test_views=settings.test_views,
         test_every=settings.test_every,
         depth_prior=settings.depth_prior,
+        scene_format=settings.scene_format,
+        test_poses_from=settings.test_poses_from,
         max_image_side=settings.max_image_side,
         depth_npy_dir=depth_dir,
     )
@@ -342,7 +356,13 @@ def write_outputs(settings: BenchSettings, finals: List[Dict], command: str) -> 
         "method that ran in the same command. LPIPS is empty where its AlexNet weights were not available.",
     ]
     summary.write_text("\n".join(lines) + "\n")
-    (out / "final.json").write_text(json.dumps({"command": command, "machine": machine_description(), "finals": finals}, indent=1, default=str))
+    (out / "final.json").write_text(
+        json.dumps(
+            {"command": command, "machine": machine_description(), "date": _dt.date.today().isoformat(), "finals": finals},
+            indent=1,
+            default=str,
+        )
+    )
     return {"progress": progress_csv, "final": final_csv, "summary": summary, **plots}
 
 

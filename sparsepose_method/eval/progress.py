@@ -63,7 +63,7 @@ def log_spaced_steps(total_steps: int, count: int) -> List[int]:
 def depth_error_against_prior(
     model, cameras, depth_maps: Sequence[np.ndarray], num_rays: int = 2048, seed: int = 0
 ) -> Optional[float]:
-    """Mean absolute relative error of the rendered z-depth against the prior on random training pixels.
+    """Median absolute relative error of the rendered z-depth against the prior on random training pixels.
 
     Args:
         model: a nerfstudio model whose outputs include ``expected_depth`` (or ``depth``) ray distances.
@@ -71,7 +71,8 @@ def depth_error_against_prior(
         depth_maps: ``N`` float ``(H_i, W_i)`` prior z-depths, NaN where unknown.
 
     Returns:
-        ``mean(|z_rendered - z_prior| / z_prior)`` over valid pixels, or None when none is valid.
+        ``median(|z_rendered - z_prior| / z_prior)`` over valid pixels, or None when none is valid. The
+        median, because the prior's completed (low-confidence) regions make the mean an outlier average.
     """
     generator = np.random.default_rng(seed)
     coords, cams, priors = [], [], []
@@ -96,7 +97,7 @@ def depth_error_against_prior(
     distance = outputs.get("expected_depth", outputs.get("depth")).reshape(-1)
     norms = bundle.metadata.get("directions_norm") if bundle.metadata else None
     z = distance / norms.reshape(-1) if norms is not None else distance
-    return float(((z - prior_t).abs() / prior_t).mean().item())
+    return float(((z - prior_t).abs() / prior_t).median().item())
 
 
 def sampled_psnr(pipeline, num_pixels: int, seed: int = 0, chunk: int = 4096) -> float:

@@ -1,0 +1,135 @@
+"""Paper-style markdown tables from benchmark outputs, each with the command, machine and date under it.
+
+- novel-view synthesis (the paper's Tables 3/4): PSNR / SSIM / LPIPS per scene and their mean, one row
+  per method, from ``sparsepose-bench`` folders (``final.json``);
+- camera poses (Tables 1/2): registration, RRA/RTA@5, mAA(30), ATE per scene and method, from
+  ``benchmarks/frontend_poses.py``'s CSV;
+- ablations (Tables 5-7): each variant's metrics and the difference to the full model.
+
+    sparsepose-report --nvs DIR [DIR ...] --poses CSV --ablation DIR -o REPORT.md
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+from pathlib import Path
+from typing import Dict, List, Optional, Sequence
+
+METRICS = (("psnr", "PSNR ↑"), ("ssim", "SSIM ↑"), ("lpips", "LPIPS ↓"))
+
+
+def _fmt(value, digits: int = 2) -> str:
+    if value is None or (isinstance(value, float) and math.isnan(value)):
+        return "–"
+    return f"{value:.{digits}f}"
+
+
+def load_bench(folder: Path) -> Dict:
+    """``final.json`` of a ``sparsepose-bench`` output folder, with the scene name (folder name) added."""
+    data = json.loads((Path(folder) / "final.json").read_text())
+    data["scene"] = Path(folder).name
+    return data
+
+
+def provenance(runs: Sequence[Dict]) -> List[str]:
+    """Command / machine / date lines under a table (one per distinct value)."""
+    lines = []
+    for key in ("command", "machine", "date"):
+        values = list(dict.fromkeys(str(r.get(key, "")) for r in runs if r.get(key)))
+        for value in values:
+            lines.append(f"{key.capitalize()}: `{value}`" if key == "command" else f"{key.capitalize()}: {value}")
+    return lines
+
+
+def nvs_table(runs: Sequence[Dict], methods: Optional[Sequence[str]] = None) -> str:
+    """Table 3/4 style: for each scene PSNR/SSIM/LPIPS of every method, and the mean over scenes."""
+    scenes = [r["scene"] for r in runs]
+    by_scene = {r["scene"]: {f["method"]: f for f in r["finals"]} for r in runs}
+    methods = list(methods or dict.fromkeys(f["method"] for r in runs for f in r["finals"]))
+    header = "| method | " + " | ".join(f"{s} {label}" for s in scenes for _, label in METRICS) + " | " + " | ".join(
+        f"mean {label}" for _, label in METRICS
+    ) + " |"
+    lines = [header, "|" + "---|" * (1 + 3 * len(scenes) + 3)]
+    for method in methods:
+        cells, sums = [], {m: [] for m, _ in METRICS}
+        for scene in scenes:
+            final = by_scene[scene].get(method, {})
+            ok = final.get("status") == "ok"
+            for metric, _ in METRICS:
+                value = final.get(metric) if ok else None
+                cells.append(_fmt(value, 3 if metric != "psnr" else 2) if ok else ("failed" if final else "–"))
+                if value is not None and not (isinstance(value, float) and math.isnan(value)):
+                    sums[metric].append(value)
+        means = [
+            _fmt(sum(v) / len(v), 3 if m != "psnr" else 2) if len(v) == len(scenes) else "–" for m, v in sums.items()
+        ]
+        lines.append(f"| {method} | " + " | ".join(cells) + " | " + " | ".join(means) + " |")
+    return "\n".join(lines)
+
+
+def ablation_table(run: Dict, full: str = "sparsepose") -> str:
+    """Tables 5-7 style: every variant's metrics and training time, and its difference to ``full``."""
+    finals = {f["method"]: f for f in run["finals"]}
+    reference = finals.get(full, {})
+    lines = [
+        "| variant | PSNR ↑ | Δ PSNR | SSIM ↑ | LPIPS ↓ | training s | iterations | status |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for method, final in finals.items():
+        ok = final.get("status") == "ok"
+        delta = None
+        if ok and reference.get("psnr") is not None and final.get("psnr") is not None:
+            delta = final["psnr"] - reference["psnr"]
+        lines.append(
+            f"| {method} | {_fmt(final.get('psnr')) if ok else '–'} | {'' if delta is None else f'{delta:+.2f}'} | "
+            f"{_fmt(final.get('ssim'), 3) if ok else '–'} | {_fmt(final.get('lpips'), 3) if ok else '–'} | "
+            f"{_fmt(final.get('train_seconds'), 0) if ok else '–'} | {final.get('iterations', '–')} | {final.get('status', '')} |"
+        )
+    return "\n".join(lines)
+
+
+def pose_table(csv_path: Path) -> str:
+    """Tables 1/2 style from the front-end benchmark CSV (one row per scene and method)."""
+    with open(csv_path, newline="") as handle:
+        rows = list(csv.DictReader(handle))
+    columns = [c for c in ("scene", "method", "registered", "rra@5", "rta@5", "rra@15", "rta@15", "maa@30", "ate_percent", "pose_seconds") if c in rows[0]]
+    lines = ["| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)]
+    for row in rows:
+        lines.append("| " + " | ".join(row.get(c, "") or "–" for c in columns) + " |")
+    return "\n".join(lines)
+
+
+def build_report(nvs: Sequence[Path] = (), poses: Optional[Path] = None, ablation: Optional[Path] = None) -> str:
+    sections = ["# sparsepose results", ""]
+    if nvs:
+        runs = [load_bench(folder) for folder in nvs]
+        sections += ["## Novel-view synthesis (Tables 3/4 style)", "", nvs_table(runs), ""]
+        sections += provenance(runs) + [""]
+    if poses is not None:
+        sections += ["## Camera poses, 3 views (Tables 1/2 style)", "", pose_table(poses), ""]
+        md = Path(poses).with_suffix(".md")
+        if md.exists():
+            head = [line for line in md.read_text().splitlines() if line.startswith(("command", "machine", "date"))]
+            sections += [line.replace("command:", "Command:").replace("machine:", "Machine:").replace("date:", "Date:") for line in head] + [""]
+    if ablation is not None:
+        run = load_bench(ablation)
+        sections += [f"## Ablations on {run['scene']} (Tables 5-7 style)", "", ablation_table(run), ""]
+        sections += provenance([run]) + [""]
+    return "\n".join(sections)
+
+
+def report_entrypoint(argv: Optional[List[str]] = None) -> int:
+    """Console script ``sparsepose-report``."""
+    parser = argparse.ArgumentParser(prog="sparsepose-report", description=__doc__.split("\n\n")[0])
+    parser.add_argument("--nvs", type=Path, nargs="*", default=[], help="sparsepose-bench output folders, one per scene")
+    parser.add_argument("--poses", type=Path, default=None, help="benchmarks/results/frontend_poses.csv")
+    parser.add_argument("--ablation", type=Path, default=None, help="a sparsepose-bench folder with the ablation variants")
+    parser.add_argument("-o", "--output", type=Path, required=True)
+    args = parser.parse_args(argv)
+    args.output.parent.mkdir(parents=True, exist_ok=True)
+    args.output.write_text(build_report(args.nvs, args.poses, args.ablation))
+    print(args.output.read_text())
+    return 0

@@ -82,6 +82,28 @@ class PosedViews:
     def __len__(self) -> int:
         return len(self.names)
 
+    @classmethod
+    def from_lists(
+        cls,
+        names: Sequence[str],
+        image_paths: Sequence[Path],
+        intrinsics: Sequence[np.ndarray],
+        cam_to_world: Sequence[np.ndarray],
+        image_sizes: Sequence[Sequence[int]],
+        source_format: str,
+        **kwargs,
+    ) -> "PosedViews":
+        """Build from per-view lists, as the readers collect them."""
+        return cls(
+            names=list(names),
+            image_paths=list(image_paths),
+            intrinsics=np.stack(intrinsics),
+            cam_to_world=np.stack(cam_to_world),
+            image_sizes=np.array(image_sizes, dtype=np.int64).reshape(-1, 2),
+            source_format=source_format,
+            **kwargs,
+        )
+
     def subset(self, indices: Sequence[int]) -> "PosedViews":
         """The views at ``indices`` (in that order); predefined splits are dropped."""
         idx = list(indices)
@@ -323,15 +345,7 @@ def read_blender(folder: Path) -> PosedViews:
             c2ws.append(np.asarray(frame["transform_matrix"], dtype=np.float64) @ OPENGL_TO_OPENCV)
             intrs.append(_pinhole(focal, focal, width / 2.0, height / 2.0))
             sizes.append((width, height))
-    return PosedViews(
-        names=names,
-        image_paths=paths,
-        intrinsics=np.stack(intrs),
-        cam_to_world=np.stack(c2ws),
-        image_sizes=np.array(sizes, dtype=np.int64),
-        source_format="blender",
-        splits=splits,
-    )
+    return PosedViews.from_lists(names, paths, intrs, c2ws, sizes, "blender", splits=splits)
 
 
 def read_nerfstudio_transforms(folder: Path) -> PosedViews:
@@ -371,17 +385,8 @@ def read_nerfstudio_transforms(folder: Path) -> PosedViews:
         c2ws.append(np.asarray(frame["transform_matrix"], dtype=np.float64) @ OPENGL_TO_OPENCV)
         intrs.append(_pinhole(get("fl_x") * sx, get("fl_y") * sy, get("cx") * sx, get("cy") * sy))
         sizes.append((width, height))
-    c2w = np.stack(c2ws)
-    if c2w.shape[1] == 3:
-        c2w = np.concatenate([c2w, np.tile([[[0, 0, 0, 1.0]]], (len(c2w), 1, 1))], axis=1)
-    return PosedViews(
-        names=names,
-        image_paths=paths,
-        intrinsics=np.stack(intrs),
-        cam_to_world=c2w,
-        image_sizes=np.array(sizes, dtype=np.int64),
-        source_format="nerfstudio",
-    )
+    c2ws = [np.concatenate([c, [[0, 0, 0, 1.0]]]) if c.shape[0] == 3 else c for c in c2ws]
+    return PosedViews.from_lists(names, paths, intrs, c2ws, sizes, "nerfstudio")
 
 
 # --------------------------------------------------------------------------------------------- colmap
@@ -435,14 +440,7 @@ def read_colmap(folder: Path, model_dir: Optional[Path] = None, images_dir: Opti
         sizes.append((width, height))
     if not names:
         raise SparsePoseInputError(f"The COLMAP model in {model_dir} has no registered images.", "Re-run the mapper.")
-    return PosedViews(
-        names=names,
-        image_paths=paths,
-        intrinsics=np.stack(intrs),
-        cam_to_world=np.stack(c2ws),
-        image_sizes=np.array(sizes, dtype=np.int64),
-        source_format="colmap",
-    )
+    return PosedViews.from_lists(names, paths, intrs, c2ws, sizes, "colmap")
 
 
 # --------------------------------------------------------------------------------------------- dtu

@@ -107,3 +107,32 @@ def test_sampled_psnr_estimates_the_full_evaluation(trained_run):
     estimate = sampled_psnr(pipeline, 6000)
     assert abs(estimate - full) < 0.75, (estimate, full)
     assert sampled_psnr(pipeline, 300, seed=1) == sampled_psnr(pipeline, 300, seed=1)  # same pixels each time
+
+
+def test_paper_config_trains(fern_dir: Path, tmp_path: Path):
+    """sparsepose-paper: positional-encoding MLP with FreeNeRF's linear mask over 90% of 200k steps."""
+    from sparsepose_method.method_configs import sparsepose_paper_config
+    from sparsepose_method.model.encodings import AnnealedPositionalEncoding
+
+    config = sparsepose_paper_config()
+    assert config.max_num_iterations == 200_000 and config.pipeline.model.encoding == "positional"
+    config.output_dir, config.vis, config.timestamp = tmp_path, "tensorboard", "paper"
+    config.max_num_iterations = 3
+    config.pipeline.progress_eval_points = 0
+    config.pipeline.datamanager.train_num_rays_per_batch = 64
+    config.pipeline.datamanager.dataparser.data = fern_dir
+    config.pipeline.datamanager.dataparser.max_image_side = 32
+    config.pipeline.datamanager.dataparser.depth_prior = "none"
+    config.pipeline.model.num_proposal_samples_per_ray = (16, 8)
+    config.pipeline.model.num_nerf_samples_per_ray = 8
+    trainer = train(config)
+    field = trainer.pipeline.model.field
+    assert isinstance(field.position_encoding, AnnealedPositionalEncoding)
+    assert int(trainer.pipeline.model.schedule_total_steps) == 3
+
+
+def test_method_help_exits_zero():
+    for args in (["sparsepose", "--help"], ["sparsepose", "sparsepose-data", "--help"], ["sparsepose-paper", "--help"]):
+        result = subprocess.run([str(BIN / "ns-train"), *args], capture_output=True, text=True, cwd=REPO, timeout=300)
+        assert result.returncode == 0, result.stderr[-2000:]
+        assert "sparsepose" in result.stdout

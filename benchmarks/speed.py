@@ -52,6 +52,7 @@ def main() -> None:
     settings = bench.BenchSettings(
         data=args.data, out=args.out, train_views=("3",), max_image_side=504, iterations=args.iterations,
         rays_per_batch=args.rays, eval_points=args.eval_points, sampled_pixels=args.sampled_pixels, time_render=True,
+        final_full_eval=False,  # hours for nerfacto on this CPU at 504x378; the sampled PSNR is the measure here
     )
     result = bench.run_benchmark(settings, ["nerfacto", "sparsepose"], command=command)
     finals = {f["method"]: f for f in result["finals"]}
@@ -63,8 +64,6 @@ def main() -> None:
         "rays_per_second_ratio": ours["rays_per_second"] / base["rays_per_second"],
         "time_to_nerfacto_final_psnr_ratio": (reach / base["train_seconds"]) if reach is not None else None,
         "render_time_ratio": ours["render_seconds"] / base["render_seconds"],
-        "final_psnr_sparsepose": ours.get("psnr"),
-        "final_psnr_nerfacto": base.get("psnr"),
         "sampled_psnr_sparsepose": ours.get("psnr_sampled"),
         "sampled_psnr_nerfacto": target,
         "sparsepose_seconds_to_reach": reach,

@@ -185,6 +185,8 @@ class BenchSettings:
     sampled_pixels: Optional[int] = None
     """Intermediate evaluations compute PSNR on this many fixed held-out pixels only (the final one is
     full); None: every evaluation is full."""
+    final_full_eval: bool = True
+    """With sampled_pixels: also evaluate every held-out image in full at the end."""
     time_render: bool = False
     """Also time the rendering of the first held-out view at full resolution."""
     seed: int = 0
@@ -260,6 +262,7 @@ def run_method(method: str, settings: BenchSettings) -> Dict:
             time_budget=settings.seconds,
             sampled_pixels=settings.sampled_pixels,
             last_step=settings.iterations - 1,
+            final_full_eval=settings.final_full_eval,
         )
         trainer.train()
         final = dict(progress.rows[-1]) if progress.rows else {"method": method}

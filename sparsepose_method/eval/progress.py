@@ -141,6 +141,7 @@ class TrainingProgress:
         sampled_pixels: when set, intermediate evaluations compute only ``psnr_sampled`` on this many
             held-out pixels; the last one (the last step, or the time budget) is a full evaluation too.
         last_step: the final step of the run (for ``sampled_pixels``).
+        final_full_eval: with ``sampled_pixels``, evaluate the last point in full as well.
     """
 
     def __init__(
@@ -154,8 +155,10 @@ class TrainingProgress:
         time_budget: Optional[float] = None,
         sampled_pixels: Optional[int] = None,
         last_step: Optional[int] = None,
+        final_full_eval: bool = True,
     ):
         self.sampled_pixels = sampled_pixels
+        self.final_full_eval = final_full_eval
         self.last_step = last_step
         self.trainer = trainer
         self.eval_times = sorted(float(t) for t in eval_times)
@@ -191,7 +194,8 @@ class TrainingProgress:
             self.trainer.stop_training = True
             due = final = True
         if due or final:
-            self.evaluate(step, {"loss_total": loss, **loss_dict}, full=self.sampled_pixels is None or final)
+            full = self.sampled_pixels is None or (final and self.final_full_eval)
+            self.evaluate(step, {"loss_total": loss, **loss_dict}, full=full)
         return loss, loss_dict, metrics_dict
 
     def evaluate(self, step: int, losses: Dict[str, torch.Tensor], full: bool = True) -> Dict:

@@ -32,6 +32,11 @@ def _optimizers(field_lr: float, field_lr_final: float, max_steps: int) -> dict:
     }
 
 
+# Rays per forward pass when rendering whole images: big chunks feed a GPU, small ones stay in a CPU's
+# caches (1024 measured ~15% faster than 8192 on this project's 2-core CPU).
+EVAL_CHUNK = 1 << 14 if torch.cuda.is_available() else 1 << 10
+
+
 def sparsepose_config() -> TrainerConfig:
     """Our defaults: hash-grid field with annealed levels, proposal sampling inside the prior's near/far."""
     max_steps = 5000
@@ -45,10 +50,10 @@ def sparsepose_config() -> TrainerConfig:
         mixed_precision=False,
         pipeline=SparsePosePipelineConfig(
             datamanager=SparsePoseDataManagerConfig(dataparser=SparsePoseDataParserConfig()),
-            model=SparsePoseModelConfig(eval_num_rays_per_chunk=1 << 13),
+            model=SparsePoseModelConfig(eval_num_rays_per_chunk=EVAL_CHUNK),
         ),
         optimizers=_optimizers(field_lr=1e-2, field_lr_final=1e-4, max_steps=max_steps),
-        viewer=ViewerConfig(num_rays_per_chunk=1 << 13),
+        viewer=ViewerConfig(num_rays_per_chunk=EVAL_CHUNK),
         vis="viewer",
         # nerfstudio assumes CUDA; fall back to the CPU so the method runs anywhere.
         machine=MachineConfig(device_type="cuda" if torch.cuda.is_available() else "cpu"),
@@ -65,7 +70,7 @@ def sparsepose_paper_config() -> TrainerConfig:
     config.steps_per_eval_all_images = 50_000
     config.pipeline.datamanager.train_num_rays_per_batch = 1024
     config.pipeline.model = SparsePoseModelConfig(
-        eval_num_rays_per_chunk=1 << 13,
+        eval_num_rays_per_chunk=EVAL_CHUNK,
         encoding="positional",
         num_frequencies=10,
         hidden_dim=256,

@@ -200,7 +200,8 @@ def object_centric_splits(data: Path, out: Path) -> str:
                 est, reg, seconds, focal_ratio = np.tile(np.eye(4), (len(gt), 1, 1)), np.zeros(len(gt), dtype=bool), {}, None
                 messages.append(str(exc))
             m = pose_metrics(est, gt.cam_to_world, reg)
-            how = next((x.split(":", 1)[1].split("(")[0].strip() for x in messages if "object-centric fallback" in x), "features only")
+            how = next((x.split("object-centric fallback", 1)[1].split("(")[0].strip(" :") for x in messages
+                        if "object-centric fallback" in x), "did not run")
             rows.append({
                 "scene": scene, "views": " ".join(Path(n).name for n in names), "registered": f"{int(reg.sum())}/{len(reg)}",
                 "max_rot_err_deg": max((x for x in m["pair_rotation_deg"] if x is not None), default=None) if reg.all() else None,
@@ -220,6 +221,50 @@ def object_centric_splits(data: Path, out: Path) -> str:
     return "\n".join(lines)
 
 
+def depth_bias_diagnostics(data: Path, scenes) -> str:
+    """Where the depth/baseline scale bias comes from: the classical SfM alone (no dense stage), its
+    sparse points' depths against the same observations triangulated with the GT cameras, after the
+    camera-centre Sim(3) of the main table; self-calibrated and with the GT focal fixed. Also the
+    conditioning of that Sim(3): singular values of the centred GT camera centres."""
+    import dataclasses
+
+    from sparsepose_method.frontend.api import FrontendSettings, _features_and_matches
+    from sparsepose_method.frontend.images import check_input_images
+    from sparsepose_method.frontend.sfm import project_batch, reconstruct_sparse, triangulate_batch
+
+    lines = ["| scene | focal | focal est/GT | pair rotation errors (deg) | sparse depth bias GT/ours | GT centre singular values |",
+             "|---|---|---|---|---|---|"]
+    for scene in scenes:
+        gt = standard_split(scene, data)
+        checked = check_input_images(gt.image_paths)
+        settings = FrontendSettings(backend="classical")
+        feats, matches = _features_and_matches(checked["images"], settings, {}, None)
+        sizes = np.array([(i.shape[1], i.shape[0]) for i in checked["images"]])
+        centres = gt.cam_to_world[:, :3, 3]
+        sv = np.linalg.svd(centres - centres.mean(axis=0), compute_uv=False)
+        for label, sfm in (("self-calibrated", settings.sfm),
+                           ("GT focal fixed", dataclasses.replace(settings.sfm, focal=float(gt.intrinsics[0, 0, 0]), fix_focal=True))):
+            model = reconstruct_sparse(feats, matches, sizes, sfm)
+            if model.num_registered < 3:
+                lines.append(f"| {scene} | {label} | - | fewer than 3 views registered | - | - |")
+                continue
+            sim = umeyama_sim3(model.cam_to_world[:, :3, 3], centres)
+            uv = np.zeros((len(model.points), len(gt), 2))
+            mask = np.zeros((len(model.points), len(gt)), dtype=bool)
+            uv[model.obs_point, model.obs_view] = model.obs_uv
+            mask[model.obs_point, model.obs_view] = True
+            w2c = np.linalg.inv(gt.cam_to_world)
+            _, z_ours = project_batch(sim.apply(model.points), w2c, gt.intrinsics)
+            _, z_gt = project_batch(triangulate_batch(w2c, gt.intrinsics, uv, mask), w2c, gt.intrinsics)
+            ratio = (z_gt / z_ours)[mask]
+            ratio = ratio[np.isfinite(ratio) & (ratio > 0)]
+            rot = pose_metrics(model.cam_to_world, gt.cam_to_world)["pair_rotation_deg"]
+            lines.append(f"| {scene} | {label} | {model.intrinsics[0, 0, 0] / gt.intrinsics[0, 0, 0]:.3f} | "
+                         f"{', '.join(f'{r:.2f}' for r in rot)} | {np.median(ratio):.3f} ({len(ratio)} obs.) | "
+                         f"{', '.join(f'{x:.3g}' for x in sv[:2])} |")
+    return "\n".join(lines)
+
+
 def fmt(x, pct=False):
     if x is None or (isinstance(x, float) and not np.isfinite(x)):
         return "-"
@@ -231,6 +276,8 @@ def main() -> int:
     parser.add_argument("--data", type=Path, default=ROOT.parent / "shared" / "data")
     parser.add_argument("--scenes", nargs="+", default=["fern", "lego", "dtu_scan24", "temple"])
     parser.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "frontend_poses")
+    parser.add_argument("--depth-bias", action="store_true",
+                        help="also diagnose the depth scale bias on fern and dtu_scan24 -> frontend_depth_bias.md")
     parser.add_argument("--object-splits", action="store_true",
                         help="also run the classical backend on further 3-view subsets of lego and temple "
                              "(robustness of the object-centric fallback) -> frontend_object_centric.md")
@@ -309,13 +356,25 @@ def main() -> int:
          "isolating depth quality from pose error. pose_seconds of ours = image loading and input checks + SIFT + " \
          "matching + SfM (pycolmap's: extraction + exhaustive matching + incremental mapping), plus the " \
          "object-centric fallback where it ran (fallback_seconds: that part alone; it runs only when feature " \
-         "registration leaves views out and every view shows one object on a clean background); dense_seconds = plane " \
+         "matching places at most one pair of views and every view shows one object on a clean background); " \
+         "dense_seconds = plane " \
          "sweep + consistency + completion (fusion not included). Times are wall clock on a shared 2-core machine; " \
          "compare them with the pycolmap row of the same run. pycolmap's own RANSAC is not seeded, so its fern " \
          "result varies between 2/3 and 3/3 registered across runs; ours is seeded and repeatable.\n"
     md += "\n" + target_report(rows) + "\n"
     args.out.with_suffix(".md").write_text(md)
     print(table)
+    if args.depth_bias:
+        out = args.out.with_name("frontend_depth_bias")
+        diag = depth_bias_diagnostics(args.data, [sc for sc in ("fern", "dtu_scan24") if sc in args.scenes])
+        out.with_suffix(".md").write_text(
+            f"# Depth scale bias of the 3-view classical SfM\n\n```\n{header}```\n\n{diag}\n\n"
+            "Sparse depth bias: median of GT-pose depth / our depth (after the camera-centre Sim(3)) over the SfM's own "
+            "observations, no dense stage involved. Focal est/GT 1.0 with 'GT focal fixed' (the principal point stays at "
+            "the image centre). The second singular value of the GT centres is far from 0, so the Sim(3) scale "
+            "is well conditioned for these splits.\n"
+        )
+        print(diag)
     if args.object_splits:
         out = args.out.with_name("frontend_object_centric")
         print("object-centric fallback on further 3-view subsets", flush=True)
@@ -324,9 +383,9 @@ def main() -> int:
             f"# Object-centric fallback beyond the standard splits\n\n```\n{header}```\n\n{extra}\n\n"
             "The first row of each scene is its standard split. Classical backend end to end (dense stage at a "
             "tiny size; poses only are scored). max_rot_err_deg / max_trans_err_deg: worst pair over the 3 pairs; "
-            "focal_ratio: estimated / calibrated focal; fallback: what the object-centric stage did (or "
-            "'features only' when it did not run). A placed-but-wrong result is possible: the silhouettes of "
-            "3 views can be explained by more than one camera set (see the notes in the report).\n"
+            "focal_ratio: estimated / calibrated focal; fallback: what the object-centric stage did. A placed-but-wrong result is possible: the silhouettes of "
+            "3 views can be explained by more than one camera set, which is what the wrong rows are (their silhouette "
+            "scores are as good as the true cameras').\n"
         )
         print(extra)
     return 0

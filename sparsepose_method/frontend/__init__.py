@@ -9,6 +9,7 @@ Entry points (import them from their modules; this package stays import-light):
 - ``sparsepose-estimate`` (:mod:`sparsepose_method.frontend.cli`).
 
 Modules: ``images`` (loading, input checks), ``features`` (SIFT, matching, epipolar geometry),
-``sfm`` (sparse-view structure from motion), ``dense`` (plane-sweep depth, fusion), ``mast3r``
+``sfm`` (sparse-view structure from motion), ``object_centric`` (silhouette-based pose fallback for
+wide-baseline views of one object), ``dense`` (plane-sweep depth, fusion), ``mast3r``
 (MASt3R-SfM backend), ``scene_prior`` (folder format), ``bounds`` (near/far).
 """

@@ -1,7 +1,8 @@
 """The front-end interface: image files -> :class:`ScenePrior`, with backends and a cache.
 
 Backends:
-- ``classical``: SIFT + sparse-view SfM (:mod:`.sfm`) + plane-sweep depth (:mod:`.dense`).
+- ``classical``: SIFT + sparse-view SfM (:mod:`.sfm`) + plane-sweep depth (:mod:`.dense`); views that
+  matching cannot place are placed from object silhouettes when the photos allow (:mod:`.object_centric`).
 - ``mast3r``: MASt3R-SfM when the ``mast3r`` package and a checkpoint are available (:mod:`.mast3r`).
 - ``given``: poses and intrinsics from a posed dataset (scene_readers); depth etc. still estimated.
 - ``auto``: ``mast3r`` if available, else ``classical`` (it says which).
@@ -24,6 +25,7 @@ from sparsepose_method.frontend.bounds import near_far_from_points
 from sparsepose_method.frontend.dense import DenseSettings, estimate_dense_depths, fuse_point_cloud
 from sparsepose_method.frontend.features import epipolar_distance, extract_sift, fundamental_from_poses, match_all_pairs
 from sparsepose_method.frontend.images import check_input_images, to_gray
+from sparsepose_method.frontend.object_centric import ObjectCentricSettings, register_object_centric
 from sparsepose_method.frontend.scene_prior import ScenePrior, load_prior, prior_matches, save_prior, settings_hash
 from sparsepose_method.frontend.sfm import SfmSettings, project_batch, reconstruct_sparse, triangulate_batch
 
@@ -47,6 +49,12 @@ class FrontendSettings:
     """Sparse-view SfM options (classical backend)."""
     dense: DenseSettings = field(default_factory=DenseSettings)
     """Plane-sweep depth options."""
+    object_centric_fallback: bool = True
+    """classical backend: when feature matching places at most one pair of views and every photo shows
+    one whole object on a clean background, place all views from their silhouettes (orbit prior:
+    upright cameras looking at the object centre), anchored by a feature-matched pair if any."""
+    object_centric: ObjectCentricSettings = field(default_factory=ObjectCentricSettings)
+    """Options of the object-centric fallback."""
     fusion_min_confidence: float = 0.5
     """Depth pixels below this confidence are left out of the fused cloud."""
     near_far_margin: float = 0.05
@@ -252,6 +260,18 @@ def _classical(paths, images, hashes, settings: FrontendSettings, progress, seco
     names = [Path(p).name for p in paths]
     _say(progress, f"front end: registered {model.num_registered}/{len(paths)} views, {len(model.points)} points, "
          f"reprojection {model.reprojection_error_px:.2f} px, focal {model.focal_relative:.3f} x longer side")
+    # Only when matching placed at most one pair: a larger feature reconstruction is more accurate
+    # than silhouettes and is kept (with its unregistered views reported as before).
+    if model.num_registered < len(paths) and model.num_registered <= 2 and settings.object_centric_fallback:
+        t0 = time.perf_counter()
+        found, message = register_object_centric(paths, images, features, matches, settings.object_centric,
+                                                 focal_px=settings.sfm.focal)
+        seconds["object_centric"] = time.perf_counter() - t0
+        seconds["poses"] = time.perf_counter() - t_start
+        _say(progress, f"front end: {message}")
+        if found is not None:
+            return assemble_prior(paths, images, hashes, found.intrinsics, found.cam_to_world, found.points, settings,
+                                  "classical", seconds, (), progress)
     failed = [n for n, r in zip(names, model.registered) if not r]
     if model.num_registered < 2 or (failed and not settings.allow_partial):
         overlaps = ", ".join(f"{names[i]}-{names[j]}: {k}" for (i, j), k in model.pair_inliers.items())

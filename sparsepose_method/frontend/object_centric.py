@@ -1,0 +1,1070 @@
+"""Object-centric pose fallback: camera poses of a few wide-baseline views of one object from silhouettes.
+
+Where feature matching has nothing to offer (views 90-180 degrees apart around an object on a plain
+background: NeRF-synthetic renders, turntable captures), the outline of the object still constrains
+the cameras. This module estimates the poses of ``N`` such views under an *orbit prior*:
+
+- every camera looks at the object centre (the principal point sees it) from the same distance;
+- cameras are upright about one world "up" axis: their roll is a shared multiple of 90 degrees
+  (landscape, portrait or upside-down photos), refined afterwards per camera;
+- one shared pinhole focal length, the principal point at the image centre.
+
+A camera is then ``(azimuth, elevation)`` on a sphere around the object (:func:`orbit_cameras`).
+Hypotheses are scored by silhouette consistency:
+
+- *epipolar tangency* (:func:`tangency_errors`): the outer epipolar tangents of one silhouette must
+  map onto those of the other (frontier points). It needs only convex hulls, so an exhaustive
+  orbit grid of three views (pair errors on 3-D grids, summed over the pairs for every 5-D cell)
+  costs a few seconds;
+- *silhouette coherence* (:func:`silhouette_coherence`, Hernandez, Schmitt & Cipolla 2007): the
+  fraction of each silhouette whose viewing ray meets the other views' cones at one depth -- the
+  visual hull of the others must explain it. Tangency alone has many near-perfect wrong solutions
+  (two constraints per pair); coherence ranks the hill-climbed grid survivors and drives the final
+  refinement (per-camera roll, off-centre tilt and distance, shared focal).
+
+When features do verify a pair (e.g. two neighbouring views of three), that pair anchors the
+search (:func:`_anchored_hypotheses`): its relative pose at each focal of a grid, the other views
+placed around it by silhouettes, and its matches' Sampson error added to the score.
+
+Limits (measured on lego/temple, see ``benchmarks/results/frontend_object_centric.md``): three
+silhouettes of a smooth or box-like object can be explained by more than one camera set, so a
+placed result can be wrong with a good score; the focal length is weakly constrained.
+
+Convention: the world frame of the result is centred on the object, ``z`` is the up axis, the
+cameras are at unit distance (the scale of a reconstruction without correspondences is arbitrary).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import List, Optional, Sequence, Tuple
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+# ------------------------------------------------------------------------------------- silhouettes
+
+
+def otsu_threshold(values: np.ndarray, bins: int = 256) -> float:
+    """Otsu's threshold of a 1-D sample (maximizes the between-class variance).
+
+    Convention: a constant sample gives its value; tied maxima (an empty gap between the classes)
+    give the middle of the gap.
+    """
+    values = np.asarray(values, dtype=np.float64).ravel()
+    lo, hi = float(values.min()), float(values.max())
+    if hi <= lo:
+        return lo
+    hist, edges = np.histogram(values, bins=bins, range=(lo, hi))
+    centres = (edges[:-1] + edges[1:]) / 2
+    w0 = np.cumsum(hist).astype(np.float64)
+    m0 = np.cumsum(hist * centres)
+    total, mean_total = w0[-1], m0[-1]
+    w1 = total - w0
+    ok = (w0 > 0) & (w1 > 0)
+    between = np.zeros_like(centres)
+    between[ok] = (mean_total * w0[ok] / total - m0[ok]) ** 2 / (w0[ok] * w1[ok])
+    # Thresholds in an empty gap between the classes tie: take the middle of the tied run.
+    ties = np.flatnonzero(between >= between.max() * (1 - 1e-12))
+    return float(centres[ties].mean())
+
+
+@dataclass
+class Silhouette:
+    """Foreground mask of one view and how trustworthy it is as an object outline.
+
+    Attributes:
+        mask: ``(H, W)`` bool, holes filled.
+        border_fraction: fraction of the image border covered by the mask (an object cut by the
+            image frame has no complete outline).
+        area_fraction: mask area / image area.
+        contrast: median colour distance of the mask from the background over the background's own
+            spread (high for a clean backdrop).
+    """
+
+    mask: np.ndarray
+    border_fraction: float
+    area_fraction: float
+    contrast: float
+
+    @property
+    def usable(self) -> bool:
+        return self.border_fraction < 0.02 and 0.01 < self.area_fraction < 0.8 and self.contrast > 3.0
+
+
+def foreground_silhouette(rgb: np.ndarray, alpha: Optional[np.ndarray] = None) -> Silhouette:
+    """Silhouette of an object photographed on a near-uniform background.
+
+    With ``alpha`` (``(H, W)`` uint8, e.g. NeRF-synthetic renders) the mask is ``alpha > 127``.
+    Otherwise the background colour is the median of the image border and the mask is the pixels
+    whose RGB distance from it exceeds Otsu's threshold. Both are cleaned by a 2-pixel opening,
+    components smaller than 5% of the largest are dropped and holes are filled (a filled silhouette
+    is a superset of the true one, which keeps the visual hull conservative).
+
+    Convention: an image with no foreground gives an empty mask with ``usable`` False.
+    """
+    from scipy import ndimage
+
+    rgb = np.asarray(rgb)
+    if rgb.ndim != 3 or rgb.shape[2] != 3:
+        raise ValueError(f"rgb must be (H, W, 3), got {rgb.shape}")
+    x = rgb.astype(np.float32)
+    border = np.concatenate([x[0], x[-1], x[:, 0], x[:, -1]])
+    background = np.median(border, axis=0)
+    dist = np.linalg.norm(x - background, axis=-1)
+    if alpha is not None:
+        mask = np.asarray(alpha) > 127
+    else:
+        mask = dist > otsu_threshold(dist)
+    mask = ndimage.binary_opening(mask, iterations=2)
+    labels, count = ndimage.label(mask)
+    if count:
+        sizes = ndimage.sum(mask, labels, range(1, count + 1))
+        mask = np.isin(labels, np.flatnonzero(sizes >= 0.05 * sizes.max()) + 1)
+    mask = ndimage.binary_fill_holes(mask)
+    edge = np.concatenate([mask[0], mask[-1], mask[:, 0], mask[:, -1]])
+    bg_dist = np.linalg.norm(border - background, axis=-1)
+    spread = max(float(np.percentile(bg_dist, 90)), 1.0)
+    contrast = float(np.median(dist[mask]) / spread) if mask.any() else 0.0
+    return Silhouette(mask=mask, border_fraction=float(edge.mean()), area_fraction=float(mask.mean()), contrast=contrast)
+
+
+# ------------------------------------------------------------------------------------ orbit cameras
+
+
+def orbit_cameras(azimuth, elevation, roll, distance=1.0) -> torch.Tensor:
+    r"""OpenCV camera-to-world matrices of cameras on a sphere looking at the origin, ``z`` up.
+
+    The centre is :math:`d(\cos e \cos a, \cos e \sin a, \sin e)`; with ``roll = 0`` the image x axis
+    is horizontal and the image y axis points down (world up appears up in the image); ``roll``
+    turns the camera about its optical axis (image content turns by ``-roll``).
+
+    Args: broadcastable tensors (radians); returns ``(..., 4, 4)`` float64.
+    Convention: at ``|elevation| = 90`` degrees the azimuth fixes the image axes (no singularity).
+    """
+    az, el, rl, d = torch.broadcast_tensors(*(torch.as_tensor(v, dtype=torch.float64) for v in (azimuth, elevation, roll, distance)))
+    ca, sa, ce, se = torch.cos(az), torch.sin(az), torch.cos(el), torch.sin(el)
+    forward = -torch.stack([ce * ca, ce * sa, se], dim=-1)
+    right = torch.stack([-sa, ca, torch.zeros_like(az)], dim=-1)
+    down = torch.cross(forward, right, dim=-1)
+    base = torch.stack([right, down, forward], dim=-1)
+    cr, sr, zero, one = torch.cos(rl), torch.sin(rl), torch.zeros_like(rl), torch.ones_like(rl)
+    spin = torch.stack([torch.stack([cr, -sr, zero], -1), torch.stack([sr, cr, zero], -1), torch.stack([zero, zero, one], -1)], -2)
+    out = torch.zeros(az.shape + (4, 4), dtype=torch.float64)
+    out[..., :3, :3] = base @ spin
+    out[..., :3, 3] = -forward * d[..., None]
+    out[..., 3, 3] = 1.0
+    return out
+
+
+# --------------------------------------------------------------------------- silhouette set (scoring)
+
+
+@dataclass
+class SilhouetteSet:
+    """Silhouettes of ``V`` views prepared for batched scoring.
+
+    Attributes:
+        sizes: ``(V, 2)`` full image (width, height).
+        hulls: per view ``(n, 2)`` convex-hull vertices (full-resolution pixels).
+        sdf: ``(V, 1, h, w)`` signed distance to the outline at the scoring resolution (pixels,
+            positive inside).
+        scale: scoring resolution / full resolution.
+        samples: per view ``(P, 2)`` full-resolution pixels inside the silhouette (a fixed random
+            subset, half of them within 2 pixels of the outline where coherence is decided).
+    """
+
+    sizes: np.ndarray
+    hulls: List[np.ndarray]
+    sdf: torch.Tensor
+    scale: float
+    samples: List[np.ndarray]
+
+    @classmethod
+    def from_masks(cls, masks: Sequence[np.ndarray], long_side: int = 128, num_samples: int = 300, seed: int = 0) -> "SilhouetteSet":
+        from PIL import Image
+        from scipy import ndimage
+        from scipy.spatial import ConvexHull
+
+        rng = np.random.default_rng(seed)
+        height, width = masks[0].shape
+        if any(m.shape != (height, width) for m in masks):
+            raise ValueError("all silhouettes must have the same size")
+        scale = long_side / max(height, width)
+        h, w = max(int(round(height * scale)), 8), max(int(round(width * scale)), 8)
+        sdf, hulls, samples = [], [], []
+        for mask in masks:
+            ys, xs = np.nonzero(mask)
+            if len(xs) < 3:
+                raise ValueError("a silhouette is empty")
+            pts = np.stack([xs, ys], 1).astype(np.float64) + 0.5
+            corners = np.concatenate([pts + [dx, dy] for dx in (-0.5, 0.5) for dy in (-0.5, 0.5)])
+            hull = ConvexHull(corners)
+            hulls.append(corners[hull.vertices])
+            small = np.asarray(Image.fromarray(mask.astype(np.uint8) * 255).resize((w, h), Image.BILINEAR)) > 127
+            inside = ndimage.distance_transform_edt(small)
+            outside = ndimage.distance_transform_edt(~small)
+            sdf.append(np.where(small, inside - 0.5, 0.5 - outside))
+            sy, sx = np.nonzero(small)
+            near = inside[sy, sx] <= 2.0
+            picks = []
+            for group, count in ((np.flatnonzero(near), num_samples // 2), (np.flatnonzero(~near), num_samples - num_samples // 2)):
+                if len(group):
+                    picks.append(rng.choice(group, min(count, len(group)), replace=False))
+            idx = np.concatenate(picks)
+            samples.append((np.stack([sx[idx], sy[idx]], 1) + 0.5) / scale)
+        return cls(
+            sizes=np.array([(width, height)] * len(masks)), hulls=hulls,
+            sdf=torch.tensor(np.stack(sdf), dtype=torch.float32)[:, None], scale=scale, samples=samples,
+        )
+
+    def __len__(self) -> int:
+        return len(self.hulls)
+
+    def subset(self, views: Sequence[int]) -> "SilhouetteSet":
+        views = list(views)
+        return SilhouetteSet(
+            sizes=self.sizes[views], hulls=[self.hulls[v] for v in views], sdf=self.sdf[views], scale=self.scale,
+            samples=[self.samples[v] for v in views],
+        )
+
+    def signed_distance(self, view: int, uv: torch.Tensor) -> torch.Tensor:
+        """Signed distance (scoring-resolution pixels) at full-resolution pixels ``(..., 2)``;
+        outside the image it continues the border value (background there)."""
+        _, _, h, w = self.sdf.shape
+        grid = torch.stack([uv[..., 0] * self.scale / w * 2 - 1, uv[..., 1] * self.scale / h * 2 - 1], -1).float()
+        shape = grid.shape[:-1]
+        out = F.grid_sample(self.sdf[view : view + 1], grid.reshape(1, -1, 1, 2), mode="bilinear", padding_mode="border", align_corners=False)
+        return out.reshape(shape)
+
+
+def _intrinsics(focal: torch.Tensor, size: Sequence[float], principal: Optional[Sequence[float]] = None) -> torch.Tensor:
+    """``(B,)`` focal in pixels -> ``(B, 3, 3)``; principal point ``principal`` or the image centre."""
+    k = torch.zeros(focal.shape + (3, 3), dtype=torch.float64)
+    k[..., 0, 0] = focal
+    k[..., 1, 1] = focal
+    k[..., 0, 2] = size[0] / 2.0 if principal is None else principal[0]
+    k[..., 1, 2] = size[1] / 2.0 if principal is None else principal[1]
+    k[..., 2, 2] = 1.0
+    return k
+
+
+def _skew(v: torch.Tensor) -> torch.Tensor:
+    zero = torch.zeros_like(v[..., 0])
+    return torch.stack([
+        torch.stack([zero, -v[..., 2], v[..., 1]], -1),
+        torch.stack([v[..., 2], zero, -v[..., 0]], -1),
+        torch.stack([-v[..., 1], v[..., 0], zero], -1),
+    ], -2)
+
+
+def _outer_tangents(hull: torch.Tensor, epipole: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Touching points of the two lines through ``epipole`` ``(B, 3)`` (homogeneous) tangent to a
+    convex polygon ``(n, 2)``: ``(B, 2)`` each, and ``(B,)`` bool, True where the epipole is inside
+    (every line through it meets the silhouette: no tangent)."""
+    centre = hull.mean(dim=0)
+    w = epipole[:, 2:3]
+    # Directions from the epipole scaled by its homogeneous weight (valid at infinity too; a
+    # negative weight flips every direction, which swaps the two extremes but not the pair).
+    to_vertex = hull[None] * w[:, None] - epipole[:, None, :2]
+    to_centre = centre[None] * w - epipole[:, :2]
+    cross = to_centre[:, None, 0] * to_vertex[..., 1] - to_centre[:, None, 1] * to_vertex[..., 0]
+    dot = (to_centre[:, None] * to_vertex).sum(-1)
+    angle = torch.atan2(cross, dot)
+    lo, hi = angle.argmin(dim=1), angle.argmax(dim=1)
+    inside = (angle.max(dim=1).values - angle.min(dim=1).values) > np.pi * 0.999
+    return hull[lo], hull[hi], inside
+
+
+def _pair_tangency(fmat: torch.Tensor, e_i: torch.Tensor, e_j: torch.Tensor, hull_i: torch.Tensor, hull_j: torch.Tensor,
+                   longer: float, cap: float) -> Tuple[torch.Tensor, torch.Tensor]:
+    """Tangency error of one pair (see :func:`tangency_errors`) for ``(B, 3, 3)`` fundamental
+    matrices and ``(B, 3)`` epipoles; also True where an epipole is inside its silhouette."""
+    t1, t2, in_i = _outer_tangents(hull_i, e_i)
+    u1, u2, in_j = _outer_tangents(hull_j, e_j)
+
+    def dist(fm, p, q):  # distance of q (B, 2) to the epipolar line F p
+        line = (fm @ torch.cat([p, torch.ones_like(p[:, :1])], 1)[..., None])[..., 0]
+        num = (line[:, :2] * q).sum(-1) + line[:, 2]
+        return (num.abs() / line[:, :2].norm(dim=-1).clamp(min=1e-12) / longer).clamp(max=cap)
+
+    ft = fmat.transpose(-1, -2)
+    straight = dist(fmat, t1, u1) + dist(fmat, t2, u2) + dist(ft, u1, t1) + dist(ft, u2, t2)
+    crossed = dist(fmat, t1, u2) + dist(fmat, t2, u1) + dist(ft, u2, t1) + dist(ft, u1, t2)
+    return torch.minimum(straight, crossed) / 4.0, in_i | in_j
+
+
+def fundamental_tangency_error(fmat: np.ndarray, sils: SilhouetteSet, i: int, j: int, cap: float = 0.05) -> float:
+    """Epipolar-tangency error (fraction of the longer side) of views ``i, j`` under a fundamental
+    matrix (``x_j^T F x_i = 0``), epipoles from its null spaces: a matched pair's geometry must also
+    explain the two outlines. Convention: an epipole inside a silhouette gives ``cap / 2``."""
+    f = torch.as_tensor(fmat, dtype=torch.float64)
+    e_i = torch.linalg.svd(f).Vh[-1]  # F e_i = 0
+    e_j = torch.linalg.svd(f.T).Vh[-1]
+    hulls = [torch.as_tensor(sils.hulls[v], dtype=torch.float64) for v in (i, j)]
+    err, inside = _pair_tangency(f[None], e_i[None], e_j[None], hulls[0], hulls[1], float(max(sils.sizes[0])), cap)
+    return float(cap / 2) if bool(inside) else float(err)
+
+
+def tangency_errors(
+    sils: SilhouetteSet, cam_to_world: torch.Tensor, focal: torch.Tensor, cap: float = 0.05,
+    principal: Optional[Sequence[float]] = None,
+) -> torch.Tensor:
+    r"""Epipolar-tangency error of every view pair, ``(B, P)`` for ``(B, V, 4, 4)`` hypotheses.
+
+    For the pair ``(i, j)`` the outer tangents from the epipole to silhouette ``i`` touch it at
+    :math:`t_1, t_2`; their epipolar lines :math:`F t_k` in view ``j`` must pass through the
+    touching points :math:`u_1, u_2` of silhouette ``j`` (frontier points). The error is the mean
+    point-line distance, symmetric in ``i, j``, best of the two pairings, as a fraction of the longer
+    image side, each distance capped at ``cap``. Convention: a pair whose epipole lies inside a
+    silhouette has no outer tangents, or whose centres nearly coincide (baseline under 0.15 of the
+    distance to the object, about 9 degrees), gets ``cap / 2`` (neither evidence for nor against).
+    """
+    b, v = cam_to_world.shape[:2]
+    w2c = torch.linalg.inv(cam_to_world)
+    size = sils.sizes[0]
+    longer = float(max(size))
+    k = _intrinsics(focal, size, principal)
+    k_inv = torch.linalg.inv(k)
+    hulls = [torch.as_tensor(h, dtype=torch.float64) for h in sils.hulls]
+    out = []
+    for i in range(v):
+        for j in range(i + 1, v):
+            rel_r = w2c[:, j, :3, :3] @ w2c[:, i, :3, :3].transpose(-1, -2)
+            rel_t = w2c[:, j, :3, 3] - (rel_r @ w2c[:, i, :3, 3, None])[..., 0]
+            fmat = k_inv.transpose(-1, -2) @ _skew(rel_t) @ rel_r @ k_inv  # x_j^T F x_i = 0
+            centre_j_in_i = (w2c[:, i, :3, :3] @ cam_to_world[:, j, :3, 3, None])[..., 0] + w2c[:, i, :3, 3]
+            centre_i_in_j = (w2c[:, j, :3, :3] @ cam_to_world[:, i, :3, 3, None])[..., 0] + w2c[:, j, :3, 3]
+            e_i = (k @ centre_j_in_i[..., None])[..., 0]
+            e_j = (k @ centre_i_in_j[..., None])[..., 0]
+            err, inside = _pair_tangency(fmat, e_i, e_j, hulls[i], hulls[j], longer, cap)
+            # Near-coincident centres leave F undetermined (0/0): no evidence either way.
+            baseline = (cam_to_world[:, i, :3, 3] - cam_to_world[:, j, :3, 3]).norm(dim=-1)
+            reach = torch.maximum(cam_to_world[:, i, :3, 3].norm(dim=-1), cam_to_world[:, j, :3, 3].norm(dim=-1))
+            degenerate = inside | (baseline < 0.15 * reach)
+            out.append(torch.where(degenerate, torch.full_like(err, cap / 2), err))
+    return torch.stack(out, dim=1)
+
+
+def silhouette_coherence(
+    sils: SilhouetteSet, cam_to_world: torch.Tensor, focal: torch.Tensor, radius: float, num_depths: int = 48,
+    margin_px: float = 1.0, softness_px: float = 0.5, principal: Optional[Sequence[float]] = None,
+) -> torch.Tensor:
+    r"""Silhouette coherence of ``(B, V, 4, 4)`` hypotheses: ``(B, V)`` in [0, 1].
+
+    For each sample pixel of silhouette ``i`` the viewing ray is sampled at ``num_depths`` depths
+    within ``radius`` of the object centre (the origin); a sample is inside the other views' cones
+    with softness :math:`\sigma((d_j + m) / s)` (``d_j`` signed distance to silhouette ``j`` in
+    scoring pixels, margin ``m`` absorbs segmentation and discretization error), a ray is explained
+    by its best sample (the minimum over the other views, maximum along the ray), and the score of
+    view ``i`` is the mean over its samples. 1 means the visual hull of the other views explains
+    the whole silhouette.
+    """
+    b, v = cam_to_world.shape[:2]
+    w2c = torch.linalg.inv(cam_to_world).float()
+    c2w = cam_to_world.float()
+    size = sils.sizes[0]
+    k = _intrinsics(focal, size, principal).float()
+    out = torch.zeros(b, v)
+    steps = torch.linspace(-1.0, 1.0, num_depths)
+    for i in range(v):
+        pix = torch.as_tensor(sils.samples[i], dtype=torch.float32)
+        rays = torch.cat([pix, torch.ones(len(pix), 1)], 1)  # (P, 3)
+        rays = rays @ torch.linalg.inv(k).transpose(-1, -2)  # (B, P, 3)
+        dist = c2w[:, i, :3, 3].norm(dim=-1)  # (B,)
+        depth = (dist[:, None] + radius * steps[None]).clamp(min=1e-3)  # (B, S)
+        ray_world = rays @ c2w[:, i, :3, :3].transpose(-1, -2)  # (B, P, 3)
+        points = ray_world[:, :, None, :] * depth[:, None, :, None] + c2w[:, i, None, None, :3, 3]  # (B, P, S, 3)
+        best = None
+        for j in range(v):
+            if j == i:
+                continue
+            cam = points @ w2c[:, j, None, :3, :3].transpose(-1, -2) + w2c[:, j, None, None, :3, 3]
+            z = cam[..., 2]
+            uv = cam[..., :2] / z.clamp(min=1e-6)[..., None] * k[:, None, None, 0, 0, None] + k[:, None, None, :2, 2]
+            sd = sils.signed_distance(j, uv)
+            inside = torch.sigmoid((sd + margin_px) / softness_px)
+            inside = torch.where(z > 1e-6, inside, torch.zeros_like(inside))
+            best = inside if best is None else torch.minimum(best, inside)
+        out[:, i] = best.max(dim=-1).values.mean(dim=-1)
+    return out
+
+
+# ------------------------------------------------------------------------------------------ search
+
+
+@dataclass
+class ObjectCentricSettings:
+    """Options of :func:`estimate_orbit_poses`."""
+
+    grid_step_deg: float = 7.5
+    """Step of the exhaustive azimuth/elevation grid of the first three views."""
+    elevation_range_deg: Tuple[float, float] = (-45.0, 85.0)
+    """Elevations searched (relative to the shared up axis; symmetric about 0 when a feature pair
+    anchors the search, whose up axis has no sign)."""
+    focal_starts: Tuple[float, ...] = (0.9, 1.4, 2.2)
+    """Focal lengths of the grid, units of the longer image side (refined afterwards); an anchored
+    search tries 17 from 0.6 to 4.0 instead, since the anchor pair's pose depends on it."""
+    grid_keep: int = 600
+    """Best grid hypotheses (by epipolar tangency) that are climbed and ranked by coherence."""
+    climb_iterations: int = 100
+    """Iterations of each of the two tangency hill climbs (orbit angles, then with roll, tilt and
+    distance) of every kept grid hypothesis."""
+    candidates: int = 6
+    """Distinct best hypotheses after the coherence ranking that are refined with coherence."""
+    refine_iterations: int = 80
+    """Iterations of the refinement (per-camera roll, off-axis tilt, distance, focal)."""
+    coherence_weight: float = 0.05
+    """Weight of (1 - coherence) against the tangency error (fraction of the longer side)."""
+    feature_weight: float = 1.0
+    """Weight of the mean Sampson error (fraction of the longer side) of feature inliers of pairs
+    registered by matching, when some are given."""
+    seed: int = 0
+    """Seed of the random proposals (results are reproducible)."""
+    extend_keep: int = 100
+    """With more than 3 views: best triples around which each further view is placed by its own grid."""
+    keep_debug: bool = False
+    """Keep every ranked hypothesis in ``OrbitEstimate.details`` (analysis)."""
+
+
+def _rot_x(a: torch.Tensor) -> torch.Tensor:
+    c, s, z, o = torch.cos(a), torch.sin(a), torch.zeros_like(a), torch.ones_like(a)
+    return torch.stack([torch.stack([o, z, z], -1), torch.stack([z, c, -s], -1), torch.stack([z, s, c], -1)], -2)
+
+
+def _rot_y(a: torch.Tensor) -> torch.Tensor:
+    c, s, z, o = torch.cos(a), torch.sin(a), torch.zeros_like(a), torch.ones_like(a)
+    return torch.stack([torch.stack([c, z, s], -1), torch.stack([z, o, z], -1), torch.stack([-s, z, c], -1)], -2)
+
+
+@dataclass
+class OrbitHypotheses:
+    """A batch of ``B`` object-centric hypotheses of ``V`` cameras (angles in radians).
+
+    ``azimuth``/``elevation``/``roll`` ``(B, V)`` orbit angles (``azimuth[:, 0] = 0`` is the gauge),
+    ``tilt`` ``(B, V, 2)`` small turns about the camera x and y axes (off-centre aim), ``log_distance``
+    ``(B, V)`` (``[:, 0] = 0``: unit distance of the first camera), ``log_focal`` ``(B,)`` focal in
+    units of the longer image side.
+    """
+
+    azimuth: torch.Tensor
+    elevation: torch.Tensor
+    roll: torch.Tensor
+    tilt: torch.Tensor
+    log_distance: torch.Tensor
+    log_focal: torch.Tensor
+
+    def cameras(self) -> torch.Tensor:
+        c2w = orbit_cameras(self.azimuth, self.elevation, self.roll, torch.exp(self.log_distance))
+        turn = _rot_x(self.tilt[..., 0]) @ _rot_y(self.tilt[..., 1])
+        c2w = c2w.clone()
+        c2w[..., :3, :3] = c2w[..., :3, :3] @ turn
+        return c2w
+
+    def focal_px(self, longer: float) -> torch.Tensor:
+        return torch.exp(self.log_focal) * longer
+
+    def select(self, idx) -> "OrbitHypotheses":
+        return OrbitHypotheses(*(getattr(self, n)[idx] for n in ("azimuth", "elevation", "roll", "tilt", "log_distance", "log_focal")))
+
+    @staticmethod
+    def cat(items: Sequence["OrbitHypotheses"]) -> "OrbitHypotheses":
+        return OrbitHypotheses(*(torch.cat([getattr(h, n) for h in items]) for n in ("azimuth", "elevation", "roll", "tilt", "log_distance", "log_focal")))
+
+    def perturbed(self, sigma_angle: float, sigma_log: float, full: bool, gen: torch.Generator) -> "OrbitHypotheses":
+        """A random neighbour of every hypothesis; ``full`` also moves roll, tilt and distance."""
+        b, v = self.azimuth.shape
+
+        def noise(*shape):
+            return torch.randn(*shape, generator=gen, dtype=torch.float64)
+
+        az = self.azimuth + sigma_angle * noise(b, v)
+        az[:, 0] = 0.0
+        el = (self.elevation + sigma_angle * noise(b, v)).clamp(-np.pi / 2 + 1e-3, np.pi / 2 - 1e-3)
+        roll, tilt, logd = self.roll, self.tilt, self.log_distance
+        if full:
+            roll = roll + 0.3 * sigma_angle * noise(b, v)
+            tilt = tilt + 0.2 * sigma_angle * noise(b, v, 2)
+            logd = logd + 0.3 * sigma_log * noise(b, v)
+            logd[:, 0] = 0.0
+        logf = self.log_focal + sigma_log * noise(b)
+        out = OrbitHypotheses(az, el, roll, tilt, logd, logf)
+        if full:
+            # Half of the proposals move a single view (or only the focal): in 5V + 1 dimensions a
+            # joint move is rarely an improvement near the optimum.
+            single = torch.rand(b, generator=gen) < 0.5
+            chosen = torch.randint(v + 1, (b,), generator=gen)
+            for name in ("azimuth", "elevation", "roll", "tilt", "log_distance"):
+                new_val, old_val = getattr(out, name), getattr(self, name)
+                keep = single[:, None] & (torch.arange(v)[None, :] != chosen[:, None])
+                if new_val.dim() == 3:
+                    keep = keep[..., None]
+                setattr(out, name, torch.where(keep, old_val, new_val))
+            out.log_focal = torch.where(single & (chosen != v), self.log_focal, out.log_focal)
+        return out
+
+
+@dataclass
+class FeatureConstraint:
+    """Inlier matches of a view pair registered by feature matching: ``(M, 2)`` pixels each, and
+    their fundamental matrix (``x_j^T F x_i = 0``) when known."""
+
+    i: int
+    j: int
+    x_i: np.ndarray
+    x_j: np.ndarray
+    fmat: Optional[np.ndarray] = None
+
+
+def verified_pairs(
+    features: Sequence, matches: dict, size: Sequence[int], max_error: float = 0.004, min_inliers: int = 30,
+    max_log_nfa: float = -10.0, guided_epipolar: float = 0.006, seed: int = 0,
+) -> List[FeatureConstraint]:
+    """Pairs whose putative matches hold a significant fundamental-matrix consensus, as constraints.
+
+    LO-RANSAC fundamental matrix (threshold ``max_error`` of the longer side; the a-contrario test
+    of :mod:`.sfm`), then guided re-matching along its epipolar lines (``guided_epipolar`` of the
+    longer side) and a second estimate on those matches. The fundamental matrix needs no focal
+    length, which is still unknown here. ``features``: :class:`~.features.ImageFeatures` per view.
+    """
+    import pycolmap
+
+    from sparsepose_method.frontend.features import guided_matches
+    from sparsepose_method.frontend.sfm import log10_nfa
+
+    longer = float(max(size))
+    out = []
+    opts = pycolmap.RANSACOptions(max_error=max_error * longer, random_seed=seed, max_num_trials=5000, min_num_trials=100)
+    for (i, j), m in matches.items():
+        if len(m) < min_inliers:
+            continue
+        est = pycolmap.estimate_fundamental_matrix(features[i].keypoints[m[:, 0]], features[j].keypoints[m[:, 1]], opts)
+        if est is None or est["num_inliers"] < min_inliers:
+            continue
+        # 7-point model: two more degrees of freedom than the essential matrix the NFA bound assumes.
+        if log10_nfa(len(m), est["num_inliers"] - 2, max_error * longer, size) > max_log_nfa:
+            continue
+        guided = guided_matches(features[i], features[j], np.asarray(est["F"]), guided_epipolar * longer, 0.9)
+        if len(guided) > len(m):
+            again = pycolmap.estimate_fundamental_matrix(features[i].keypoints[guided[:, 0]], features[j].keypoints[guided[:, 1]], opts)
+            if again is not None and again["num_inliers"] > est["num_inliers"]:
+                est, m = again, guided
+        mask = np.asarray(est["inlier_mask"], dtype=bool)
+        out.append(FeatureConstraint(i, j, features[i].keypoints[m[mask, 0]], features[j].keypoints[m[mask, 1]], np.asarray(est["F"])))
+    return out
+
+
+def relative_pose_at_focal(x_i: np.ndarray, x_j: np.ndarray, focal: float, size: Sequence[int], max_error: float = 0.004,
+                           seed: int = 0) -> Optional[np.ndarray]:
+    """``(4, 4)`` pose of camera ``j`` relative to ``i`` (``x_j = R x_i + t``, unit ``t``) from
+    matches, for a shared pinhole camera of focal ``focal`` px with the principal point at the image
+    centre (pycolmap's LO-RANSAC essential matrix, refined on its inliers). None if it fails."""
+    import pycolmap
+
+    from sparsepose_method.frontend.sfm import _camera, _rigid_to_w2c
+
+    longer = float(max(size))
+    cam = _camera(focal / longer, size)
+    opts = pycolmap.RANSACOptions(max_error=max_error * longer, random_seed=seed, max_num_trials=2000, min_num_trials=50)
+    est = pycolmap.estimate_essential_matrix(x_i, x_j, cam, cam, opts)
+    if est is None or est["num_inliers"] < max(8, 0.5 * len(x_i)):
+        return None
+    return _rigid_to_w2c(est["cam2_from_cam1"])
+
+
+def sampson_errors(constraint: FeatureConstraint, cam_to_world: torch.Tensor, focal: torch.Tensor, size, cap: float) -> torch.Tensor:
+    r"""``(B,)`` mean Sampson distance of a pair's matches under each hypothesis, as a fraction of the
+    longer image side, each match capped at ``cap``: :math:`\frac{(x_j^T F x_i)^2}{(Fx_i)_1^2 + (Fx_i)_2^2
+    + (F^Tx_j)_1^2 + (F^Tx_j)_2^2}` (square-rooted)."""
+    w2c = torch.linalg.inv(cam_to_world)
+    i, j = constraint.i, constraint.j
+    rel_r = w2c[:, j, :3, :3] @ w2c[:, i, :3, :3].transpose(-1, -2)
+    rel_t = w2c[:, j, :3, 3] - (rel_r @ w2c[:, i, :3, 3, None])[..., 0]
+    k_inv = torch.linalg.inv(_intrinsics(focal, size))
+    fmat = k_inv.transpose(-1, -2) @ _skew(rel_t) @ rel_r @ k_inv
+    xi = torch.cat([torch.as_tensor(constraint.x_i), torch.ones(len(constraint.x_i), 1, dtype=torch.float64)], 1)
+    xj = torch.cat([torch.as_tensor(constraint.x_j), torch.ones(len(constraint.x_j), 1, dtype=torch.float64)], 1)
+    fx = xi @ fmat.transpose(-1, -2)  # (B, M, 3)
+    ftx = xj @ fmat  # (B, M, 3)
+    num = (xj[None] * fx).sum(-1)
+    den = fx[..., 0] ** 2 + fx[..., 1] ** 2 + ftx[..., 0] ** 2 + ftx[..., 1] ** 2
+    dist = num.abs() / den.clamp(min=1e-18).sqrt() / float(max(size))
+    return dist.clamp(max=cap).mean(dim=-1)
+
+
+def _fast_cost(hyp: OrbitHypotheses, sils: SilhouetteSet, longer: float, features: Sequence[FeatureConstraint],
+               settings: ObjectCentricSettings) -> torch.Tensor:
+    c2w = hyp.cameras()
+    focal = hyp.focal_px(longer)
+    cost = tangency_errors(sils, c2w, focal).mean(dim=1)
+    for fc in features:
+        cost = cost + settings.feature_weight * sampson_errors(fc, c2w, focal, sils.sizes[0], cap=0.02)
+    # Weak priors of the orbit model: off-axis aim and unequal distances are allowed, not favoured.
+    cost = cost + 0.01 * (hyp.tilt ** 2).sum(dim=(1, 2)) + 0.01 * (hyp.log_distance ** 2).sum(dim=1)
+    return cost
+
+
+def _climb(hyp: OrbitHypotheses, cost_fn, iterations: int, sigma: Tuple[float, float], full: bool, gen: torch.Generator,
+           frozen_views: Sequence[int] = (), freeze_focal: bool = False):
+    """Batched (1+1) hill climbing with a geometrically annealed step; returns (hypotheses, costs).
+    ``frozen_views`` and (with ``freeze_focal``) the focal keep their values."""
+    cost = cost_fn(hyp)
+    frozen = list(frozen_views)
+    for it in range(iterations):
+        frac = it / max(iterations - 1, 1)
+        s_angle = sigma[0] * (sigma[1] / sigma[0]) ** frac
+        proposal = hyp.perturbed(s_angle, 0.6 * s_angle, full, gen)
+        if frozen:
+            for name in ("azimuth", "elevation", "roll", "tilt", "log_distance"):
+                getattr(proposal, name)[:, frozen] = getattr(hyp, name)[:, frozen]
+        if freeze_focal:
+            proposal.log_focal = hyp.log_focal.clone()
+        new_cost = cost_fn(proposal)
+        better = new_cost < cost
+        if better.any():
+            idx = torch.where(better)[0]
+            for name in ("azimuth", "elevation", "roll", "tilt", "log_distance", "log_focal"):
+                getattr(hyp, name)[idx] = getattr(proposal, name)[idx]
+            cost = torch.where(better, new_cost, cost)
+    return hyp, cost
+
+
+def _rotation_distance_deg(c2w_a: torch.Tensor, c2w_b: torch.Tensor) -> torch.Tensor:
+    """Largest relative-rotation difference over views between two hypotheses' cameras ``(V, 4, 4)``."""
+    rel_a = c2w_a[:, :3, :3].transpose(-1, -2) @ c2w_a[0, :3, :3]
+    rel_b = c2w_b[:, :3, :3].transpose(-1, -2) @ c2w_b[0, :3, :3]
+    diff = rel_a @ rel_b.transpose(-1, -2)
+    cos = ((diff.diagonal(dim1=-2, dim2=-1).sum(-1) - 1) / 2).clamp(-1, 1)
+    return torch.rad2deg(torch.arccos(cos)).max()
+
+
+@dataclass
+class OrbitEstimate:
+    """Result of :func:`estimate_orbit_poses`.
+
+    ``cam_to_world`` ``(V, 4, 4)`` (object at the origin, first camera at unit distance),
+    ``focal_px``, ``coherence`` ``(V,)``, ``tangency`` mean pair error (fraction of the longer side),
+    ``candidates`` how many distinct hypotheses were compared, ``runner_up_gap``: cost difference
+    to the best hypothesis that differs by more than 15 degrees (small = ambiguous).
+    """
+
+    cam_to_world: np.ndarray
+    focal_px: float
+    coherence: np.ndarray
+    tangency: float
+    candidates: int
+    runner_up_gap: float
+    seconds: float = 0.0
+    details: dict = field(default_factory=dict)
+
+
+def _grid_triple(sils: SilhouetteSet, settings: ObjectCentricSettings, focal_px: Optional[float]) -> OrbitHypotheses:
+    """Exhaustive orbit grid of views 0-2: pair tangency errors on ``(el_i, el_j, d_azimuth)`` grids,
+    summed over the three pairs for every ``(el_0, el_1, el_2, az_1, az_2)``, per shared roll and
+    focal start; the ``grid_keep`` best are returned."""
+    step = np.radians(settings.grid_step_deg)
+    lo, hi = np.radians(settings.elevation_range_deg)
+    els = torch.arange(lo, hi + 1e-9, step, dtype=torch.float64)
+    azs = torch.arange(0.0, 2 * np.pi - 1e-9, step, dtype=torch.float64)
+    n_el, n_az = len(els), len(azs)
+    longer = float(max(sils.sizes[0]))
+    focals = [focal_px / longer] if focal_px is not None else list(settings.focal_starts)
+    e1, e2, da = torch.meshgrid(els, els, azs, indexing="ij")
+    pair_az = torch.stack([torch.zeros_like(da), da], -1).reshape(-1, 2)
+    pair_el = torch.stack([e1, e2], -1).reshape(-1, 2)
+    diff = (torch.arange(n_az)[None, :] - torch.arange(n_az)[:, None]) % n_az  # [a1, a2] -> a2 - a1
+    per_chunk = max(1, settings.grid_keep // n_el)
+    found = []  # (cost, roll, focal, e0, e1, e2, a1, a2)
+    for roll in (0.0, np.pi / 2, np.pi, -np.pi / 2):
+        cams = orbit_cameras(pair_az, pair_el, roll, 1.0)
+        for f_rel in focals:
+            focal = torch.full((len(pair_az),), f_rel * longer, dtype=torch.float64)
+            cost = {
+                pair: tangency_errors(sils.subset(pair), cams, focal)[:, 0].reshape(n_el, n_el, n_az).float()
+                for pair in ((0, 1), (0, 2), (1, 2))
+            }
+            for e0 in range(n_el):
+                total = cost[(0, 1)][e0][:, None, :, None] + cost[(0, 2)][e0][None, :, None, :] + cost[(1, 2)][:, :, diff]
+                vals, idx = torch.topk(-total.reshape(-1), per_chunk)
+                for val, ix in zip(vals.tolist(), idx.tolist()):
+                    g1, g2, a1, a2 = np.unravel_index(ix, total.shape)
+                    found.append((-val, roll, f_rel, e0, g1, g2, a1, a2))
+    found.sort(key=lambda r: r[0])
+    found = found[: settings.grid_keep]
+    zero = torch.zeros((), dtype=torch.float64)
+    az = torch.stack([torch.stack([zero, azs[r[6]], azs[r[7]]]) for r in found])
+    el = torch.stack([torch.stack([els[r[3]], els[r[4]], els[r[5]]]) for r in found])
+    n = len(found)
+    return OrbitHypotheses(
+        az, el, torch.tensor([[r[1]] * 3 for r in found], dtype=torch.float64), torch.zeros(n, 3, 2, dtype=torch.float64),
+        torch.zeros(n, 3, dtype=torch.float64), torch.log(torch.tensor([r[2] for r in found], dtype=torch.float64)),
+    )
+
+
+def _extend_view(hyp: OrbitHypotheses, sils: SilhouetteSet, settings: ObjectCentricSettings) -> OrbitHypotheses:
+    """Add the next view to every hypothesis: best ``(az, el)`` on the grid by its tangency with the
+    views already placed (shared roll and focal)."""
+    v = hyp.azimuth.shape[1]
+    step = np.radians(settings.grid_step_deg)
+    lo, hi = np.radians(settings.elevation_range_deg)
+    els = torch.arange(lo, hi + 1e-9, step, dtype=torch.float64)
+    azs = torch.arange(0.0, 2 * np.pi - 1e-9, step, dtype=torch.float64)
+    ge, ga = torch.meshgrid(els, azs, indexing="ij")
+    ge, ga = ge.reshape(-1), ga.reshape(-1)
+    longer = float(max(sils.sizes[0]))
+    sub = sils.subset(list(range(v + 1)))
+    out = []
+    for b in range(len(hyp.azimuth)):
+        m = len(ge)
+        az = torch.cat([hyp.azimuth[b].expand(m, v), ga[:, None]], 1)
+        el = torch.cat([hyp.elevation[b].expand(m, v), ge[:, None]], 1)
+        roll = torch.cat([hyp.roll[b].expand(m, v), hyp.roll[b, :1].expand(m, 1)], 1)
+        trial = OrbitHypotheses(az, el, roll, torch.zeros(m, v + 1, 2, dtype=torch.float64), torch.zeros(m, v + 1, dtype=torch.float64),
+                                hyp.log_focal[b].expand(m))
+        err = tangency_errors(sub, trial.cameras(), trial.focal_px(longer))
+        # only the pairs with the new view change
+        new_pairs = [k for k, (i, j) in enumerate((i, j) for i in range(v + 1) for j in range(i + 1, v + 1)) if j == v]
+        best = int(torch.argmin(err[:, new_pairs].mean(dim=1)))
+        out.append(trial.select(slice(best, best + 1)))
+    return OrbitHypotheses.cat(out)
+
+
+def camera_orbit_parameters(cam_to_world: np.ndarray, up: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
+    """Inverse of :meth:`OrbitHypotheses.cameras` for cameras around the origin: ``(N, 6)`` azimuth,
+    elevation, roll, tilt x, tilt y (radians) and log distance, in the frame whose ``z`` is ``up``
+    (x: a fixed perpendicular), and the ``(3, 3)`` matrix mapping world into that frame. Optical axes
+    need not pass through the origin: the aim offset is the tilt."""
+    from scipy.spatial.transform import Rotation
+
+    up = np.asarray(up, dtype=np.float64) / np.linalg.norm(up)
+    helper = np.array([1.0, 0.0, 0.0]) if abs(up[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    ex = np.cross(helper, up)
+    ex /= np.linalg.norm(ex)
+    frame = np.stack([ex, np.cross(up, ex), up])
+    out = []
+    for c2w in np.asarray(cam_to_world, dtype=np.float64):
+        c = frame @ c2w[:3, 3]
+        d = float(np.linalg.norm(c))
+        az, el = float(np.arctan2(c[1], c[0])), float(np.arcsin(np.clip(c[2] / d, -1, 1)))
+        base = orbit_cameras(az, el, 0.0, 1.0).numpy()[:3, :3]
+        roll, tx, ty = Rotation.from_matrix(base.T @ frame @ c2w[:3, :3]).as_euler("ZXY")
+        out.append((az, el, roll, tx, ty, np.log(d)))
+    return np.array(out), frame
+
+
+def _hypotheses_from_parameters(params: torch.Tensor, log_focal: torch.Tensor) -> OrbitHypotheses:
+    """``(B, V, 6)`` parameters (see :func:`camera_orbit_parameters`) -> hypotheses in the gauge of
+    view 0 (azimuth 0, unit distance)."""
+    p = params.clone()
+    p[..., 0] = p[..., 0] - p[:, :1, 0]
+    p[..., 5] = p[..., 5] - p[:, :1, 5]
+    return OrbitHypotheses(p[..., 0], p[..., 1], p[..., 2], p[..., 3:5].clone(), p[..., 5], log_focal)
+
+
+def _anchored_hypotheses(
+    sils: SilhouetteSet, anchor: FeatureConstraint, settings: ObjectCentricSettings, focal_px: Optional[float]
+) -> OrbitHypotheses:
+    """Hypotheses in which the views of a feature-registered pair keep their relative pose and the
+    other views are placed by silhouettes.
+
+    The relative pose of the pair depends on the unknown focal (when the optical axes nearly meet,
+    as around an object, the focal is not observable from the pair), so it is estimated at every
+    focal of a log-spaced grid. For each, the object centre is where the two optical
+    axes come closest, and the up axis is perpendicular to both cameras' horizontal image axis
+    (their x axes for landscape, y axes for portrait shots; both signs). Every other view is then
+    tried on the orbit grid at the pair's mean distance and roll, scored by the tangency of the
+    pairs it forms; the ``grid_keep`` best complete hypotheses are returned.
+    """
+    v = len(sils)
+    size = sils.sizes[0]
+    longer = float(max(size))
+    step = np.radians(settings.grid_step_deg)
+    lo, hi = np.radians(settings.elevation_range_deg)
+    lo, hi = -max(abs(lo), abs(hi)), max(abs(lo), abs(hi))  # the up axis of the pair has an arbitrary sign
+    els = torch.arange(lo, hi + 1e-9, step, dtype=torch.float64)
+    azs = torch.arange(-np.pi, np.pi - 1e-9, step, dtype=torch.float64)
+    grid_el, grid_az = (t.reshape(-1) for t in torch.meshgrid(els, azs, indexing="ij"))
+    focals = [focal_px] if focal_px is not None else list(np.geomspace(0.6, 4.0, 17) * longer)
+    a, b = anchor.i, anchor.j
+    partial = []  # (params (V, 6) with NaN rows for unplaced views, log focal)
+    for f in focals:
+        rel = relative_pose_at_focal(anchor.x_i, anchor.x_j, f, size)
+        if rel is None:
+            continue
+        c2w = np.stack([np.eye(4), np.linalg.inv(rel)])
+        lhs, rhs = np.zeros((3, 3)), np.zeros(3)
+        for m in c2w:
+            proj = np.eye(3) - np.outer(m[:3, 2], m[:3, 2])
+            lhs += proj
+            rhs += proj @ m[:3, 3]
+        if np.linalg.cond(lhs) > 1e6:
+            continue
+        centre = np.linalg.solve(lhs, rhs)
+        if any((centre - m[:3, 3]) @ m[:3, 2] <= 0 for m in c2w):
+            continue
+        c2w[:, :3, 3] -= centre
+        for axis in (0, 1):
+            up = np.cross(c2w[0, :3, axis], c2w[1, :3, axis])
+            if np.linalg.norm(up) < 0.1:
+                continue
+            # -up describes the same cameras (elevations negated): one sign suffices.
+            params, _ = camera_orbit_parameters(c2w, up)
+            full = np.full((v, 6), np.nan)
+            full[a], full[b] = params[0], params[1]
+            partial.append((full, float(np.log(f / longer))))
+    if not partial:
+        raise ValueError("the feature-registered pair gives no camera pair that looks at a common point")
+    params = torch.as_tensor(np.stack([p for p, _ in partial]))
+    log_focal = torch.as_tensor([lf for _, lf in partial], dtype=torch.float64)
+    for view in [u for u in range(v) if u not in (a, b)]:
+        placed = [u for u in range(v) if torch.isfinite(params[0, u, 0])]
+        sub = sils.subset(placed + [view])
+        pairs = [(i, j) for i in range(len(placed) + 1) for j in range(i + 1, len(placed) + 1)]
+        new_pairs = [n for n, (i, j) in enumerate(pairs) if j == len(placed)]
+        placed_p = params[:, placed]
+        roll = torch.atan2(torch.sin(placed_p[..., 2]).mean(1), torch.cos(placed_p[..., 2]).mean(1))
+        logd = placed_p[..., 5].mean(1)
+
+        def score(src: torch.Tensor, az: torch.Tensor, el: torch.Tensor, rl: torch.Tensor) -> torch.Tensor:
+            trial = params[src][:, placed + [view]].clone()
+            trial[:, -1, 0], trial[:, -1, 1], trial[:, -1, 2] = az, el, rl
+            trial[:, -1, 3:5] = 0.0
+            trial[:, -1, 5] = logd[src]
+            hyp = OrbitHypotheses(trial[..., 0], trial[..., 1], trial[..., 2], trial[..., 3:5], trial[..., 5], log_focal[src])
+            return tangency_errors(sub, hyp.cameras(), hyp.focal_px(longer))[:, new_pairs].mean(dim=1)
+
+        # Coarse orbit grid, then a local grid (azimuth, elevation and roll) around the best cells:
+        # near the true pose tangency is sharp, so a cell centre 4 degrees off can rank badly.
+        n_b, n_g = len(params), len(grid_el)
+        src = torch.arange(n_b).repeat_interleave(n_g)
+        coarse = score(src, grid_az.repeat(n_b), grid_el.repeat(n_b), roll[src]).reshape(n_b, n_g)
+        per_source = max(1, settings.grid_keep // n_b)
+        cells = torch.topk(-coarse, min(per_source, n_g), dim=1).indices.reshape(-1)
+        src = torch.arange(n_b).repeat_interleave(cells.numel() // n_b)
+        offs = torch.tensor(np.radians([-5.0, -2.5, 0.0, 2.5, 5.0]), dtype=torch.float64)
+        roll_offs = torch.tensor(np.radians([-6.0, -3.0, 0.0, 3.0, 6.0]), dtype=torch.float64)
+        d_az, d_el, d_rl = (t.reshape(-1) for t in torch.meshgrid(offs, offs, roll_offs, indexing="ij"))
+        m = len(d_az)
+        fine_src = src.repeat_interleave(m)
+        f_az = grid_az[cells].repeat_interleave(m) + d_az.repeat(len(cells))
+        f_el = (grid_el[cells].repeat_interleave(m) + d_el.repeat(len(cells))).clamp(-np.pi / 2 + 1e-3, np.pi / 2 - 1e-3)
+        f_rl = roll[src].repeat_interleave(m) + d_rl.repeat(len(cells))
+        fine = score(fine_src, f_az, f_el, f_rl).reshape(len(cells), m)
+        pick = fine.argmin(dim=1) + torch.arange(len(cells)) * m
+        params = params[src].clone()
+        params[:, view, 0], params[:, view, 1], params[:, view, 2] = f_az[pick], f_el[pick], f_rl[pick]
+        params[:, view, 3:5] = 0.0
+        params[:, view, 5] = logd[src]
+        log_focal = log_focal[src]
+    return _hypotheses_from_parameters(params, log_focal)
+
+
+def estimate_orbit_poses(
+    sils: SilhouetteSet, settings: Optional[ObjectCentricSettings] = None, features: Sequence[FeatureConstraint] = (),
+    focal_px: Optional[float] = None,
+) -> OrbitEstimate:
+    """Poses of ``V >= 3`` views of one object from its silhouettes (module docstring).
+
+    1. exhaustive orbit grid of the first three views scored by :func:`tangency_errors` (each
+       further view added by its own grid search) -- or, when ``features`` hold a pair with a
+       fundamental matrix, that pair placed at a grid of focal lengths and the other views around
+       it (:func:`_anchored_hypotheses`);
+    2. the ``grid_keep`` best hill-climbed on tangency (plus the Sampson error of ``features``);
+    3. re-ranked by tangency + ``coherence_weight`` (1 - :func:`silhouette_coherence`);
+    4. the ``candidates`` best distinct ones refined on that score in the full model (per-camera
+       roll, off-centre tilt, distance, shared focal), the best returned.
+
+    ``focal_px``, when known, fixes the focal length.
+    """
+    import time
+
+    settings = settings or ObjectCentricSettings()
+    if len(sils) < 3:
+        raise ValueError(f"the object-centric search needs at least 3 silhouettes, got {len(sils)}")
+    t0 = time.perf_counter()
+    v = len(sils)
+    longer = float(max(sils.sizes[0]))
+    gen = torch.Generator().manual_seed(settings.seed)
+    log_fixed = None if focal_px is None else float(np.log(focal_px / longer))
+
+    def fast(h):
+        if log_fixed is not None:
+            h.log_focal[:] = log_fixed
+        return _fast_cost(h, sils, longer, features, settings)
+
+    anchors = [fc for fc in features if fc.fmat is not None]
+    frozen: List[int] = []
+    if anchors:
+        anchor = max(anchors, key=lambda fc: len(fc.x_i))
+        frozen = [anchor.i, anchor.j]
+        hyp = _anchored_hypotheses(sils, anchor, settings, focal_px)
+    else:
+        hyp = _grid_triple(sils, settings, focal_px)
+        if v > 3:  # further views are placed one at a time around the best triples
+            hyp = hyp.select(slice(0, settings.extend_keep))
+            for _ in range(3, v):
+                hyp = _extend_view(hyp, sils, settings)
+    t_grid = time.perf_counter() - t0
+    # The focal (and, in the first climb, the anchored views) stays at its grid value here: moving
+    # it alone breaks the anchor pair's feature geometry, so the ranking compares the grid's focals.
+    hyp, cost = _climb(hyp, fast, settings.climb_iterations, (np.radians(6.0), np.radians(0.5)), False, gen,
+                       frozen, bool(frozen))
+    hyp, cost = _climb(hyp, fast, settings.climb_iterations, (np.radians(3.0), np.radians(0.3)), True, gen,
+                       (), bool(frozen))
+    t_climb = time.perf_counter() - t0 - t_grid
+
+    radius = _hypotheses_radius(sils, hyp)
+
+    def full(h):
+        c = fast(h)
+        coh = silhouette_coherence(sils, h.cameras(), h.focal_px(longer), radius)
+        return c + settings.coherence_weight * (1 - coh.mean(dim=1)), coh
+
+    score, _ = full(hyp)
+    debug = {"grid_cameras": hyp.cameras().numpy(), "grid_scores": score.numpy(), "grid_fast": cost.numpy(),
+             "grid_focal": hyp.focal_px(longer).numpy(), "grid_hypotheses": hyp} if settings.keep_debug else {}
+    order = torch.argsort(score)
+    cams = hyp.cameras()
+    keep: List[int] = []
+    for idx in order.tolist():
+        if all(_rotation_distance_deg(cams[idx], cams[k]) > 10.0 for k in keep):
+            keep.append(idx)
+        if len(keep) >= settings.candidates:
+            break
+    t_rank = time.perf_counter() - t0 - t_grid - t_climb
+    refined = hyp.select(torch.as_tensor(keep))
+    refined = OrbitHypotheses(*(getattr(refined, n).clone() for n in ("azimuth", "elevation", "roll", "tilt", "log_distance", "log_focal")))
+    refined, final = _climb(refined, lambda h: full(h)[0], settings.refine_iterations, (np.radians(3.0), np.radians(0.2)), True, gen)
+    _, coh = full(refined)
+    best = int(torch.argmin(final))
+    cams_ref = refined.cameras()
+    others = [float(final[k] - final[best]) for k in range(len(final)) if k != best and _rotation_distance_deg(cams_ref[k], cams_ref[best]) > 15.0]
+    focal_best = refined.focal_px(longer)[best : best + 1]
+    return OrbitEstimate(
+        cam_to_world=cams_ref[best].numpy(), focal_px=float(focal_best), coherence=coh[best].numpy(),
+        tangency=float(tangency_errors(sils, cams_ref[best : best + 1], focal_best).mean()),
+        candidates=len(keep), runner_up_gap=min(others) if others else float("inf"), seconds=time.perf_counter() - t0,
+        details={"grid_s": t_grid, "climb_s": t_climb, "rank_s": t_rank, "final_scores": final.tolist(),
+                 "candidate_cameras": cams_ref.numpy(), **debug},
+    )
+
+
+def _object_radius(sils: SilhouetteSet, focal_px: float, max_distance: float) -> float:
+    """Radius around the origin that holds the object: the widest silhouette extent from the image
+    centre, back-projected at ``max_distance`` with the focal ``focal_px``, with a 30% margin."""
+    centre = sils.sizes[0] / 2.0
+    extent = max(float(np.linalg.norm(h - centre, axis=1).max()) for h in sils.hulls)
+    return 1.3 * extent / focal_px * max_distance
+
+
+def _hypotheses_radius(sils: SilhouetteSet, hyp: OrbitHypotheses) -> float:
+    """:func:`_object_radius` for every hypothesis at once (shortest focal, farthest camera)."""
+    longer = float(max(sils.sizes[0]))
+    return _object_radius(sils, float(torch.exp(hyp.log_focal).min()) * longer, float(torch.exp(hyp.log_distance).max()))
+
+
+# ------------------------------------------------------------------------------ front-end fallback
+
+
+def load_alpha(path) -> Optional[np.ndarray]:
+    """``(H, W)`` uint8 alpha channel of an image file (the shared decoder: EXIF orientation
+    applied), or None without transparency."""
+    from sparsepose_method.data.images import load_image_uint8
+
+    image = load_image_uint8(Path(path), keep_alpha=True)
+    return image[..., 3].copy() if image.shape[-1] == 4 else None
+
+
+def visual_hull_points(sils: SilhouetteSet, cam_to_world: np.ndarray, focal_px: float, radius: float, resolution: int = 40) -> np.ndarray:
+    """``(M, 3)`` centres of the voxels (cube of side ``2 radius`` about the origin) inside every
+    silhouette cone: the object's extent, for the depth ranges of the dense stage."""
+    axis = torch.linspace(-radius, radius, resolution, dtype=torch.float64)
+    grid = torch.stack(torch.meshgrid(axis, axis, axis, indexing="ij"), -1).reshape(-1, 3)
+    w2c = torch.linalg.inv(torch.as_tensor(cam_to_world, dtype=torch.float64))
+    k = _intrinsics(torch.tensor(float(focal_px), dtype=torch.float64), sils.sizes[0])
+    inside = torch.ones(len(grid), dtype=torch.bool)
+    for v in range(len(sils)):
+        cam = grid @ w2c[v, :3, :3].T + w2c[v, :3, 3]
+        uv = cam[:, :2] / cam[:, 2:3].clamp(min=1e-9) * k[0, 0] + k[:2, 2]
+        inside &= (cam[:, 2] > 0) & (sils.signed_distance(v, uv) > 0)
+    return grid[inside].numpy()
+
+
+@dataclass
+class ObjectCentricResult:
+    """Poses from :func:`register_object_centric`: ``intrinsics`` ``(V, 3, 3)``, ``cam_to_world``
+    ``(V, 4, 4)``, ``points`` ``(M, 3)`` (visual-hull voxels and feature points triangulated with these
+    poses), the :class:`OrbitEstimate`, and ``seconds``."""
+
+    intrinsics: np.ndarray
+    cam_to_world: np.ndarray
+    points: np.ndarray
+    estimate: OrbitEstimate
+    seconds: float
+
+
+def register_object_centric(
+    image_paths: Sequence, images: Sequence[np.ndarray], features: Sequence, matches: dict,
+    settings: Optional[ObjectCentricSettings] = None, min_coherence: float = 0.9, max_tangency: float = 0.006,
+    focal_px: Optional[float] = None, max_pair_tangency: float = 0.004,
+) -> Tuple[Optional[ObjectCentricResult], str]:
+    """Object-centric registration of all views, for when feature matching cannot place them.
+
+    Runs only when every view shows one whole object on a clean background (:class:`Silhouette`
+    ``usable``) and all images have one size; verified feature pairs (:func:`verified_pairs`) whose
+    fundamental matrix also fits the outlines (:func:`fundamental_tangency_error` at most
+    ``max_pair_tangency`` of the longer side) anchor the search. The result is accepted when every view's silhouette coherence is at least
+    ``min_coherence`` and the mean tangency error at most ``max_tangency`` (fraction of the longer
+    side). ``focal_px``: a known focal length (pixels), else it is estimated. Returns ``(result or
+    None, message)``, the message saying what was done or why not.
+    """
+    import time
+
+    t0 = time.perf_counter()
+    sizes = {img.shape[:2] for img in images}
+    if len(sizes) != 1:
+        return None, "object-centric fallback skipped: the images differ in size"
+    sil = [foreground_silhouette(img, load_alpha(p)) for p, img in zip(image_paths, images)]
+    bad = [getattr(p, "name", str(p)) for p, s in zip(image_paths, sil) if not s.usable]
+    if bad:
+        return None, f"object-centric fallback skipped: no clean object silhouette in {', '.join(bad)}"
+    silset = SilhouetteSet.from_masks([s.mask for s in sil])
+    size = silset.sizes[0]
+    # Repetitive texture (e.g. Lego studs) can give hundreds of consistent wrong matches: keep a
+    # pair only if its fundamental matrix also explains the two outlines (measured: wrong pairs 5-21
+    # px, right ones 0.5-1.3 px).
+    constraints, dropped = [], []
+    for fc in verified_pairs(features, matches, size):
+        ok = fundamental_tangency_error(fc.fmat, silset, fc.i, fc.j) <= max_pair_tangency
+        (constraints if ok else dropped).append(fc)
+    est = estimate_orbit_poses(silset, settings, features=constraints, focal_px=focal_px)
+    if est.coherence.min() < min_coherence or est.tangency > max_tangency:
+        return None, (f"object-centric fallback rejected its best hypothesis (silhouette coherence "
+                      f"{est.coherence.min():.3f} < {min_coherence} or tangency {est.tangency:.4f} > {max_tangency})")
+    k = _intrinsics(torch.tensor(est.focal_px, dtype=torch.float64), size).numpy()
+    intrinsics = np.stack([k] * len(images))
+    radius = _object_radius(silset, est.focal_px, float(np.linalg.norm(est.cam_to_world[:, :3, 3], axis=1).max()))
+    points = [visual_hull_points(silset, est.cam_to_world, est.focal_px, radius)]
+    if constraints:
+        from sparsepose_method.frontend.api import triangulate_with_poses
+
+        pair_matches = {}
+        for fc in constraints:
+            tree_i = {tuple(x): n for n, x in enumerate(features[fc.i].keypoints)}
+            tree_j = {tuple(x): n for n, x in enumerate(features[fc.j].keypoints)}
+            pair_matches[(fc.i, fc.j)] = np.array([(tree_i[tuple(a)], tree_j[tuple(b)]) for a, b in zip(fc.x_i, fc.x_j)], dtype=np.int64)
+        tri, _ = triangulate_with_poses(features, pair_matches, intrinsics, est.cam_to_world, max_epipolar_px=4.0, max_reprojection_px=4.0)
+        points.append(tri)
+    anchored = ", ".join(f"{fc.i}-{fc.j} ({len(fc.x_i)} matches)" for fc in constraints) or "none"
+    if dropped:
+        anchored += "; ignored, their geometry contradicts the outlines: " + ", ".join(f"{fc.i}-{fc.j}" for fc in dropped)
+    best = min(est.details["final_scores"])
+    rival = f"{100 * est.runner_up_gap / best:.0f}% worse" if np.isfinite(est.runner_up_gap) and best > 0 else "none"
+    message = (f"object-centric fallback: {len(images)} views placed from silhouettes (coherence "
+               f"{', '.join(f'{c:.3f}' for c in est.coherence)}, tangency {est.tangency * max(size):.1f} px, focal "
+               f"{est.focal_px / max(size):.2f} x longer side, feature-anchored pairs: {anchored}; best different "
+               f"camera set: {rival}) in {time.perf_counter() - t0:.1f} s. Silhouettes of few views can fit more than "
+               "one camera set: check these poses")
+    return ObjectCentricResult(intrinsics, est.cam_to_world, np.concatenate(points), est, time.perf_counter() - t0), message

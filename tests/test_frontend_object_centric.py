@@ -1,0 +1,302 @@
+"""Object-centric pose fallback: silhouettes, orbit cameras, tangency/coherence scores, search, real scenes."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from sparsepose_method.eval.pose_metrics import pose_metrics, relative_pose_errors
+from sparsepose_method.eval.splits import standard_split
+from sparsepose_method.frontend.object_centric import (
+    FeatureConstraint,
+    ObjectCentricSettings,
+    OrbitHypotheses,
+    SilhouetteSet,
+    camera_orbit_parameters,
+    estimate_orbit_poses,
+    foreground_silhouette,
+    fundamental_tangency_error,
+    orbit_cameras,
+    otsu_threshold,
+    relative_pose_at_focal,
+    sampson_errors,
+    silhouette_coherence,
+    tangency_errors,
+    visual_hull_points,
+)
+
+from conftest import SHARED_DATA
+
+
+@pytest.fixture(scope="module")
+def fern_split():
+    return standard_split("fern", SHARED_DATA)
+
+# A toy made of three ellipsoids (body, raised arm, head): no symmetry an orbit could hide behind.
+ELLIPSOIDS = [
+    (np.array([0.0, 0.0, 0.0]), np.array([0.45, 0.25, 0.2])),
+    (np.array([0.35, 0.1, 0.3]), np.array([0.1, 0.1, 0.35])),
+    (np.array([-0.3, -0.05, 0.25]), np.array([0.15, 0.15, 0.15])),
+]
+SIZE = (160, 120)
+FOCAL = 1.6 * 160
+
+
+def render_silhouettes(cam_to_world: np.ndarray, focal: float = FOCAL, size=SIZE) -> list:
+    """Exact silhouettes of :data:`ELLIPSOIDS` (ray-ellipsoid intersection per pixel)."""
+    width, height = size
+    xs, ys = np.meshgrid(np.arange(width) + 0.5, np.arange(height) + 0.5)
+    rays_cam = np.stack([(xs - width / 2) / focal, (ys - height / 2) / focal, np.ones_like(xs)], -1)
+    masks = []
+    for c2w in cam_to_world:
+        d = rays_cam @ c2w[:3, :3].T
+        o = c2w[:3, 3]
+        hit = np.zeros((height, width), dtype=bool)
+        for centre, axes in ELLIPSOIDS:
+            oo, dd = (o - centre) / axes, d / axes
+            a = (dd * dd).sum(-1)
+            b = 2 * (dd * oo).sum(-1)
+            c = (oo * oo).sum() - 1
+            hit |= b * b - 4 * a * c >= 0
+        masks.append(hit)
+    return masks
+
+
+def toy_cameras(azimuth_deg, elevation_deg, distance=3.0) -> np.ndarray:
+    return orbit_cameras(torch.tensor(np.radians(azimuth_deg)), torch.tensor(np.radians(elevation_deg)), 0.0, distance).numpy()
+
+
+# ---------------------------------------------------------------------------------------- silhouettes
+
+
+def test_otsu_threshold_splits_two_modes_and_handles_constants():
+    rng = np.random.default_rng(0)
+    values = np.concatenate([rng.normal(10, 1, 500), rng.normal(50, 2, 300)])
+    t = otsu_threshold(values)
+    assert values[:500].max() < t < values[500:].min()
+    assert 20 < t < 40  # the middle of the empty gap, not its edge
+    assert otsu_threshold(np.full(10, 3.0)) == 3.0
+
+
+def test_foreground_silhouette_of_an_object_on_a_plain_background():
+    img = np.full((120, 160, 3), 12, np.uint8)
+    yy, xx = np.mgrid[:120, :160]
+    disc = (yy - 60) ** 2 + (xx - 80) ** 2 < 30**2
+    img[disc] = (200, 180, 90)
+    img[58:62, 78:82] = 12  # a dark fleck inside the object is a hole that gets filled
+    sil = foreground_silhouette(img)
+    assert sil.usable and sil.border_fraction == 0.0
+    assert (sil.mask == disc).mean() > 0.99
+    # The alpha channel wins over colours (white objects on white renders).
+    alpha = np.where(disc, 255, 0).astype(np.uint8)
+    assert (foreground_silhouette(np.full_like(img, 255), alpha).mask == disc).mean() > 0.99
+
+
+def test_cluttered_or_empty_images_are_not_usable_silhouettes(fern_dir):
+    from sparsepose_method.frontend.images import load_rgb
+
+    assert not foreground_silhouette(load_rgb(fern_dir / "images_8" / "image001.png")).usable
+    empty = foreground_silhouette(np.full((40, 50, 3), 7, np.uint8))
+    assert not empty.usable and not empty.mask.any()
+    with pytest.raises(ValueError, match=r"\(H, W, 3\)"):
+        foreground_silhouette(np.zeros((4, 4)))
+
+
+# ------------------------------------------------------------------------------------------- cameras
+
+
+def test_orbit_cameras_look_at_the_origin_upright():
+    c2w = orbit_cameras(torch.tensor([0.3, 2.0, -1.0]), torch.tensor([0.1, 0.7, -0.4]), 0.0, 2.5).numpy()
+    for m in c2w:
+        r = m[:3, :3]
+        np.testing.assert_allclose(r.T @ r, np.eye(3), atol=1e-12)
+        assert np.linalg.det(r) == pytest.approx(1.0)
+        origin_cam = np.linalg.inv(m) @ np.array([0, 0, 0, 1.0])
+        np.testing.assert_allclose(origin_cam[:3], [0, 0, 2.5], atol=1e-12)  # on the optical axis
+        up_cam = r.T @ np.array([0, 0, 1.0])
+        assert abs(up_cam[0]) < 1e-12 and up_cam[1] < 0  # world up is image up (y down), no roll
+
+
+def test_orbit_parameters_invert_orbit_cameras_including_tilt():
+    az, el, roll = torch.tensor([[0.0, 2.1, -2.5]]), torch.tensor([[0.2, 0.9, -0.3]]), torch.tensor([[0.05, -0.02, 1.5]])
+    tilt = torch.tensor([[[0.01, -0.02], [0.0, 0.03], [-0.01, 0.0]]], dtype=torch.float64)
+    log_d = torch.tensor([[0.0, 0.1, -0.05]], dtype=torch.float64)
+    hyp = OrbitHypotheses(az, el, roll, tilt, log_d, torch.zeros(1, dtype=torch.float64))
+    cams = hyp.cameras().numpy()[0]
+    params, frame = camera_orbit_parameters(cams, np.array([0, 0, 1.0]))
+    np.testing.assert_allclose(frame @ frame.T, np.eye(3), atol=1e-12)
+    np.testing.assert_allclose(params[:, 1], el[0].numpy(), atol=1e-9)
+    np.testing.assert_allclose(params[:, 2], roll[0].numpy(), atol=1e-9)
+    np.testing.assert_allclose(params[:, 3:5], tilt[0].numpy(), atol=1e-9)
+    np.testing.assert_allclose(params[:, 5], log_d[0].numpy(), atol=1e-9)
+    azimuth_steps = np.diff(params[:, 0])  # the frame's x axis is arbitrary, azimuth differences are not
+    np.testing.assert_allclose(np.angle(np.exp(1j * (azimuth_steps - np.diff(az[0].numpy())))), 0.0, atol=1e-9)
+
+
+# ------------------------------------------------------------------------------------------- scores
+
+
+@pytest.fixture(scope="module")
+def toy_views():
+    c2w = toy_cameras([0.0, 125.0, -110.0], [15.0, 50.0, 5.0])
+    return c2w, SilhouetteSet.from_masks(render_silhouettes(c2w), long_side=128)
+
+
+def test_tangency_and_coherence_prefer_the_true_cameras(toy_views):
+    c2w, sils = toy_views
+    truth = torch.as_tensor(c2w)[None]
+    wrong = torch.as_tensor(toy_cameras([0.0, 135.0, -110.0], [15.0, 40.0, 5.0]))[None]
+    focal = torch.tensor([FOCAL], dtype=torch.float64)
+    tan_true, tan_wrong = tangency_errors(sils, truth, focal), tangency_errors(sils, wrong, focal)
+    assert tan_true.shape == (1, 3)
+    assert tan_true.max() < 0.01  # within 1.6 px of the exact frontier points at 160 px
+    assert tan_wrong.mean() > 2 * tan_true.mean()
+    coh_true = silhouette_coherence(sils, truth, focal, radius=1.0)
+    coh_wrong = silhouette_coherence(sils, wrong, focal, radius=1.0)
+    assert coh_true.shape == (1, 3) and coh_true.min() > 0.97
+    assert coh_wrong.mean() < coh_true.mean() - 0.01
+
+
+def test_fundamental_tangency_rejects_a_pair_geometry_that_contradicts_the_outlines(toy_views):
+    from sparsepose_method.frontend.features import fundamental_from_poses
+
+    c2w, sils = toy_views
+    k = np.array([[FOCAL, 0, SIZE[0] / 2], [0, FOCAL, SIZE[1] / 2], [0, 0, 1.0]])
+    w2c = np.linalg.inv(c2w)
+    right = fundamental_from_poses(k, w2c[0], k, w2c[1])
+    wrong_w2c = np.linalg.inv(toy_cameras([0.0, 100.0], [15.0, 30.0]))
+    wrong = fundamental_from_poses(k, wrong_w2c[0], k, wrong_w2c[1])
+    assert fundamental_tangency_error(right, sils, 0, 1) < 0.01
+    assert fundamental_tangency_error(5.0 * right, sils, 0, 1) == pytest.approx(fundamental_tangency_error(right, sils, 0, 1))
+    assert fundamental_tangency_error(wrong, sils, 0, 1) > 3 * fundamental_tangency_error(right, sils, 0, 1)
+
+
+def test_tangency_is_neutral_for_coincident_cameras(toy_views):
+    _, sils = toy_views
+    same = torch.as_tensor(toy_cameras([0.0, 0.0, 0.0], [15.0, 15.0, 15.0]))[None]
+    err = tangency_errors(sils, same, torch.tensor([FOCAL], dtype=torch.float64), cap=0.05)
+    np.testing.assert_allclose(err.numpy(), 0.025)
+
+
+def test_visual_hull_contains_the_object(toy_views):
+    c2w, sils = toy_views
+    pts = visual_hull_points(sils, c2w, FOCAL, radius=0.8, resolution=32)
+    assert len(pts) > 50
+    for centre, _ in ELLIPSOIDS:  # the ellipsoid centres are inside the hull's extent
+        assert (np.abs(pts - centre).max(axis=1) < 0.06).any()
+
+
+def test_sampson_error_is_zero_for_exact_correspondences_and_pose_from_matches():
+    rng = np.random.default_rng(1)
+    c2w = toy_cameras([0.0, 40.0], [10.0, 20.0])
+    pts = rng.uniform(-0.4, 0.4, (60, 3))
+    w2c = np.linalg.inv(c2w)
+    k = np.array([[FOCAL, 0, SIZE[0] / 2], [0, FOCAL, SIZE[1] / 2], [0, 0, 1.0]])
+    uv = []
+    for m in w2c:
+        cam = pts @ m[:3, :3].T + m[:3, 3]
+        uv.append(cam[:, :2] / cam[:, 2:] * FOCAL + k[:2, 2])
+    fc = FeatureConstraint(0, 1, uv[0], uv[1])
+    err = sampson_errors(fc, torch.as_tensor(c2w)[None], torch.tensor([FOCAL], dtype=torch.float64), SIZE, cap=0.02)
+    assert float(err) < 1e-9
+    rel = relative_pose_at_focal(uv[0], uv[1], FOCAL, SIZE)
+    truth = w2c[1] @ c2w[0]
+    angle = np.degrees(np.arccos(np.clip((np.trace(rel[:3, :3].T @ truth[:3, :3]) - 1) / 2, -1, 1)))
+    assert angle < 0.1
+    t_true = truth[:3, 3] / np.linalg.norm(truth[:3, 3])
+    assert rel[:3, 3] @ t_true > 0.999
+
+
+def test_search_finds_a_hypothesis_at_least_as_consistent_as_the_truth(toy_views):
+    """The optimizer's job: reach a score no worse than the true cameras'. (Smooth blobs seen from
+    three views are genuinely ambiguous -- wrong cameras can explain them as well -- so pose
+    accuracy is tested on the real scenes below, not here.)"""
+    c2w, sils = toy_views
+    settings = ObjectCentricSettings(grid_keep=300)
+    est = estimate_orbit_poses(sils, settings)
+    params, _ = camera_orbit_parameters(c2w, np.array([0, 0, 1.0]))
+    truth = OrbitHypotheses(
+        torch.tensor(params[None, :, 0] - params[0, 0]), torch.tensor(params[None, :, 1]), torch.tensor(params[None, :, 2]),
+        torch.tensor(params[None, :, 3:5]), torch.tensor(params[None, :, 5] - params[0, 5]),
+        torch.tensor([np.log(FOCAL / max(SIZE))]),
+    )
+    from sparsepose_method.frontend.object_centric import _fast_cost, _hypotheses_radius
+
+    radius = _hypotheses_radius(sils, truth)
+    coh = silhouette_coherence(sils, truth.cameras(), truth.focal_px(max(SIZE)), radius).mean()
+    truth_score = float(_fast_cost(truth, sils, max(SIZE), [], settings)[0] + settings.coherence_weight * (1 - coh))
+    assert min(est.details["final_scores"]) <= truth_score
+    assert est.coherence.min() > 0.97 and est.tangency < 0.005
+    assert est.cam_to_world.shape == (3, 4, 4) and np.isfinite(est.cam_to_world).all()
+    assert 0.5 * FOCAL < est.focal_px < 2.0 * FOCAL
+
+
+def test_four_silhouettes_pin_the_toy_cameras_down():
+    """A fourth view (placed around the best triples by its own grid) removes the ambiguity."""
+    c2w = toy_cameras([0.0, 125.0, -110.0, 40.0], [15.0, 50.0, 5.0, 30.0])
+    sils = SilhouetteSet.from_masks(render_silhouettes(c2w), long_side=128)
+    est = estimate_orbit_poses(sils, ObjectCentricSettings(grid_keep=300))
+    m = pose_metrics(est.cam_to_world, c2w)
+    assert m["rra@5"] == 1.0 and m["rta@5"] == 1.0, (m["pair_rotation_deg"], m["pair_translation_deg"])
+
+
+def test_fallback_skips_photos_without_a_clean_object_silhouette(fern_split):
+    from sparsepose_method.frontend.features import extract_sift, match_all_pairs
+    from sparsepose_method.frontend.images import load_rgb, to_gray
+    from sparsepose_method.frontend.object_centric import register_object_centric
+
+    images = [load_rgb(p) for p in fern_split.image_paths]
+    feats = extract_sift([to_gray(i) for i in images], 2000)
+    result, message = register_object_centric(fern_split.image_paths, images, feats, match_all_pairs(feats))
+    assert result is None
+    assert "no clean object silhouette" in message and fern_split.image_paths[0].name in message
+
+
+def test_search_needs_three_views(toy_views):
+    _, sils = toy_views
+    with pytest.raises(ValueError, match="at least 3"):
+        estimate_orbit_poses(sils.subset([0, 1]))
+
+
+# --------------------------------------------------------------------------------------- real scenes
+
+
+def _max_errors(prior, split):
+    rel = relative_pose_errors(prior.cam_to_world, split.cam_to_world)
+    return rel["rotation_deg"].max(), rel["translation_deg"].max()
+
+
+@pytest.mark.slow
+def test_classical_registers_lego_from_silhouettes():
+    """r_26, r_86, r_2 (107-135 degrees apart): no feature pair verifies; the orbit search places all
+    three (measured: pair rotation errors 4.4, 1.4, 4.8 degrees, focal within 1%)."""
+    from sparsepose_method.frontend.api import FrontendSettings, estimate_prior
+    from sparsepose_method.frontend.dense import DenseSettings
+
+    split = standard_split("lego", SHARED_DATA)
+    messages = []
+    prior = estimate_prior(split.image_paths, FrontendSettings(backend="classical", dense=DenseSettings(max_side=96, num_depths=16)),
+                           progress=messages.append)
+    assert any("object-centric fallback: 3 views placed" in m for m in messages)
+    assert prior.names == [p.name for p in split.image_paths] and prior.unregistered == []
+    m = pose_metrics(prior.cam_to_world, split.cam_to_world)
+    assert m["registration_rate"] == 1.0 and m["rra@5"] == 1.0 and m["rta@5"] == 1.0
+    assert prior.intrinsics[0, 0, 0] == pytest.approx(split.intrinsics[0, 0, 0], rel=0.05)
+    assert "object_centric" in prior.seconds
+
+
+@pytest.mark.slow
+def test_classical_registers_temple_with_a_feature_anchored_pair():
+    """templeSR0001/5/9: features verify only 0001-0009; 0005 (124 and 172 degrees away) is placed from
+    the silhouettes. The focal is weakly constrained, so the accuracy is ~10-17 degrees (measured)."""
+    from sparsepose_method.frontend.api import FrontendSettings, estimate_prior
+    from sparsepose_method.frontend.dense import DenseSettings
+
+    split = standard_split("temple", SHARED_DATA)
+    prior = estimate_prior(split.image_paths, FrontendSettings(backend="classical", dense=DenseSettings(max_side=96, num_depths=16)),
+                           progress=None)
+    m = pose_metrics(prior.cam_to_world, split.cam_to_world)
+    assert m["registration_rate"] == 1.0
+    rot, trans = _max_errors(prior, split)
+    assert rot < 20.0 and trans < 12.0

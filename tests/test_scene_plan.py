@@ -114,3 +114,35 @@ def test_trained_run_saves_and_reuses_its_plan(trained_run):
     trained = trained_run["trainer"].pipeline.model
     assert (pipeline.model.field.spatial_distortion is None) == (trained.field.spatial_distortion is None)
     torch.testing.assert_close(pipeline.model.field.aabb, trained.field.aabb)
+
+
+def test_pose_refinement_follows_the_front_end_residual():
+    from sparsepose_method.data.scene_plan import SceneFacts, make_plan
+    from sparsepose_method.model.model import SparsePoseModelConfig
+
+    def facts(source, residual):
+        return SceneFacts(
+            num_views=3, scene_format="prior", pose_source=source, has_depth_prior=True,
+            scene_kind="forward-facing", scene_kind_evidence="", max_axis_angle_deg=5.0,
+            low_frequency_fraction=0.2, exposure_spread=0.01, pose_residual_px=residual,
+        )
+
+    config = SparsePoseModelConfig()
+    assert make_plan(facts("dataset", None), config).value("camera_refinement") is False
+    assert make_plan(facts("prior:classical", 0.5), config).value("camera_refinement") is False
+    assert make_plan(facts("prior:classical", 2.5), config).value("camera_refinement") is True
+    assert make_plan(facts("prior:classical", None), config).value("camera_refinement") is True  # e.g. silhouettes
+
+
+def test_prior_quality_reaches_the_plan(tmp_path):
+    import numpy as np
+
+    from sparsepose_method.frontend.scene_prior import ScenePrior, load_prior, save_prior
+
+    prior = ScenePrior(
+        names=["a.png"], images_dir=tmp_path, intrinsics=np.eye(3)[None], cam_to_world=np.eye(4)[None],
+        depths=[np.ones((2, 2), np.float32)], confidences=[np.ones((2, 2), np.float32)],
+        points=np.zeros((3, 3), np.float32), quality={"pose_method": "features", "reprojection_error_px": 0.42},
+    )
+    loaded = load_prior(save_prior(prior, tmp_path / "p"), verify_images=False)
+    assert loaded.quality == {"pose_method": "features", "reprojection_error_px": 0.42}

@@ -320,6 +320,8 @@ class SparsePoseDataParser(DataParser):
             "view_names": [views.names[i] for i in split_idx],
             "image_sizes": new_sizes,
             "test_pose_alignment": self.test_alignment,
+            # How well estimated training poses fit their images (the plan's pose-refinement decision).
+            "pose_residual_px": (prior.quality.get("reprojection_error_px") if prior is not None and inputs.scene_format == "prior" else None),
         }
         return DataparserOutputs(
             image_filenames=[views.image_paths[i] for i in split_idx],

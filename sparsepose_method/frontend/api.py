@@ -197,6 +197,7 @@ def assemble_prior(
     cam_to_world: np.ndarray, sparse_points: np.ndarray, settings: FrontendSettings, backend: str,
     seconds: Dict[str, float], unregistered: Sequence[str] = (), progress: Optional[Progress] = None,
     depths: Optional[List[np.ndarray]] = None, confidences: Optional[List[np.ndarray]] = None,
+    quality: Optional[Dict[str, object]] = None,
 ) -> ScenePrior:
     """Dense depth (unless given), fused cloud, normalization and near/far -> :class:`ScenePrior`."""
     sizes = np.array([(img.shape[1], img.shape[0]) for img in images])
@@ -233,6 +234,7 @@ def assemble_prior(
         normalization=norm,
         near_far=near_far,
         unregistered=list(unregistered),
+        quality=dict(quality or {}),
     )
 
 
@@ -271,7 +273,7 @@ def _classical(paths, images, hashes, settings: FrontendSettings, progress, seco
         _say(progress, f"front end: {message}")
         if found is not None:
             return assemble_prior(paths, images, hashes, found.intrinsics, found.cam_to_world, found.points, settings,
-                                  "classical", seconds, (), progress)
+                                  "classical", seconds, (), progress, quality={"pose_method": "silhouettes"})
     failed = [n for n, r in zip(names, model.registered) if not r]
     if model.num_registered < 2 or (failed and not settings.allow_partial):
         overlaps = ", ".join(f"{names[i]}-{names[j]}: {k}" for (i, j), k in model.pair_inliers.items())
@@ -296,6 +298,7 @@ def _classical(paths, images, hashes, settings: FrontendSettings, progress, seco
     return assemble_prior(
         [paths[i] for i in keep], [images[i] for i in keep], [hashes[i] for i in keep], model.intrinsics[keep],
         model.cam_to_world[keep], points, settings, "classical", seconds, failed, progress,
+        quality={"pose_method": "features", "reprojection_error_px": float(model.reprojection_error_px)},
     )
 
 
@@ -338,7 +341,8 @@ def _given(paths, images, hashes, settings: FrontendSettings, progress, seconds:
     seconds["poses"] = 0.0
     features, matches = _features_and_matches(images, settings, seconds, progress)
     points, _ = triangulate_with_poses(features, matches, sub.intrinsics, sub.cam_to_world)
-    return assemble_prior(paths, images, hashes, sub.intrinsics, sub.cam_to_world, points, settings, "given", seconds, (), progress)
+    return assemble_prior(paths, images, hashes, sub.intrinsics, sub.cam_to_world, points, settings, "given", seconds, (),
+                          progress, quality={"pose_method": "dataset"})
 
 
 class limit_threads:

@@ -80,6 +80,9 @@ class ScenePrior:
         normalization: ``{"scale": s, "center": [3]}`` from the input frame to this one.
         near_far: ``(N, 2)`` per-camera ``[near, far]`` z-depths (paper eqs. 9-10), or None.
         unregistered: names of input images left out because they could not be registered.
+        quality: how the poses were found and how well they fit, e.g. ``{"pose_method": "features",
+            "reprojection_error_px": 0.5}`` (``silhouettes`` for the object-centric fallback, ``dataset``
+            for given poses); the scene plan reads it to decide on pose refinement.
     """
 
     names: List[str]
@@ -97,6 +100,7 @@ class ScenePrior:
     normalization: Dict[str, Any] = field(default_factory=lambda: {"scale": 1.0, "center": [0.0, 0.0, 0.0]})
     near_far: Optional[np.ndarray] = None
     unregistered: List[str] = field(default_factory=list)
+    quality: Dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         self.validate()
@@ -241,6 +245,8 @@ def save_prior(prior: ScenePrior, out_dir: Path) -> Path:
         }
         if prior.unregistered:
             manifest["unregistered"] = list(prior.unregistered)
+        if prior.quality:
+            manifest["quality"] = {k: (float(v) if isinstance(v, (int, float, np.floating)) else v) for k, v in prior.quality.items()}
         manifest_tmp = staging / (MANIFEST_NAME + ".tmp")
         with open(manifest_tmp, "w", encoding="utf-8") as handle:
             json.dump(manifest, handle, indent=1)
@@ -363,6 +369,7 @@ def load_prior(prior_dir: Path, images_dir: Optional[Path] = None, verify_images
             else None
         ),
         unregistered=list(manifest.get("unregistered", [])),
+        quality=dict(manifest.get("quality", {})),
     )
 
 

@@ -136,8 +136,6 @@ def tiny_trainer_config(data: Path, output_dir: Path, steps: int = 30, **datapar
 
 def train(config):
     """Run nerfstudio's own Trainer in this process (as ns-train's train_loop does); returns it."""
-    from nerfstudio.engine.trainer import Trainer  # noqa: F401  (import order: nerfstudio first)
-
     config.print_to_terminal()
     config.save_config()
     trainer = config.setup(local_rank=0, world_size=1)
@@ -153,3 +151,33 @@ def trained_run(tmp_path_factory, fern_dir):
     config = tiny_trainer_config(fern_dir, output_dir, steps=30)
     trainer = train(config)
     return {"config": config, "config_path": config.get_base_dir() / "config.yml", "trainer": trainer}
+
+
+def camera_ring(num: int = 4, radius: float = 3.0, spread_deg: float = 90.0, wobble: float = 0.0):
+    """``(num, 4, 4)`` OpenCV cameras on an arc of ``spread_deg`` looking at the origin (heights vary by
+    ``wobble`` so that the centres are not collinear)."""
+    import numpy as np
+
+    c2w = []
+    for angle in np.radians(np.linspace(-spread_deg / 2, spread_deg / 2, num)):
+        center = np.array([radius * np.sin(angle), wobble * np.cos(3 * angle), -radius * np.cos(angle)])
+        z = -center / np.linalg.norm(center)
+        x = np.cross([0.0, 1.0, 0.0], z)
+        x /= np.linalg.norm(x)
+        pose = np.eye(4)
+        pose[:3, :3] = np.stack([x, np.cross(z, x), z], axis=1)
+        pose[:3, 3] = center
+        c2w.append(pose)
+    return np.stack(c2w)
+
+
+FERN_TRAIN = ["image001.png", "image010.png", "image019.png"]
+
+
+def fern_plane_prior(fern_dir: Path, out_dir: Path) -> Path:
+    """A plane prior for fern's standard training views (a tilted plane 20 units in front of view 1)."""
+    from sparsepose_method.data.scene_readers import read_posed_views
+
+    views = read_posed_views(fern_dir)
+    point = views.cam_to_world[1, :3, 3] + 20.0 * views.cam_to_world[1, :3, 2]
+    return plane_prior(views, out_dir, point, views.cam_to_world[1, :3, 2], FERN_TRAIN)

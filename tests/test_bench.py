@@ -8,8 +8,7 @@ from pathlib import Path
 import pytest
 from PIL import Image
 
-from conftest import plane_prior
-from sparsepose_method.data.scene_readers import read_posed_views
+from conftest import fern_plane_prior
 from sparsepose_method.eval import bench
 from sparsepose_method.eval.progress import PROGRESS_COLUMNS, log_spaced_steps
 
@@ -32,10 +31,7 @@ def test_log_spaced_steps():
 
 
 def test_benchmark_rows_plots_and_a_failing_baseline(fern_dir: Path, tmp_path: Path, monkeypatch):
-    views = read_posed_views(fern_dir)
-    names = ["image001.png", "image010.png", "image019.png"]
-    point = views.cam_to_world[1, :3, 3] + 20.0 * views.cam_to_world[1, :3, 2]
-    prior = plane_prior(views, tmp_path / "prior", point, views.cam_to_world[1, :3, 2], names)
+    prior = fern_plane_prior(fern_dir, tmp_path / "prior")
 
     def broken():
         raise RuntimeError("this baseline cannot start")

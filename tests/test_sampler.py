@@ -8,10 +8,9 @@ import numpy as np
 import pytest
 import torch
 
-from conftest import plane_prior, tiny_trainer_config
+from conftest import fern_plane_prior, tiny_trainer_config
 from sparsepose_method.data.low_frequency import low_frequency_map, patch_origins
 from sparsepose_method.data.ray_sampler import PixelPool
-from sparsepose_method.data.scene_readers import read_posed_views
 
 
 def half_textured(height: int, width: int, seed: int = 0) -> torch.Tensor:
@@ -88,10 +87,7 @@ def test_single_image_and_no_low_frequency_region():
 @pytest.mark.slow
 def test_loss_terms_appear_exactly_in_their_phases(fern_dir: Path, tmp_path: Path):
     """Through nerfstudio's pipeline: patches + L_U while t <= T/2, L_M (lambda > 0) after."""
-    views = read_posed_views(fern_dir)
-    names = ["image001.png", "image010.png", "image019.png"]
-    point = views.cam_to_world[1, :3, 3] + 20.0 * views.cam_to_world[1, :3, 2]
-    prior_dir = plane_prior(views, tmp_path / "prior", point, views.cam_to_world[1, :3, 2], names)
+    prior_dir = fern_plane_prior(fern_dir, tmp_path / "prior")
     config = tiny_trainer_config(prior_dir, tmp_path / "out", steps=20, max_image_side=96)
     config.pipeline.datamanager.low_frequency_threshold = 1.0  # everything counts as textureless here
     trainer = config.setup(local_rank=0, world_size=1)
@@ -119,10 +115,7 @@ def test_loss_terms_appear_exactly_in_their_phases(fern_dir: Path, tmp_path: Pat
 
 def test_depth_patches_are_a_share_of_the_batch(fern_dir: Path, tmp_path: Path):
     """Most rays stay random, so the colour loss sees whole images (not only textureless patches)."""
-    views = read_posed_views(fern_dir)
-    names = ["image001.png", "image010.png", "image019.png"]
-    point = views.cam_to_world[1, :3, 3] + 20.0 * views.cam_to_world[1, :3, 2]
-    prior_dir = plane_prior(views, tmp_path / "prior", point, views.cam_to_world[1, :3, 2], names)
+    prior_dir = fern_plane_prior(fern_dir, tmp_path / "prior")
     config = tiny_trainer_config(prior_dir, tmp_path / "out", steps=20, max_image_side=96)
     config.pipeline.datamanager.low_frequency_threshold = 1.0
     config.pipeline.datamanager.train_num_rays_per_batch = 1024

@@ -10,37 +10,22 @@ import pytest
 import torch
 import yaml
 
-from conftest import tiny_trainer_config
+from conftest import camera_ring, tiny_trainer_config
 from sparsepose_method.data.scene_plan import classify_scene, uniform_background
 
 
-def ring(num: int, radius: float, spread_deg: float, height: float = 0.0) -> np.ndarray:
-    """OpenCV cameras on an arc of ``spread_deg`` looking at the origin."""
-    c2w = []
-    for angle in np.radians(np.linspace(-spread_deg / 2, spread_deg / 2, num)):
-        center = np.array([radius * np.sin(angle), height, -radius * np.cos(angle)])
-        z = -center / np.linalg.norm(center)
-        x = np.cross([0.0, 1.0, 0.0], z)
-        x /= np.linalg.norm(x)
-        pose = np.eye(4)
-        pose[:3, :3] = np.stack([x, np.cross(z, x), z], axis=1)
-        pose[:3, 3] = center
-        c2w.append(pose)
-    return np.stack(c2w)
-
-
 def test_classify_scene_geometries():
-    assert classify_scene(ring(3, 4.0, 10.0))[0] == "forward-facing"
+    assert classify_scene(camera_ring(3, 4.0, 10.0))[0] == "forward-facing"
     blob = np.random.default_rng(0).normal(scale=0.5, size=(500, 3))
-    assert classify_scene(ring(3, 4.0, 120.0), blob)[0] == "object-centric"
-    assert classify_scene(ring(3, 4.0, 120.0))[0] == "object-centric"
+    assert classify_scene(camera_ring(3, 4.0, 120.0), blob)[0] == "object-centric"
+    assert classify_scene(camera_ring(3, 4.0, 120.0))[0] == "object-centric"
     far_background = np.random.default_rng(1).normal(scale=20.0, size=(500, 3))
-    assert classify_scene(ring(3, 4.0, 120.0), far_background)[0] == "unbounded"
-    outward = ring(3, 4.0, 120.0)
+    assert classify_scene(camera_ring(3, 4.0, 120.0), far_background)[0] == "unbounded"
+    outward = camera_ring(3, 4.0, 120.0)
     outward[:, :3, 2] *= -1
     outward[:, :3, 0] *= -1  # keep a right-handed frame
     assert classify_scene(outward)[0] == "unbounded"
-    assert classify_scene(ring(1, 4.0, 0.0))[0] == "forward-facing"
+    assert classify_scene(camera_ring(1, 4.0, 0.0))[0] == "forward-facing"
 
 
 def test_uniform_background_detection():

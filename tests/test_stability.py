@@ -14,6 +14,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
+from conftest import camera_ring
 from sparsepose_method.data.low_frequency import low_frequency_map, patch_origins
 from sparsepose_method.data.normalization import normalize_scene
 from sparsepose_method.eval.alignment import DegenerateAlignmentError, umeyama_sim3
@@ -40,20 +41,6 @@ SCALES = [1e-4, 1e-2, 1.0, 1e2, 1e4]
 
 def finite(x) -> bool:
     return bool(torch.isfinite(torch.as_tensor(x)).all())
-
-
-def ring(num=4, radius=3.0, spread_deg=90.0) -> np.ndarray:
-    c2w = []
-    for angle in np.radians(np.linspace(-spread_deg / 2, spread_deg / 2, num)):
-        center = np.array([radius * np.sin(angle), 0.3 * np.cos(3 * angle), -radius * np.cos(angle)])
-        z = -center / np.linalg.norm(center)
-        x = np.cross([0.0, 1.0, 0.0], z)
-        x /= np.linalg.norm(x)
-        pose = np.eye(4)
-        pose[:3, :3] = np.stack([x, np.cross(z, x), z], axis=1)
-        pose[:3, 3] = center
-        c2w.append(pose)
-    return np.stack(c2w)
 
 
 # ------------------------------------------------------------------------------------- Pearson L_U
@@ -184,7 +171,7 @@ def test_mask_rejects_non_finite_alpha():
 
 @pytest.mark.parametrize("scale", SCALES)
 def test_near_far_scales_with_the_scene(scale):
-    c2w = ring()
+    c2w = camera_ring(wobble=0.3)
     c2w_scaled = c2w.copy()
     c2w_scaled[:, :3, 3] *= scale
     points = np.random.default_rng(0).normal(scale=0.5, size=(500, 3))
@@ -273,7 +260,7 @@ def test_pose_metrics_on_degenerate_rigs():
 
 @pytest.mark.parametrize("scale", SCALES)
 def test_normalization_absorbs_scene_scale(scale):
-    c2w = ring()
+    c2w = camera_ring(wobble=0.3)
     points = np.random.default_rng(1).normal(scale=0.5, size=(300, 3))
     base = normalize_scene(c2w, points)
     scaled_c2w = c2w.copy()
@@ -289,9 +276,9 @@ def test_normalization_absorbs_scene_scale(scale):
 )
 def test_normalization_of_degenerate_rigs_is_finite(rig):
     if rig == "single":
-        c2w = ring(1)
+        c2w = camera_ring(1, wobble=0.3)
     elif rig == "coincident":
-        c2w = ring(3)
+        c2w = camera_ring(3, wobble=0.3)
         c2w[:, :3, 3] = c2w[0, :3, 3]
     else:
         c2w = np.tile(np.eye(4), (3, 1, 1))
@@ -302,7 +289,7 @@ def test_normalization_of_degenerate_rigs_is_finite(rig):
 
 
 def test_normalization_rejects_non_finite_poses():
-    c2w = ring()
+    c2w = camera_ring(wobble=0.3)
     c2w[1, 0, 3] = np.nan
     with pytest.raises(ValueError, match="NaN or inf"):
         normalize_scene(c2w)

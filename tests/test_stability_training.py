@@ -4,15 +4,13 @@ from __future__ import annotations
 
 import math
 import os
-import shutil
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 
-from conftest import plane_prior, shared_scene, tiny_trainer_config
-from sparsepose_method.data.scene_readers import read_posed_views
+from conftest import fern_plane_prior, shared_scene, tiny_trainer_config
 from sparsepose_method.frontend.scene_prior import ScenePrior, load_prior, save_prior
 
 pytestmark = pytest.mark.slow
@@ -107,10 +105,7 @@ def test_scene_scale_is_absorbed_by_the_normalization(fern_dir: Path, tmp_path: 
 
 
 def _edited_prior(fern_dir: Path, tmp_path: Path, edit) -> Path:
-    views = read_posed_views(fern_dir)
-    names = ["image001.png", "image010.png", "image019.png"]
-    point = views.cam_to_world[1, :3, 3] + 20.0 * views.cam_to_world[1, :3, 2]
-    original = load_prior(plane_prior(views, tmp_path / "plane", point, views.cam_to_world[1, :3, 2], names))
+    original = load_prior(fern_plane_prior(fern_dir, tmp_path / "plane"))
     depths, confidences = edit(original.depths, original.confidences)
     edited = ScenePrior(**{**original.__dict__, "depths": depths, "confidences": confidences})
     return save_prior(edited, tmp_path / "edited")

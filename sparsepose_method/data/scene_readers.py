@@ -134,7 +134,7 @@ def list_images(folder: Path) -> List[Path]:
 
 def image_size(path: Path) -> tuple[int, int]:
     """``(width, height)`` of an image file as stored (EXIF orientation applied), without decoding it."""
-    from PIL import Image, ImageOps
+    from PIL import Image
 
     try:
         with Image.open(path) as img:

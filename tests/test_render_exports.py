@@ -336,13 +336,16 @@ def test_refined_training_cameras_give_the_rays_training_used(prior_run):
         torch.testing.assert_close(exported_rays.directions, trained_rays.directions, atol=1e-5, rtol=0)
 
 
-def test_export_refuses_bad_requests(trained_run, prior_run, tmp_path: Path):
+def test_export_refuses_bad_requests(prior_run, fern_dir, tmp_path_factory, tmp_path: Path):
     with pytest.raises(SparsePoseInputError, match="exactly one source"):
         sparsepose_export("cameras", "--output-dir", tmp_path / "a")
     with pytest.raises(SparsePoseInputError, match="only its own frame"):
         sparsepose_export("cameras", "--prior", prior_run["prior_dir"], "--output-dir", tmp_path / "b",
                           "--frame", "normalized")
+    # A posed scene gets a prior by default (depth_prior "auto"), so the run without one is trained here.
+    run_without_prior = tiny_trainer_config(fern_dir, tmp_path_factory.mktemp("no_prior"), steps=2, depth_prior="none")
+    train(run_without_prior)
     with pytest.raises(SparsePoseInputError, match="without a prior cloud"):
-        sparsepose_export("pointcloud", "--load-config", trained_run["config_path"], "--source", "prior",
+        sparsepose_export("pointcloud", "--load-config", run_without_prior.get_base_dir() / "config.yml", "--source", "prior",
                           "--output-path", tmp_path / "c.ply")
     assert not any(tmp_path.iterdir())  # nothing half-written is left behind

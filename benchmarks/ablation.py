@@ -30,6 +30,7 @@ def main() -> None:
     parser.add_argument("--eval-points", type=int, default=6)
     parser.add_argument("--sampled-pixels", type=int, default=8192)
     parser.add_argument("--methods", default=",".join(VARIANTS))
+    parser.add_argument("--seed", type=int, default=0, help="seed of ray and patch sampling and initialisation")
     parser.add_argument("--out", type=Path, default=REPO / "benchmarks" / "results" / "ablation_fern")
     args = parser.parse_args()
     scene = SCENES[args.scene]
@@ -37,7 +38,7 @@ def main() -> None:
     settings = bench.BenchSettings(
         data=scene.data, out=args.out, train_views=scene.train_views, test_views=scene.test_views,
         max_image_side=scene.max_image_side, iterations=args.iterations, rays_per_batch=args.rays,
-        eval_points=args.eval_points, sampled_pixels=args.sampled_pixels,
+        eval_points=args.eval_points, sampled_pixels=args.sampled_pixels, seed=args.seed,
     )
     bench.run_benchmark(settings, args.methods.split(","), command=f"{command}  # {scene.note}")
     run = load_bench(args.out)

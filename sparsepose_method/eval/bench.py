@@ -307,7 +307,7 @@ def machine_description() -> str:
     import os
 
     gpu = torch.cuda.get_device_name(0) if torch.cuda.is_available() else "no GPU"
-    return f"{cpu}, {os.cpu_count()} CPU threads, {gpu}, torch {torch.__version__}"
+    return f"{cpu}, {os.cpu_count()} CPU cores (torch uses {torch.get_num_threads()} threads), {gpu}, torch {torch.__version__}"
 
 
 FINAL_COLUMNS = (

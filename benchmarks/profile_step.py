@@ -30,8 +30,9 @@ def train_steps(trainer, first_step: int, count: int) -> None:
 
 def profile_method(method: str, settings: bench.BenchSettings, steps: int, top: int):
     config = bench.configure(method, settings)
-    trainer = config.setup(local_rank=0, world_size=1)
-    trainer.setup()
+    with bench.baseline_lpips(settings.baseline_lpips):  # nerfacto would download LPIPS weights otherwise
+        trainer = config.setup(local_rank=0, world_size=1)
+        trainer.setup()
     trainer.pipeline.train()
     train_steps(trainer, 0, 2)  # warm-up: allocator, lazy buffers
     started = time.perf_counter()

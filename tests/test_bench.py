@@ -83,7 +83,8 @@ def test_report_tables_from_benchmark_outputs(tmp_path: Path):
     fern = bench_dir("fern", [ok("sparsepose", 20.0, 0.6), ok("nerfacto", 15.0, 0.4)])
     dtu = bench_dir("dtu", [ok("sparsepose", 18.0, 0.7), {"method": "nerfacto", "status": "failed: RuntimeError: x"}])
     poses = tmp_path / "poses.csv"
-    poses.write_text("scene,method,registered,rra@5,rta@5\nfern,ours_classical,3/3,100%,100%\n")
+    poses.write_text("# command: python benchmarks/frontend_poses.py\n"  # provenance lines as frontend_poses.py writes them
+                     "scene,method,registered,rra@5,rta@5\nfern,ours_classical,3/3,100%,100%\n")
     report = build_report([fern, dtu], poses, fern)
     assert "| sparsepose | 20.00 | 0.600 | – | 18.00 | 0.700 | – | 19.00 | 0.650 | – |" in report
     assert "| nerfacto | 15.00 | 0.400 | – | failed | failed | failed | – | – | – |" in report

@@ -94,12 +94,22 @@ def ablation_table(run: Dict, full: str = "sparsepose") -> str:
 def pose_table(csv_path: Path) -> str:
     """Tables 1/2 style from the front-end benchmark CSV (one row per scene and method)."""
     with open(csv_path, newline="") as handle:
-        rows = list(csv.DictReader(handle))
+        rows = list(csv.DictReader(line for line in handle if not line.startswith("#")))  # provenance lines
     columns = [c for c in ("scene", "method", "registered", "rra@5", "rta@5", "rra@15", "rta@15", "maa@30", "ate_percent", "pose_seconds") if c in rows[0]]
     lines = ["| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)]
     for row in rows:
-        lines.append("| " + " | ".join(row.get(c, "") or "–" for c in columns) + " |")
+        lines.append("| " + " | ".join(_fmt_cell(row.get(c, "")) for c in columns) + " |")
     return "\n".join(lines)
+
+
+def _fmt_cell(text: str) -> str:
+    """A CSV cell for a table: numbers to 3 significant digits, empty as a dash, words as they are."""
+    if not text:
+        return "–"
+    try:
+        return f"{float(text):.3g}"
+    except ValueError:
+        return text
 
 
 def build_report(nvs: Sequence[Path] = (), poses: Optional[Path] = None, ablation: Optional[Path] = None) -> str:

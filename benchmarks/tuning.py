@@ -10,7 +10,6 @@ Writes tuning.csv and tuning.md in --out (default benchmarks/results/tuning_fern
 import argparse
 import csv
 import json
-import platform
 import sys
 from datetime import date
 from pathlib import Path
@@ -66,8 +65,7 @@ def main() -> None:
                      f"{row['depth_abs_rel_vs_prior']:.3f} |")
     command = "python benchmarks/tuning.py " + " ".join(sys.argv[1:])
     text = "\n".join(["# Default tuning on fern", "", *lines, "",
-                      f"Command: `{command}`; machine: {platform.machine()} {platform.processor()}, "
-                      f"{date.today().isoformat()}.", ""])
+                      f"Command: `{command}`; machine: {bench.machine_description()}; {date.today().isoformat()}.", ""])
     (args.out / "tuning.md").write_text(text)
     print(text)
 

@@ -2,7 +2,10 @@
 without frequency annealing, without low-frequency regularization (no patches, no L_U), without L_M,
 and nerfstudio's nerfacto, all for the same number of iterations.
 
-    python benchmarks/ablation.py [--iterations 600] [--out benchmarks/results/ablation_fern]
+    python benchmarks/ablation.py [--iterations 600] [--seed 0] [--out benchmarks/results/ablation_fern]
+
+One seed ranks variants only as far apart as seeds spread (up to ~1 dB at 600 iterations);
+benchmarks/seeds.py repeats this script over seeds (and scenes), one process per run.
 """
 
 from __future__ import annotations

@@ -62,6 +62,8 @@ def plan_from_datamanager(datamanager, model_config) -> ScenePlan:
         image_borders=stats["border_pixels"],
         median_lumas=stats["median_luminance"],
         low_frequency_fraction=stats["low_frequency_fraction"],
+        patch_region_fraction=stats.get("patch_region_fraction"),
+        patch_region_colours=stats.get("patch_region_colours"),
         pose_residual_px=meta.get("pose_residual_px"),
         frustum_points=corners,
     )

@@ -91,3 +91,42 @@ def test_report_tables_from_benchmark_outputs(tmp_path: Path):
     assert "| nerfacto | 15.00 | -5.00 | 0.400 |" in report  # ablation row with its difference to the full model
     assert "| fern | ours_classical | 3/3 | 100% | 100% |" in report
     assert "Command: `sparsepose-bench x`" in report and "Machine: cpu" in report and "Date: 2026-12-12" in report
+
+
+def test_report_ablation_from_a_seed_study(tmp_path: Path):
+    """benchmarks/seeds.py's JSON: each variant's mean over the seeds that ran, failures left out."""
+    import json
+
+    from sparsepose_method.eval.report import build_report
+
+    def row(seed, method, psnr, status="ok"):
+        return {"scene": "fern", "seed": seed, "method": method, "status": status, "psnr": psnr, "ssim": 0.5,
+                "lpips": None, "train_seconds": 100.0 + seed, "iterations": 600}
+
+    rows = [row(0, "sparsepose", 20.0), row(1, "sparsepose", 21.0), row(0, "sparsepose-no-lm", 19.0),
+            row(1, "sparsepose-no-lm", None, status="failed: x"), row(0, "nerfacto", 15.0),
+            {**row(0, "sparsepose", 9.0), "scene": "dtu"}]
+    study = tmp_path / "ablation_fern.json"
+    study.write_text(json.dumps(rows))
+    (tmp_path / "ablation_fern.md").write_text("# x\n\nCommand: `python benchmarks/seeds.py --scenes fern`\nMachine: cpu\n")
+    report = build_report(ablation=study)
+    assert "| sparsepose | 20.50 | +0.00 | 0.500 | – | 100 | 600 | ok |" in report
+    assert "| sparsepose-no-lm | 19.00 | -1.50 |" in report and "| nerfacto | 15.00 | -5.50 |" in report
+    assert "1 or 2 per variant" in report and "Command: `python benchmarks/seeds.py --scenes fern`" in report
+
+
+def test_a_seed_repeats_a_run_and_another_seed_changes_it(fern_dir: Path, tmp_path: Path):
+    prior = fern_plane_prior(fern_dir, tmp_path / "prior")
+
+    def final_psnr(seed: int, name: str) -> float:
+        settings = bench.BenchSettings(
+            data=fern_dir, out=tmp_path / name, train_views=("3",), depth_prior=str(prior), max_image_side=32,
+            iterations=6, rays_per_batch=128, eval_points=1, model_overrides=TINY_MODEL, seed=seed,
+        )
+        (final,) = bench.run_benchmark(settings, ["sparsepose"], command="pytest")["finals"]
+        assert final["status"] == "ok"
+        return final["psnr"]
+
+    first = final_psnr(0, "a")
+    assert final_psnr(0, "b") == first
+    assert final_psnr(1, "c") != first

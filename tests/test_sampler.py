@@ -126,3 +126,30 @@ def test_depth_patches_are_a_share_of_the_batch(fern_dir: Path, tmp_path: Path):
     batch = datamanager.next_train(0)[1]
     in_patches = int((batch["patch_index"] >= 0).sum())
     assert in_patches == 256 and len(batch["patch_index"]) == 1024
+
+
+def test_patch_region_takes_precedence_over_the_low_frequency_map():
+    image = {"image": torch.rand(12, 12, 3), "low_frequency": torch.ones(12, 12, 1, dtype=torch.bool)}
+    region = torch.zeros(12, 12, 1, dtype=torch.bool)
+    region[6:, 6:] = True
+    image["depth_patch_region"] = region
+    pool = PixelPool([image], camera_indices=[0], patch_size=3)
+    batch = pool.sample(90, num_patches=10, generator=torch.Generator().manual_seed(0))
+    patch_rays = batch["indices"][batch["patch_index"] >= 0]
+    assert len(patch_rays) == 90 and (patch_rays[:, 1] >= 6).all() and (patch_rays[:, 2] >= 6).all()
+
+
+def test_patches_skip_pixels_whose_prior_confidence_is_too_low(fern_dir: Path, tmp_path: Path):
+    """The plane prior's confidence is 0.8 wherever it has depth: a 0.5 minimum keeps its patches, 0.9 none."""
+    prior_dir = fern_plane_prior(fern_dir, tmp_path / "prior")
+    counts = {}
+    for minimum in (0.5, 0.9):
+        config = tiny_trainer_config(prior_dir, tmp_path / f"out{minimum}", steps=20, max_image_side=64)
+        config.pipeline.datamanager.low_frequency_threshold = 1.0
+        config.pipeline.datamanager.depth_patch_min_confidence = minimum
+        datamanager = config.pipeline.setup(device="cpu", test_mode="val").datamanager
+        item = datamanager.train_dataset[0]
+        assert item["depth_patch_region"].dtype == torch.bool
+        assert torch.equal(item["depth_patch_region"], item["low_frequency"] & (item["confidence"] >= minimum))
+        counts[minimum] = len(datamanager.train_pool.patch_origins)
+    assert counts[0.5] > 0 and counts[0.9] == 0

@@ -119,6 +119,54 @@ def test_pose_refinement_follows_the_front_end_residual():
     assert make_plan(facts("prior:classical", None), config).value("camera_refinement") is True  # e.g. silhouettes
 
 
+def test_depth_patches_follow_the_share_of_pixels_they_may_cover():
+    """Textureless pixels count only where the prior is confident enough for a patch (when measured)."""
+    from sparsepose_method.data.scene_plan import SceneFacts, make_plan
+    from sparsepose_method.model.model import SparsePoseModelConfig
+
+    def plan(low_frequency, patch_region):
+        facts = SceneFacts(
+            num_views=3, scene_format="llff", pose_source="dataset", has_depth_prior=True,
+            scene_kind="forward-facing", scene_kind_evidence="", max_axis_angle_deg=5.0,
+            low_frequency_fraction=low_frequency, patch_region_fraction=patch_region,
+        )
+        return make_plan(facts, SparsePoseModelConfig())
+
+    assert plan(0.3, None).value("low_frequency_regularization") is True
+    assert plan(0.3, 0.3).value("low_frequency_regularization") is True
+    off = plan(0.6, 0.001)
+    assert off.value("low_frequency_regularization") is False
+    reason = next(d.reason for d in off.decisions if d.name == "low_frequency_regularization")
+    assert "60.0% of training pixels are textureless" in reason and "0.1% with a prior confident" in reason
+    assert plan(0.01, None).value("low_frequency_regularization") is False
+
+
+def test_depth_patches_are_left_out_when_they_would_lie_on_plain_background():
+    """Mostly white or black textureless pixels (lego's white, temple's black surround) get no L_U."""
+    from sparsepose_method.data.scene_plan import background_colour_fractions, make_plan, scene_facts
+    from sparsepose_method.model.model import SparsePoseModelConfig
+
+    cameras = np.stack([np.eye(4)] * 3)
+    cameras[:, 0, 3] = [0.0, 0.1, 0.2]
+
+    def decision(colours):
+        facts = scene_facts(
+            cam_to_world=cameras, points=None, scene_format="blender", prior_backend=None, has_depth_prior=True,
+            image_borders=[torch.full((40, 3), 0.5)], median_lumas=[0.5] * 3, low_frequency_fraction=0.6,
+            patch_region_fraction=0.6, patch_region_colours=colours,
+        )
+        return next(d for d in make_plan(facts, SparsePoseModelConfig()).decisions if d.name == "low_frequency_regularization")
+
+    on_black = decision({"white": 0.0, "black": 0.86})
+    assert on_black.value is False and "86% of them are plain black" in on_black.reason
+    assert decision({"white": 0.97, "black": 0.0}).value is False
+    assert decision({"white": 0.31, "black": 0.12}).value is True  # mostly the scene's own flat parts
+    assert decision(None).value is True  # not measured
+    pixels = torch.tensor([[1.0, 1.0, 0.99], [0.0, 0.01, 0.0], [0.5, 0.5, 0.5], [1.0, 0.5, 1.0]])
+    assert background_colour_fractions(pixels) == {"white": 0.25, "black": 0.25}
+    assert background_colour_fractions(torch.zeros(0, 3)) == {"white": 0.0, "black": 0.0}
+
+
 def test_prior_quality_reaches_the_plan(tmp_path):
     import numpy as np
 

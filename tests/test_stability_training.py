@@ -69,6 +69,7 @@ def test_short_run_is_finite_on_each_shared_scene(scene: str, tmp_path: Path):
     )
     config.pipeline.progress_eval_points = 2
     config.pipeline.datamanager.low_frequency_threshold = 1.0  # force patches, so L_U runs too
+    config.pipeline.model.low_frequency_regularization = True  # even where the plan would leave it out
     trainer, seen = train_checking_finiteness(config)
     assert seen["iterations"] == 16
     assert {"rgb_loss", "pearson_depth_loss", "confidence_depth_loss"} <= seen["terms"]

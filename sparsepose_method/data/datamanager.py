@@ -17,7 +17,7 @@ from nerfstudio.utils.rich_utils import CONSOLE
 from sparsepose_method.data.dataparser import SparsePoseDataParserConfig
 from sparsepose_method.data.dataset import SparsePoseDataset
 from sparsepose_method.data.ray_sampler import PixelPool
-from sparsepose_method.data.scene_plan import border_pixels, median_luminance
+from sparsepose_method.data.scene_plan import background_colour_fractions, border_pixels, median_luminance
 
 
 @dataclass
@@ -39,6 +39,9 @@ class SparsePoseDataManagerConfig(VanillaDataManagerConfig):
     low_frequency_threshold: float = 0.035
     """Smoothed gradient magnitude (intensity per pixel at 512 px on the longer side) below which a pixel
     counts as low-frequency (textureless)."""
+    depth_patch_min_confidence: float = 0.0
+    """Depth patches only cover low-frequency pixels whose prior confidence is at least this (0: every
+    low-frequency pixel, as in the paper, whose learned prior is informative there too)."""
     seed: int = 0
     """Seed of the ray sampler (offset by the process rank, so each rank draws its own rays)."""
 
@@ -52,13 +55,22 @@ class RayBatchSize:
 
 def image_statistics(images: List[Dict]) -> Dict:
     """What the scene plan needs from the training images: border pixels ``(K_i, 3)``, median luminance and
-    the fraction of pixels in low-frequency regions (None without such maps)."""
+    the fractions of pixels in low-frequency regions and in depth-patch regions, and the shares of the
+    latter that are white or black (None without such maps)."""
     total = sum(d["image"].shape[0] * d["image"].shape[1] for d in images)
-    low = [float(d["low_frequency"].sum()) for d in images if "low_frequency" in d]
+
+    def fraction(key: str) -> Optional[float]:
+        counts = [float(d[key].sum()) for d in images if key in d]
+        return float(sum(counts) / total) if len(counts) == len(images) else None
+
     return {
         "border_pixels": [border_pixels(d["image"]) for d in images],
         "median_luminance": [median_luminance(d["image"]) for d in images],
-        "low_frequency_fraction": float(sum(low) / total) if len(low) == len(images) else None,
+        "low_frequency_fraction": fraction("low_frequency"),
+        "patch_region_fraction": fraction("depth_patch_region"),
+        "patch_region_colours": background_colour_fractions(
+            torch.cat([d["image"][..., :3][d["depth_patch_region"][..., 0]] for d in images])
+        ) if all("depth_patch_region" in d for d in images) else None,
     }
 
 
@@ -86,6 +98,7 @@ class SparsePoseDataManager(VanillaDataManager[SparsePoseDataset]):
     def create_train_dataset(self) -> SparsePoseDataset:
         dataset = super().create_train_dataset()
         dataset.low_frequency_threshold = self.config.low_frequency_threshold
+        dataset.depth_patch_min_confidence = self.config.depth_patch_min_confidence
         return dataset
 
     def setup_train(self) -> None:

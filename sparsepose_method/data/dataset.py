@@ -32,9 +32,12 @@ def load_camera_sized_image(dataset: InputDataset, image_idx: int) -> npt.NDArra
 
 class SparsePoseDataset(InputDataset):
     """Per image: ``image`` ``(H, W, 3)`` float; with a prior also ``depth`` ``(H, W, 1)`` (normalized
-    z-depth, NaN where unknown), ``confidence`` ``(H, W, 1)`` and ``low_frequency`` ``(H, W, 1)`` bool."""
+    z-depth, NaN where unknown), ``confidence`` ``(H, W, 1)``, ``low_frequency`` ``(H, W, 1)`` bool and
+    ``depth_patch_region`` ``(H, W, 1)`` bool: the low-frequency pixels whose prior confidence is at least
+    ``depth_patch_min_confidence`` (where a depth patch may lie)."""
 
     low_frequency_threshold: float = 0.035
+    depth_patch_min_confidence: float = 0.0
 
     def get_numpy_image(self, image_idx: int) -> npt.NDArray[np.uint8]:
         return load_camera_sized_image(self, image_idx)
@@ -53,4 +56,5 @@ class SparsePoseDataset(InputDataset):
             "depth": torch.from_numpy(depth.astype(np.float32))[..., None],
             "confidence": torch.from_numpy(confidence)[..., None],
             "low_frequency": region[..., None],
+            "depth_patch_region": (region & (torch.from_numpy(confidence) >= self.depth_patch_min_confidence))[..., None],
         }

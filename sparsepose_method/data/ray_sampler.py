@@ -18,9 +18,10 @@ class PixelPool:
 
     Args:
         images: per-image dicts with ``image`` ``(H_i, W_i, C)`` and optionally ``depth``,
-            ``confidence`` ``(H_i, W_i, 1)`` and ``low_frequency`` ``(H_i, W_i, 1)`` bool.
+            ``confidence`` ``(H_i, W_i, 1)`` and a patch region ``(H_i, W_i, 1)`` bool:
+            ``depth_patch_region`` or, without it, ``low_frequency``.
         camera_indices: dataset index of each image (written into ``indices[:, 0]``).
-        patch_size: ``P``; patch origins are precomputed inside each image's low-frequency map.
+        patch_size: ``P``; patch origins are precomputed inside each image's patch region.
     """
 
     def __init__(self, images: Sequence[Dict], camera_indices: Sequence[int], patch_size: int = 8):
@@ -38,9 +39,10 @@ class PixelPool:
                 self.values[key] = torch.cat([d[key].reshape(-1, d[key].shape[-1]) for d in images])
         origins: List[torch.Tensor] = []
         for i, d in enumerate(images):
-            if "low_frequency" not in d:
+            region = d.get("depth_patch_region", d.get("low_frequency"))
+            if region is None:
                 continue
-            yx = patch_origins(d["low_frequency"][..., 0].bool(), patch_size)
+            yx = patch_origins(region[..., 0].bool(), patch_size)
             origins.append(torch.cat([torch.full((len(yx), 1), i, dtype=torch.long), yx], dim=1))
         self.patch_origins = torch.cat(origins) if origins else torch.zeros((0, 3), dtype=torch.long)
         dy, dx = torch.meshgrid(torch.arange(patch_size), torch.arange(patch_size), indexing="ij")

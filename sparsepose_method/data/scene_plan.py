@@ -21,6 +21,7 @@ BOUNDED_CLOUD_RADIUS_FRACTION = 0.9
 BACKGROUND_BORDER_FRACTION = 0.9
 BACKGROUND_TOLERANCE = 0.05
 MIN_LOW_FREQUENCY_FRACTION = 0.02
+MAX_PATCH_REGION_ON_BACKGROUND = 0.5
 APPEARANCE_MIN_VIEWS = 6
 EXPOSURE_MAX_SPREAD = 0.05
 POSE_RESIDUAL_OK_PX = 1.0
@@ -46,6 +47,11 @@ class SceneFacts:
     background: Optional[str] = None
     background_evidence: str = ""
     low_frequency_fraction: Optional[float] = None
+    patch_region_fraction: Optional[float] = None
+    """Share of training pixels a depth patch may cover: low-frequency and, where the datamanager asks
+    for it, with a confident prior (None: not measured; the low-frequency share stands in)."""
+    patch_region_colours: Optional[Dict[str, float]] = None
+    """Shares of those pixels that are near white and near black (None: not measured)."""
     exposure_spread: Optional[float] = None
     """Spread (max - min) of the per-image median luminance."""
     pose_residual_px: Optional[float] = None
@@ -145,6 +151,20 @@ def classify_scene(cam_to_world: np.ndarray, points: Optional[np.ndarray] = None
     return "object-centric", f"cameras {max_angle:.0f} deg apart look at one point in front of all of them", max_angle
 
 
+def background_colour_fractions(pixels: torch.Tensor) -> Dict[str, float]:
+    """Shares of ``(K, 3)`` pixels in [0, 1] within 0.05 of pure white and of pure black on every channel.
+
+    Convention: ``K = 0`` gives 0 for both.
+    """
+    pixels = pixels.float().reshape(-1, 3)
+    if len(pixels) == 0:
+        return {"white": 0.0, "black": 0.0}
+    return {
+        "white": float((pixels > 1.0 - BACKGROUND_TOLERANCE).all(dim=-1).float().mean()),
+        "black": float((pixels < BACKGROUND_TOLERANCE).all(dim=-1).float().mean()),
+    }
+
+
 def uniform_background(border_pixels: torch.Tensor) -> Tuple[Optional[str], str]:
     """``"white"``, ``"black"`` or None from image border pixels ``(K, 3)`` in [0, 1].
 
@@ -152,11 +172,7 @@ def uniform_background(border_pixels: torch.Tensor) -> Tuple[Optional[str], str]
     """
     if border_pixels.numel() == 0:
         return None, "no border pixels"
-    pixels = border_pixels.float().reshape(-1, 3)
-    fractions = {
-        "white": float((pixels > 1.0 - BACKGROUND_TOLERANCE).all(dim=-1).float().mean()),
-        "black": float((pixels < BACKGROUND_TOLERANCE).all(dim=-1).float().mean()),
-    }
+    fractions = background_colour_fractions(border_pixels)
     colour = max(fractions, key=fractions.get)
     evidence = f"{100 * fractions[colour]:.0f}% of image border pixels are {colour}"
     return (colour if fractions[colour] >= BACKGROUND_BORDER_FRACTION else None), evidence
@@ -187,6 +203,8 @@ def scene_facts(
     low_frequency_fraction: Optional[float],
     pose_residual_px: Optional[float] = None,
     frustum_points: Optional[np.ndarray] = None,
+    patch_region_fraction: Optional[float] = None,
+    patch_region_colours: Optional[Dict[str, float]] = None,
 ) -> SceneFacts:
     """Measure a scene for :func:`make_plan` (inputs: normalized OpenCV cameras and cloud, per-image stats)."""
     kind, evidence, angle = classify_scene(cam_to_world, points)
@@ -211,6 +229,8 @@ def scene_facts(
         background=background,
         background_evidence=bg_evidence,
         low_frequency_fraction=low_frequency_fraction,
+        patch_region_fraction=patch_region_fraction,
+        patch_region_colours=patch_region_colours,
         exposure_spread=float(max(median_lumas) - min(median_lumas)) if median_lumas else None,
         pose_residual_px=pose_residual_px,
     )
@@ -240,10 +260,21 @@ def make_plan(facts: SceneFacts, model_config) -> ScenePlan:
     )
     if facts.has_depth_prior:
         lf = facts.low_frequency_fraction or 0.0
-        if lf >= MIN_LOW_FREQUENCY_FRACTION:
-            lf_value, lf_reason = True, f"{100 * lf:.0f}% of training pixels are textureless (>= {100 * MIN_LOW_FREQUENCY_FRACTION:.0f}%)"
+        region = facts.patch_region_fraction if facts.patch_region_fraction is not None else lf
+        described = f"{100 * lf:.1f}% of training pixels are textureless"
+        if abs(region - lf) > 1e-9:
+            described += f", {100 * region:.1f}% with a prior confident enough for depth patches"
+        colours = facts.patch_region_colours or {}
+        colour = max(colours, key=colours.get) if colours else None
+        if region >= MIN_LOW_FREQUENCY_FRACTION and colour is not None and colours[colour] >= MAX_PATCH_REGION_ON_BACKGROUND:
+            lf_value, lf_reason = False, (
+                f"{described}, but {100 * colours[colour]:.0f}% of them are plain {colour} "
+                f"(>= {100 * MAX_PATCH_REGION_ON_BACKGROUND:.0f}%): background, with no surface for a depth patch to shape"
+            )
+        elif region >= MIN_LOW_FREQUENCY_FRACTION:
+            lf_value, lf_reason = True, f"{described} (>= {100 * MIN_LOW_FREQUENCY_FRACTION:.0f}%)"
         else:
-            lf_value, lf_reason = False, f"only {100 * lf:.1f}% of training pixels are textureless (< {100 * MIN_LOW_FREQUENCY_FRACTION:.0f}%): no patches worth sampling"
+            lf_value, lf_reason = False, f"{described} (< {100 * MIN_LOW_FREQUENCY_FRACTION:.0f}%): no patches worth sampling"
         decisions.append(_decide("low_frequency_regularization", cfg.low_frequency_regularization, lf_value, lf_reason))
         decisions.append(_decide("confidence_depth_loss", cfg.confidence_depth_loss, True, "a depth prior with confidence is available"))
     else:

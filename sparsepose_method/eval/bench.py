@@ -114,13 +114,15 @@ def baseline_lpips(policy: str):
 # ------------------------------------------------------------------------------------ method configs
 
 
-def _sparsepose(**model_overrides) -> Callable:
+def _sparsepose(datamanager_overrides: Optional[Dict[str, object]] = None, **model_overrides) -> Callable:
     def build():
         from sparsepose_method.method_configs import sparsepose_config
 
         config = sparsepose_config()
         for key, value in model_overrides.items():
             setattr(config.pipeline.model, key, value)
+        for key, value in (datamanager_overrides or {}).items():
+            setattr(config.pipeline.datamanager, key, value)
         return config
 
     return build
@@ -146,7 +148,11 @@ METHODS: Dict[str, Callable] = {
     "sparsepose": _sparsepose(),
     "sparsepose-no-annealing": _sparsepose(frequency_annealing=False),
     "sparsepose-no-lowfreq": _sparsepose(low_frequency_regularization=False),
+    "sparsepose-lowfreq-on": _sparsepose(low_frequency_regularization=True),
     "sparsepose-no-lm": _sparsepose(confidence_depth_loss=False),
+    # Depth patches only where the prior's depth came from matching, not from hole filling (L_U kept on
+    # even where the plan would leave it out for lack of such patches).
+    "sparsepose-confident-patches": _sparsepose({"depth_patch_min_confidence": 0.3}, low_frequency_regularization=True),
     # Every component on whatever the scene (the scene plan's opposite), for the plan benchmark.
     "sparsepose-everything-on": _sparsepose(
         scene_contraction=True,
@@ -190,6 +196,7 @@ class BenchSettings:
     time_render: bool = False
     """Also time the rendering of the first held-out view at full resolution."""
     seed: int = 0
+    """Seeds Python's, NumPy's and torch's generators before each method, and sparsepose's ray sampler."""
     model_overrides: Dict[str, object] = field(default_factory=dict)
     """Applied to every sparsepose variant (e.g. a smaller hash table on a CPU)."""
 
@@ -230,6 +237,7 @@ def configure(method: str, settings: BenchSettings):
         datamanager.data = None
     if method.startswith("sparsepose"):
         config.pipeline.progress_eval_points = 0  # the benchmark attaches its own recorder
+        datamanager.seed = settings.seed
         for key, value in settings.model_overrides.items():
             setattr(config.pipeline.model, key, value)
     for group in config.optimizers.values():
@@ -239,12 +247,23 @@ def configure(method: str, settings: BenchSettings):
     return config
 
 
+def seed_everything(seed: int) -> None:
+    """Python's, NumPy's and torch's global generators (what nerfstudio's ``train.py`` seeds)."""
+    import random
+
+    random.seed(seed)
+    np.random.seed(seed)
+    torch.manual_seed(seed)
+
+
 def run_method(method: str, settings: BenchSettings) -> Dict:
     """Train one method with a progress recorder; returns its final row (status ``ok`` or ``failed``)."""
     from nerfstudio.utils import writer
 
     started = time.perf_counter()
     try:
+        # ns-train seeds these in its launcher, which the benchmark bypasses.
+        seed_everything(settings.seed)
         config = configure(method, settings)
         with baseline_lpips(settings.baseline_lpips):
             trainer = config.setup(local_rank=0, world_size=1)
@@ -443,6 +462,7 @@ def bench_entrypoint() -> None:
     parser.add_argument("--sampled-pixels", type=int, default=None,
                         help="intermediate evaluations: PSNR on this many fixed held-out pixels (final one full)")
     parser.add_argument("--time-render", action="store_true", help="time one full-resolution held-out render")
+    parser.add_argument("--seed", type=int, default=0, help="seed of initialisation and ray sampling, every method")
     parser.add_argument("--model-override", action="append", default=[], metavar="KEY=VALUE",
                         help="sparsepose model option for every sparsepose variant (Python literal value)")
     args = parser.parse_args()
@@ -457,7 +477,7 @@ def bench_entrypoint() -> None:
         test_every=args.test_every, depth_prior=args.depth_prior, max_image_side=args.max_image_side,
         iterations=args.iterations, seconds=args.seconds, rays_per_batch=args.rays, eval_points=args.eval_points,
         baseline_lpips=args.baseline_lpips, model_overrides=overrides, sampled_pixels=args.sampled_pixels,
-        time_render=args.time_render,
+        time_render=args.time_render, seed=args.seed,
     )
     result = run_benchmark(settings, [m.strip() for m in args.methods.split(",") if m.strip()], " ".join(sys.argv))
     print(Path(result["paths"]["summary"]).read_text())

@@ -4,9 +4,10 @@
   per method, from ``sparsepose-bench`` folders (``final.json``);
 - camera poses (Tables 1/2): registration, RRA/RTA@5, mAA(30), ATE per scene and method, from
   ``benchmarks/frontend_poses.py``'s CSV;
-- ablations (Tables 5-7): each variant's metrics and the difference to the full model.
+- ablations (Tables 5-7): each variant's metrics and the difference to the full model, from one
+  benchmark folder or as means over seeds from ``benchmarks/seeds.py``'s JSON.
 
-    sparsepose-report --nvs DIR [DIR ...] --poses CSV --ablation DIR -o REPORT.md
+    sparsepose-report --nvs DIR [DIR ...] --poses CSV --ablation DIR|SEEDS.json -o REPORT.md
 """
 
 from __future__ import annotations
@@ -32,6 +33,32 @@ def load_bench(folder: Path) -> Dict:
     data = json.loads((Path(folder) / "final.json").read_text())
     data["scene"] = Path(folder).name
     return data
+
+
+def load_seed_study(path: Path, scene: Optional[str] = None) -> Dict:
+    """A ``benchmarks/seeds.py`` JSON (one row per scene, seed and method) as a ``load_bench``-like dict
+    whose finals are each method's means over its successful seeds (``seeds`` says how many).
+
+    Args:
+        path: ``NAME.json`` written by ``benchmarks/seeds.py`` (its ``NAME.md`` holds the command).
+        scene: which scene to take (default: the first in the file).
+    """
+    rows = json.loads(Path(path).read_text())
+    scene = scene or rows[0]["scene"]
+    finals = []
+    for method in dict.fromkeys(r["method"] for r in rows if r["scene"] == scene):
+        ok = [r for r in rows if r["scene"] == scene and r["method"] == method and r.get("status") == "ok"]
+        mean = {}
+        for key in ("psnr", "ssim", "lpips", "train_seconds", "iterations"):
+            values = [r[key] for r in ok if isinstance(r.get(key), (int, float)) and not math.isnan(r[key])]
+            mean[key] = sum(values) / len(values) if values else None
+        if mean["iterations"] is not None:
+            mean["iterations"] = round(mean["iterations"])
+        finals.append({"method": method, "status": "ok" if ok else "failed", "seeds": len(ok), **mean})
+    md = Path(path).with_suffix(".md")
+    command = next((line.split("`")[1] for line in md.read_text().splitlines() if line.startswith("Command:")), "") if md.exists() else ""
+    machine = next((line[len("Machine: "):] for line in md.read_text().splitlines() if line.startswith("Machine:")), "") if md.exists() else ""
+    return {"scene": scene, "finals": finals, "command": command, "machine": machine}
 
 
 def provenance(runs: Sequence[Dict]) -> List[str]:
@@ -125,8 +152,13 @@ def build_report(nvs: Sequence[Path] = (), poses: Optional[Path] = None, ablatio
             head = [line for line in md.read_text().splitlines() if line.startswith(("command", "machine", "date"))]
             sections += [line.replace("command:", "Command:").replace("machine:", "Machine:").replace("date:", "Date:") for line in head] + [""]
     if ablation is not None:
-        run = load_bench(ablation)
+        study = Path(ablation).suffix == ".json"
+        run = load_seed_study(ablation) if study else load_bench(ablation)
         sections += [f"## Ablations on {run['scene']} (Tables 5-7 style)", "", ablation_table(run), ""]
+        if study:
+            seeds = sorted({f["seeds"] for f in run["finals"]})
+            sections += [f"Each row is the mean over its seeds ({' or '.join(map(str, seeds))} per variant; per-seed values in "
+                         f"{Path(ablation).with_suffix('.md').name}).", ""]
         sections += provenance([run]) + [""]
     return "\n".join(sections)
 
@@ -136,7 +168,8 @@ def report_entrypoint(argv: Optional[List[str]] = None) -> int:
     parser = argparse.ArgumentParser(prog="sparsepose-report", description=__doc__.split("\n\n")[0])
     parser.add_argument("--nvs", type=Path, nargs="*", default=[], help="sparsepose-bench output folders, one per scene")
     parser.add_argument("--poses", type=Path, default=None, help="benchmarks/results/frontend_poses.csv")
-    parser.add_argument("--ablation", type=Path, default=None, help="a sparsepose-bench folder with the ablation variants")
+    parser.add_argument("--ablation", type=Path, default=None,
+                        help="a sparsepose-bench folder with the ablation variants, or a benchmarks/seeds.py JSON (means over seeds)")
     parser.add_argument("-o", "--output", type=Path, required=True)
     args = parser.parse_args(argv)
     args.output.parent.mkdir(parents=True, exist_ok=True)

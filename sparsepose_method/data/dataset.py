@@ -50,11 +50,11 @@ class SparsePoseDataset(InputDataset):
         height, width = data["image"].shape[:2]
         depth = resize_map_nearest(depth_maps[idx], height, width)
         confidence = resize_map_nearest(self.metadata["confidence_maps"][idx], height, width)
-        confidence = np.where(np.isfinite(depth), confidence, 0.0).astype(np.float32)
+        confidence = torch.from_numpy(np.where(np.isfinite(depth), confidence, 0.0).astype(np.float32))
         region = low_frequency_map(data["image"], threshold=self.low_frequency_threshold)
         return {
             "depth": torch.from_numpy(depth.astype(np.float32))[..., None],
-            "confidence": torch.from_numpy(confidence)[..., None],
+            "confidence": confidence[..., None],
             "low_frequency": region[..., None],
-            "depth_patch_region": (region & (torch.from_numpy(confidence) >= self.depth_patch_min_confidence))[..., None],
+            "depth_patch_region": (region & (confidence >= self.depth_patch_min_confidence))[..., None],
         }

@@ -56,8 +56,9 @@ def load_seed_study(path: Path, scene: Optional[str] = None) -> Dict:
             mean["iterations"] = round(mean["iterations"])
         finals.append({"method": method, "status": "ok" if ok else "failed", "seeds": len(ok), **mean})
     md = Path(path).with_suffix(".md")
-    command = next((line.split("`")[1] for line in md.read_text().splitlines() if line.startswith("Command:")), "") if md.exists() else ""
-    machine = next((line[len("Machine: "):] for line in md.read_text().splitlines() if line.startswith("Machine:")), "") if md.exists() else ""
+    md_lines = md.read_text().splitlines() if md.exists() else []
+    command = next((line.split("`")[1] for line in md_lines if line.startswith("Command:")), "")
+    machine = next((line[len("Machine: "):] for line in md_lines if line.startswith("Machine:")), "")
     return {"scene": scene, "finals": finals, "command": command, "machine": machine}
 
 

@@ -224,44 +224,119 @@ def object_centric_splits(data: Path, out: Path) -> str:
 def depth_bias_diagnostics(data: Path, scenes) -> str:
     """Where the depth/baseline scale bias comes from: the classical SfM alone (no dense stage), its
     sparse points' depths against the same observations triangulated with the GT cameras, after the
-    camera-centre Sim(3) of the main table; self-calibrated and with the GT focal fixed. Also the
-    conditioning of that Sim(3): singular values of the centred GT camera centres."""
+    camera-centre Sim(3) of the main table; self-calibrated, with the GT focal fixed, and bundle
+    adjustment of those observations started at the GT cameras (where the reprojection optimum of the
+    data itself lies). Also the conditioning of that Sim(3): singular values of the centred GT camera
+    centres."""
     import dataclasses
 
     from sparsepose_method.frontend.api import FrontendSettings, _features_and_matches
     from sparsepose_method.frontend.images import check_input_images
-    from sparsepose_method.frontend.sfm import project_batch, reconstruct_sparse, triangulate_batch
+    from sparsepose_method.frontend.sfm import bundle_adjust, project_batch, reconstruct_sparse, triangulate_batch
 
-    lines = ["| scene | focal | focal est/GT | pair rotation errors (deg) | sparse depth bias GT/ours | GT centre singular values |",
-             "|---|---|---|---|---|---|"]
+    lines = ["| scene | cameras | focal est/GT | pair rotation errors (deg) | sparse depth bias GT/ours | "
+             "mean reprojection (px) | GT centre singular values |",
+             "|---|---|---|---|---|---|---|"]
     for scene in scenes:
         gt = standard_split(scene, data)
         checked = check_input_images(gt.image_paths)
         settings = FrontendSettings(backend="classical")
         feats, matches = _features_and_matches(checked["images"], settings, {}, None)
         sizes = np.array([(i.shape[1], i.shape[0]) for i in checked["images"]])
+        longer = float(sizes.max())
         centres = gt.cam_to_world[:, :3, 3]
         sv = np.linalg.svd(centres - centres.mean(axis=0), compute_uv=False)
-        for label, sfm in (("self-calibrated", settings.sfm),
-                           ("GT focal fixed", dataclasses.replace(settings.sfm, focal=float(gt.intrinsics[0, 0, 0]), fix_focal=True))):
-            model = reconstruct_sparse(feats, matches, sizes, sfm)
-            if model.num_registered < 3:
-                lines.append(f"| {scene} | {label} | - | fewer than 3 views registered | - | - |")
-                continue
-            sim = umeyama_sim3(model.cam_to_world[:, :3, 3], centres)
-            uv = np.zeros((len(model.points), len(gt), 2))
-            mask = np.zeros((len(model.points), len(gt)), dtype=bool)
-            uv[model.obs_point, model.obs_view] = model.obs_uv
-            mask[model.obs_point, model.obs_view] = True
-            w2c = np.linalg.inv(gt.cam_to_world)
-            _, z_ours = project_batch(sim.apply(model.points), w2c, gt.intrinsics)
-            _, z_gt = project_batch(triangulate_batch(w2c, gt.intrinsics, uv, mask), w2c, gt.intrinsics)
+        w2c_gt = np.linalg.inv(gt.cam_to_world)
+        gt_focal = float(gt.intrinsics[0, 0, 0])
+        observations = None  # the self-calibrated model's, reused for the started-at-GT rows
+        runs = [("SfM, self-calibrated", dataclasses.replace(settings.sfm, focal=None)),
+                ("SfM, GT focal fixed", dataclasses.replace(settings.sfm, focal=gt_focal, fix_focal=True)),
+                ("BA from GT cameras, GT focal fixed", False), ("BA from GT cameras, focal free", True)]
+        for label, how in runs:
+            if isinstance(how, bool):  # bundle adjustment of the SfM's observations, started at the truth
+                uv, mask = observations
+                w2c, f_rel = bundle_adjust(w2c_gt.copy(), gt_focal / longer, sizes, uv, mask, fixed_view=0,
+                                           moving=np.ones(len(gt), dtype=bool), refine_focal=how, max_nfev=200)
+                cam_to_world, focal = np.linalg.inv(w2c), f_rel * longer
+            else:
+                model = reconstruct_sparse(feats, matches, sizes, how)
+                if model.num_registered < 3:
+                    lines.append(f"| {scene} | {label} | - | fewer than 3 views registered | - | - | - |")
+                    continue
+                uv = np.zeros((len(model.points), len(gt), 2))
+                mask = np.zeros((len(model.points), len(gt)), dtype=bool)
+                uv[model.obs_point, model.obs_view] = model.obs_uv
+                mask[model.obs_point, model.obs_view] = True
+                observations = observations or (uv, mask)
+                cam_to_world, focal = model.cam_to_world, float(model.intrinsics[0, 0, 0])
+            k_est = np.stack([np.array([[focal, 0, w / 2.0], [0, focal, h / 2.0], [0, 0, 1]]) for w, h in sizes])
+            w2c_est = np.linalg.inv(cam_to_world)
+            points = triangulate_batch(w2c_est, k_est, uv, mask)
+            proj, _ = project_batch(points, w2c_est, k_est)
+            reproj = np.linalg.norm(proj - uv, axis=-1)[mask]
+            sim = umeyama_sim3(cam_to_world[:, :3, 3], centres)
+            _, z_ours = project_batch(sim.apply(points), w2c_gt, gt.intrinsics)
+            _, z_gt = project_batch(triangulate_batch(w2c_gt, gt.intrinsics, uv, mask), w2c_gt, gt.intrinsics)
             ratio = (z_gt / z_ours)[mask]
             ratio = ratio[np.isfinite(ratio) & (ratio > 0)]
-            rot = pose_metrics(model.cam_to_world, gt.cam_to_world)["pair_rotation_deg"]
-            lines.append(f"| {scene} | {label} | {model.intrinsics[0, 0, 0] / gt.intrinsics[0, 0, 0]:.3f} | "
+            rot = pose_metrics(cam_to_world, gt.cam_to_world)["pair_rotation_deg"]
+            lines.append(f"| {scene} | {label} | {focal / gt_focal:.3f} | "
                          f"{', '.join(f'{r:.2f}' for r in rot)} | {np.median(ratio):.3f} ({len(ratio)} obs.) | "
-                         f"{', '.join(f'{x:.3g}' for x in sv[:2])} |")
+                         f"{np.nanmean(reproj):.3f} | {', '.join(f'{x:.3g}' for x in sv[:2])} |")
+        gt_proj, _ = project_batch(triangulate_batch(w2c_gt, gt.intrinsics, *observations), w2c_gt, gt.intrinsics)
+        gt_reproj = np.linalg.norm(gt_proj - observations[0], axis=-1)[observations[1]]
+        lines.append(f"| {scene} | GT cameras (no adjustment) | 1.000 | 0, 0, 0 | 1 | {np.nanmean(gt_reproj):.3f} | "
+                     f"{', '.join(f'{x:.3g}' for x in sv[:2])} |")
+    return "\n".join(lines)
+
+
+def exif_focal_runs(data: Path, scenes) -> str:
+    """The classical backend end to end on copies of the standard views that carry EXIF
+    ``FocalLengthIn35mmFilm`` (written here from the calibrated focal, and from 1.05 x it, rounded to
+    whole millimetres as cameras record it): what a camera's own focal buys, held fixed or refined."""
+    from PIL import Image
+
+    from sparsepose_method.data.scene_readers import PosedViews
+    from sparsepose_method.frontend.api import FrontendSettings, estimate_prior
+    from sparsepose_method.frontend.exif import FULL_FRAME_DIAGONAL_MM
+
+    lines = ["| scene | EXIF 35 mm focal | focal use | focal est/GT | registered | rra@5 | rta@5 | depth_within5 | "
+             "depth_scale_bias | pose_seconds |", "|---|---|---|---|---|---|---|---|---|---|"]
+    for scene in scenes:
+        gt = standard_split(scene, data)
+        w, h = (int(x) for x in gt.image_sizes[0])
+        f35_true = float(gt.intrinsics[0, 0, 0]) / np.hypot(w, h) * FULL_FRAME_DIAGONAL_MM
+        with tempfile.TemporaryDirectory() as tmp:
+            for kind, f35 in (("calibrated", round(f35_true)), ("long", round(1.05 * f35_true))):
+                label = f"{f35 / f35_true:.3f} x calibrated"
+                folder = Path(tmp) / kind
+                folder.mkdir()
+                paths = []
+                for src in gt.image_paths:
+                    with Image.open(src) as img:
+                        exif = Image.Exif()
+                        exif.get_ifd(0x8769)[0xA405] = int(f35)
+                        img.save(folder / Path(src).name, exif=exif.tobytes())
+                    paths.append(folder / Path(src).name)
+                views = PosedViews(gt.names, paths, gt.intrinsics, gt.cam_to_world, gt.image_sizes, gt.source_format)
+                for use in ("fix", "fix, no fit check", "refine", "ignore"):
+                    if kind != "calibrated" and use == "ignore":
+                        continue
+                    check = {"exif_focal_min_fit": 0.0} if "no fit check" in use else {}
+                    settings = FrontendSettings(backend="classical", exif_focal=use.split(",")[0], allow_partial=True, **check)
+                    prior = estimate_prior(paths, settings, progress=None)
+                    names = [Path(p).name for p in paths]
+                    est = np.tile(np.eye(4), (len(gt), 1, 1))
+                    reg = np.zeros(len(gt), dtype=bool)
+                    for j, name in enumerate(prior.names):
+                        est[names.index(name)], reg[names.index(name)] = prior.cam_to_world[j], True
+                    m = pose_metrics(est, gt.cam_to_world, reg)
+                    d = depth_scores(views, prior, est, reg) or {}
+                    focal_ratio = float(prior.intrinsics[0, 0, 0]) / float(gt.intrinsics[0, 0, 0])
+                    lines.append(f"| {scene} | {f35} mm ({label}) | {use} | {focal_ratio:.3f} | {int(reg.sum())}/{len(reg)} | "
+                                 f"{fmt(m['rra@5'], True)} | {fmt(m['rta@5'], True)} | {fmt(d.get('depth_within5'), True)} | "
+                                 f"{fmt(d.get('depth_scale_bias'))} | {fmt(prior.seconds.get('poses'))} |")
+                    print("  " + lines[-1], flush=True)
     return "\n".join(lines)
 
 
@@ -366,15 +441,29 @@ def main() -> int:
     print(table)
     if args.depth_bias:
         out = args.out.with_name("frontend_depth_bias")
-        diag = depth_bias_diagnostics(args.data, [sc for sc in ("fern", "dtu_scan24") if sc in args.scenes])
+        bias_scenes = [sc for sc in ("fern", "dtu_scan24") if sc in args.scenes]
+        diag = depth_bias_diagnostics(args.data, bias_scenes)
+        print(diag)
+        exif = exif_focal_runs(args.data, bias_scenes)
         out.with_suffix(".md").write_text(
             f"# Depth scale bias of the 3-view classical SfM\n\n```\n{header}```\n\n{diag}\n\n"
-            "Sparse depth bias: median of GT-pose depth / our depth (after the camera-centre Sim(3)) over the SfM's own "
-            "observations, no dense stage involved. Focal est/GT 1.0 with 'GT focal fixed' (the principal point stays at "
-            "the image centre). The second singular value of the GT centres is far from 0, so the Sim(3) scale "
-            "is well conditioned for these splits.\n"
+            "Sparse depth bias: median of GT-pose depth / our depth (after the camera-centre Sim(3)) over the "
+            "observations of the self-calibrated SfM model, no dense stage involved; the same observations in every "
+            "row of a scene (SfM rows: each model's own). 'BA from GT cameras': bundle adjustment of those observations "
+            "(soft-L1, principal point at the image centre) started at the ground-truth cameras -- where the "
+            "reprojection optimum of the data lies. Where it stays as far from the truth as the SfM's own result, the "
+            "bias is in the 3-view data, not in the SfM's search. Mean reprojection: linear triangulation of the "
+            "observations with those cameras. The second singular value of the GT centres is far from 0, so the "
+            "Sim(3) scale is well conditioned for these splits.\n\n"
+            f"## With a focal length from EXIF\n\n{exif}\n\n"
+            "The same views with EXIF FocalLengthIn35mmFilm written in (the shared data carry no EXIF): the calibrated "
+            "focal and 1.05 x it, rounded to whole millimetres as cameras record it (the column gives the ratio after "
+            "rounding). focal use = "
+            "--exif-focal (fix: held in bundle adjustment, the default; refine: start only; ignore: "
+            "self-calibrated); 'no fit check': exif_focal_min_fit 0, the EXIF focal kept even where its "
+            "reconstruction reprojects far fewer observations within 0.5 px than the self-calibrated one (by default "
+            "the self-calibrated model is then used: focal est/GT shows which). Depth columns as in frontend_poses.md.\n"
         )
-        print(diag)
     if args.object_splits:
         out = args.out.with_name("frontend_object_centric")
         print("object-centric fallback on further 3-view subsets", flush=True)

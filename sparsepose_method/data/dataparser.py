@@ -60,6 +60,9 @@ class SparsePoseDataParserConfig(DataParserConfig):
     classical), classical, mast3r, or given (poses from a dataset next to the photos)."""
     mast3r_checkpoint: Optional[str] = None
     """Local MASt3R checkpoint for the mast3r front end (nothing is ever downloaded)."""
+    exif_focal: Literal["fix", "refine", "ignore"] = "fix"
+    """classical front end: use the focal length recorded in the photos' EXIF (when all agree), held fixed
+    or refined, or ignore it and self-calibrate."""
     near_far_margin: float = 0.05
     """Margin xi added to the cloud's depth range on both sides for near/far (paper: 5%)."""
     max_image_side: int = 1600
@@ -162,6 +165,7 @@ class SparsePoseDataParser(DataParser):
             backend=self.config.frontend_backend,
             mast3r_checkpoint=self.config.mast3r_checkpoint,
             near_far_margin=self.config.near_far_margin,
+            exif_focal=self.config.exif_focal,
         )
         for key, value in overrides.items():
             setattr(settings, key, value)

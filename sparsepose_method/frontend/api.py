@@ -27,7 +27,13 @@ from sparsepose_method.frontend.features import epipolar_distance, extract_sift,
 from sparsepose_method.frontend.images import check_input_images, to_gray
 from sparsepose_method.frontend.object_centric import ObjectCentricSettings, register_object_centric
 from sparsepose_method.frontend.scene_prior import ScenePrior, load_prior, prior_matches, save_prior, settings_hash
-from sparsepose_method.frontend.sfm import SfmSettings, project_batch, reconstruct_sparse, triangulate_batch
+from sparsepose_method.frontend.sfm import (
+    SfmSettings,
+    observations_explained,
+    project_batch,
+    reconstruct_sparse,
+    triangulate_batch,
+)
 
 Backend = Literal["auto", "classical", "mast3r", "given"]
 Progress = Callable[[str], None]
@@ -47,6 +53,17 @@ class FrontendSettings:
     """Lowe ratio for mutual nearest-neighbour matching."""
     sfm: SfmSettings = field(default_factory=SfmSettings)
     """Sparse-view SfM options (classical backend)."""
+    exif_focal: Literal["fix", "refine", "ignore"] = "fix"
+    """classical backend, when no focal is given (sfm.focal): use the focal length the photos' EXIF
+    records (all photos must agree within 1%): fix holds it in bundle adjustment, refine only starts from
+    it, ignore self-calibrates. fix, because three views constrain the focal weakly (fern: self-calibrated
+    7.5% off the calibrated focal; held at the calibrated one, depth within 5% on 61% of points, not 20%)."""
+    exif_focal_min_fit: float = 0.75
+    """The EXIF focal is kept only if its reconstruction reprojects at least this fraction as many
+    observations within sfm.focal_select_px as the self-calibrated one; otherwise the self-calibrated
+    model is used, with a message. For EXIF that no longer fits (cropped or edited photos) and for
+    narrow fields of view where a fixed focal lands in a wrong solution (DTU scan24 at its calibrated focal
+    as 74 mm EXIF: 166 degrees off without this check; fern passes it)."""
     dense: DenseSettings = field(default_factory=DenseSettings)
     """Plane-sweep depth options."""
     object_centric_fallback: bool = True
@@ -251,12 +268,49 @@ def _features_and_matches(images, settings: FrontendSettings, seconds: Dict[str,
     return features, matches
 
 
+def _focal_settings(paths, sizes: np.ndarray, settings: FrontendSettings, progress) -> Tuple[SfmSettings, str]:
+    """The SfM options with the focal the photos' EXIF records (per ``settings.exif_focal``), and a
+    phrase saying where the focal comes from (kept in the prior's quality record)."""
+    from sparsepose_method.frontend.exif import shared_exif_focal
+
+    if settings.sfm.focal is not None:
+        return settings.sfm, f"given ({settings.sfm.focal:g} px, {'fixed' if settings.sfm.fix_focal else 'refined'})"
+    if settings.exif_focal == "ignore":
+        return settings.sfm, "self-calibrated (EXIF ignored)"
+    found, message = shared_exif_focal(paths)
+    if found is None:
+        _say(progress, f"front end: {message}; self-calibrating the focal length")
+        return settings.sfm, "self-calibrated"
+    fixed = settings.exif_focal == "fix"
+    _say(progress, f"front end: {message}, {'held fixed' if fixed else 'refined'}")
+    sfm = dataclasses.replace(settings.sfm, focal=found.relative * float(sizes.max()), fix_focal=fixed)
+    return sfm, f"EXIF {found.source}, {'fixed' if fixed else 'refined'}"
+
+
+def _check_exif_focal(model, focal_source: str, features, matches, sizes, settings: FrontendSettings, progress):
+    """The EXIF-focal model, or the self-calibrated one where the EXIF focal fits the matches clearly
+    worse (``settings.exif_focal_min_fit``), with the phrase saying which focal was used."""
+    free = reconstruct_sparse(features, matches, sizes, settings.sfm)
+    px = settings.sfm.focal_select_px
+    fit, fit_free = observations_explained(model, px), observations_explained(free, px)
+    if free.num_registered <= model.num_registered and fit >= settings.exif_focal_min_fit * fit_free:
+        return model, focal_source
+    share = fit / max(fit_free, 1)
+    _say(progress, f"front end: at the EXIF focal the reconstruction reprojects {share:.0%} as many observations "
+         f"within {px:g} px as self-calibrated (focal {free.focal_relative:.3f} x longer side); cropped or edited "
+         "photos? Using the self-calibrated focal")
+    return free, f"self-calibrated ({focal_source} explained {share:.0%} as many observations)"
+
+
 def _classical(paths, images, hashes, settings: FrontendSettings, progress, seconds: Dict[str, float]) -> ScenePrior:
     t_start = time.perf_counter() - seconds.get("load", 0.0)
     features, matches = _features_and_matches(images, settings, seconds, progress)
     sizes = np.array([(img.shape[1], img.shape[0]) for img in images])
+    sfm, focal_source = _focal_settings(paths, sizes, settings, progress)
     t0 = time.perf_counter()
-    model = reconstruct_sparse(features, matches, sizes, settings.sfm)
+    model = reconstruct_sparse(features, matches, sizes, sfm)
+    if focal_source.startswith("EXIF") and model.num_registered >= 3:
+        model, focal_source = _check_exif_focal(model, focal_source, features, matches, sizes, settings, progress)
     seconds["sfm"] = time.perf_counter() - t0
     seconds["poses"] = time.perf_counter() - t_start  # image loading + checks, features, matching, SfM
     names = [Path(p).name for p in paths]
@@ -267,13 +321,13 @@ def _classical(paths, images, hashes, settings: FrontendSettings, progress, seco
     if model.num_registered < len(paths) and model.num_registered <= 2 and settings.object_centric_fallback:
         t0 = time.perf_counter()
         found, message = register_object_centric(paths, images, features, matches, settings.object_centric,
-                                                 focal_px=settings.sfm.focal)
+                                                 focal_px=sfm.focal)
         seconds["object_centric"] = time.perf_counter() - t0
         seconds["poses"] = time.perf_counter() - t_start
         _say(progress, f"front end: {message}")
         if found is not None:
             return assemble_prior(paths, images, hashes, found.intrinsics, found.cam_to_world, found.points, settings,
-                                  "classical", seconds, (), progress, quality={"pose_method": "silhouettes"})
+                                  "classical", seconds, (), progress, quality={"pose_method": "silhouettes", "focal_source": focal_source})
     failed = [n for n, r in zip(names, model.registered) if not r]
     if model.num_registered < 2 or (failed and not settings.allow_partial):
         overlaps = ", ".join(f"{names[i]}-{names[j]}: {k}" for (i, j), k in model.pair_inliers.items())
@@ -298,7 +352,8 @@ def _classical(paths, images, hashes, settings: FrontendSettings, progress, seco
     return assemble_prior(
         [paths[i] for i in keep], [images[i] for i in keep], [hashes[i] for i in keep], model.intrinsics[keep],
         model.cam_to_world[keep], points, settings, "classical", seconds, failed, progress,
-        quality={"pose_method": "features", "reprojection_error_px": float(model.reprojection_error_px)},
+        quality={"pose_method": "features", "reprojection_error_px": float(model.reprojection_error_px),
+                 "focal_source": focal_source},
     )
 
 

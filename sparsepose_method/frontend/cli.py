@@ -22,7 +22,12 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--backend", choices=["auto", "classical", "mast3r", "given"], default="auto",
                         help="auto: mast3r when installed with --mast3r-checkpoint, else classical")
     parser.add_argument("--views", nargs="+", default=None, help="image file names or indices (name-sorted) to use")
-    parser.add_argument("--focal", type=float, default=None, help="known focal length in pixels (shared by all views)")
+    parser.add_argument("--focal", type=float, default=None, help="known focal length in pixels (shared by all views); "
+                        "refined by bundle adjustment unless --fix-focal")
+    parser.add_argument("--fix-focal", action="store_true", help="hold --focal fixed")
+    parser.add_argument("--exif-focal", choices=["fix", "refine", "ignore"], default="fix",
+                        help="without --focal: use the focal length in the photos' EXIF (held fixed, or only a start), "
+                        "or ignore it and self-calibrate")
     parser.add_argument("--allow-partial", action="store_true", help="continue without views that cannot be registered")
     parser.add_argument("--given-poses", type=str, default=None, help="given backend: posed dataset folder")
     parser.add_argument("--mast3r-checkpoint", type=str, default=None, help="mast3r backend: local checkpoint .pth")
@@ -45,10 +50,16 @@ def estimate_entrypoint(argv: Optional[List[str]] = None) -> int:
         )
     settings = FrontendSettings(
         backend=args.backend, allow_partial=args.allow_partial, given_poses=args.given_poses,
-        mast3r_checkpoint=args.mast3r_checkpoint, mast3r_device=args.mast3r_device,
+        mast3r_checkpoint=args.mast3r_checkpoint, mast3r_device=args.mast3r_device, exif_focal=args.exif_focal,
     )
-    if args.focal:
+    if args.fix_focal and args.focal is None:
+        raise SparsePoseInputError("--fix-focal needs --focal.", "Pass the focal length in pixels with --focal, or drop --fix-focal.")
+    if args.focal is not None:
+        if not args.focal > 0:
+            raise SparsePoseInputError(f"--focal must be a positive number of pixels, got {args.focal}.",
+                                       "Pass the focal length in pixels of the images as given (e.g. 0.8 x the longer side).")
         settings.sfm.focal = float(args.focal)
+        settings.sfm.fix_focal = bool(args.fix_focal)
     start = time.perf_counter()
     paths = resolve_views(args.images_dir, args.views)
     prior = estimate_prior(paths, settings, progress=lambda m: print(m, flush=True))

@@ -671,6 +671,20 @@ class _Builder:
         if not self.settings.fix_focal and self.registered.sum() >= 3:
             self.adjust(refine_focal=True)
 
+    def polish(self, refine_focal: bool, rounds: int = 1) -> None:
+        """Re-admit every track observation, re-triangulate and bundle-adjust, ``rounds`` times.
+
+        Observations are dropped while the model is still coarse (after the first pair, after each
+        added view); many were right, and the poses they would have corrected stay off. Measured on
+        fern's standard 3 views: largest pair rotation error 0.78 -> 0.62 degrees self-calibrated and
+        0.58 -> 0.31 at a fixed calibrated focal, dense depth within 5% on 6% -> 20% and 15% -> 61% of
+        the reference points (``benchmarks/results/frontend_depth_bias.md``); DTU scan24 4.0 -> 4.5 degrees.
+        """
+        for _ in range(rounds):
+            self.use = self.track_kp >= 0
+            self.triangulate()
+            self.adjust(refine_focal=refine_focal)
+
     def model(self) -> SparseModel:
         mask = self.active() & np.isfinite(self.points).all(axis=1)[:, None]
         keep = mask.sum(axis=1) >= 2
@@ -707,9 +721,10 @@ def reconstruct_sparse(
     triangulation, then each other view by absolute pose, or the rays of its relative poses to two
     registered views, or a guided 1-D baseline-length search from one; bundle adjustment after each
     step. Pass 1 runs at the focal guess; every registered pair is then re-matched along the epipolar
-    lines of that model (guided matching), the shared focal is found by a 1-D profile of the
-    reprojection cost (when not given and >= 3 views registered), and a final pass at that focal,
-    with free-focal bundle adjustment, gives the model.
+    lines of that model (guided matching). The final pass is started from several focal lengths
+    (``focal_starts``; the given one alone when a focal is given); each reconstruction is polished
+    (all observations re-admitted, re-triangulated and bundle-adjusted, with a free focal unless
+    ``fix_focal``) and the one explaining most observations within ``focal_select_px`` is the model.
 
     Args:
         features: ``N`` :class:`ImageFeatures`.
@@ -765,11 +780,10 @@ def _reconstruct_sparse(features, matches, image_sizes, settings) -> SparseModel
         builder = build(guided, start, fixed)
         if builder.registered.sum() < first.registered.sum():
             builder = build(matches, start, fixed)
-        if not settings.fix_focal and builder.registered.sum() >= 3:
-            builder.adjust(refine_focal=True)
+        if builder.registered.sum() >= 3:
+            builder.polish(refine_focal=not settings.fix_focal)
         model = builder.model()
-        err = _reprojection_errors(model)
-        key = (model.num_registered, int((err < settings.focal_select_px).sum()))
+        key = (model.num_registered, observations_explained(model, settings.focal_select_px))
         if best_key is None or key > best_key:
             best, best_key = model, key
     return best
@@ -781,3 +795,9 @@ def _reprojection_errors(model: SparseModel) -> np.ndarray:
         return np.zeros(0)
     proj, _ = project_batch(model.points, np.linalg.inv(model.cam_to_world), model.intrinsics)
     return np.linalg.norm(proj[model.obs_point, model.obs_view] - model.obs_uv, axis=1)
+
+
+def observations_explained(model: SparseModel, max_error_px: float) -> int:
+    """How many of a model's observations it reprojects within ``max_error_px`` pixels: what ranks
+    reconstructions of the same matches that differ in focal length or initialization."""
+    return int((_reprojection_errors(model) < max_error_px).sum())

@@ -1,0 +1,146 @@
+"""Focal length from EXIF: the tag arithmetic, the shared-focal rule, and the classical backend using it."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from sparsepose_method.errors import SparsePoseInputError
+from sparsepose_method.eval.pose_metrics import pose_metrics
+from sparsepose_method.eval.splits import standard_split
+from sparsepose_method.frontend.api import FrontendSettings, estimate_prior
+from sparsepose_method.frontend.dense import DenseSettings
+from sparsepose_method.frontend.exif import focal_relative_from_35mm, read_exif_focal, shared_exif_focal
+
+from conftest import SHARED_DATA
+
+EXIF_IFD = 0x8769
+
+
+def write_photo(path: Path, size=(64, 48), tags=None, orientation=None, source: Path = None) -> Path:
+    """A photo (``source``'s pixels or noise) whose EXIF sub-IFD holds ``tags``."""
+    img = Image.open(source) if source is not None else Image.fromarray(
+        np.random.default_rng(0).integers(0, 255, (size[1], size[0], 3), dtype=np.uint8))
+    exif = Image.Exif()
+    for tag, value in (tags or {}).items():
+        exif.get_ifd(EXIF_IFD)[tag] = value
+    if orientation is not None:
+        exif[0x0112] = orientation
+    img.save(path, exif=exif.tobytes())
+    return path
+
+
+def test_35mm_equivalent_matches_the_diagonal_field_of_view():
+    # 4:3 and 3:2 frames: the diagonal is 1.25 and 1.2019 x the longer side.
+    assert focal_relative_from_35mm(26, 4032, 3024) == pytest.approx(26 / (43.2666 / 1.25), rel=1e-4)
+    assert focal_relative_from_35mm(50, 6000, 4000) == pytest.approx(50 / 36.0, rel=1e-9)
+    # portrait or landscape, any resolution: the same relative focal
+    assert focal_relative_from_35mm(26, 3024, 4032) == pytest.approx(focal_relative_from_35mm(26, 504, 378))
+    # the photo's diagonal field of view is that of a 26 mm lens on the 36 x 24 mm frame (79.5 degrees)
+    f_rel = focal_relative_from_35mm(26, 4, 3)
+    full_frame = 2 * math.atan(math.hypot(36, 24) / (2 * 26))
+    assert 2 * math.atan(1.25 / (2 * f_rel)) == pytest.approx(full_frame, rel=1e-9)
+    assert math.degrees(full_frame) == pytest.approx(79.5, abs=0.1)
+    with pytest.raises(ValueError, match="positive"):
+        focal_relative_from_35mm(0, 4, 3)
+
+
+def test_focal_read_from_35mm_tag_then_from_focal_plane_resolution(tmp_path):
+    jpeg = read_exif_focal(write_photo(tmp_path / "a.jpg", tags={0xA405: 28}))
+    assert jpeg.relative == pytest.approx(focal_relative_from_35mm(28, 64, 48))
+    assert "FocalLengthIn35mmFilm 28 mm" in jpeg.source
+    # 4.2 mm lens, 1000 px/mm on a sensor read out at 4000 x 3000: 4200 px / 4000
+    sensor = {0x920A: 4.2, 0xA20E: 10000.0, 0xA210: 3, 0xA002: 4000, 0xA003: 3000}
+    png = read_exif_focal(write_photo(tmp_path / "b.png", tags=sensor))
+    assert png.relative == pytest.approx(4200 / 4000)
+    # without the sensor size the stored image is the reference: 4200 px / 64 px
+    del sensor[0xA002], sensor[0xA003]
+    assert read_exif_focal(write_photo(tmp_path / "c.png", tags=sensor)).relative == pytest.approx(4200 / 64)
+
+
+def test_missing_zero_or_unusable_tags_give_none(tmp_path):
+    assert read_exif_focal(write_photo(tmp_path / "none.png")) is None
+    assert read_exif_focal(write_photo(tmp_path / "zero.jpg", tags={0xA405: 0})) is None
+    assert read_exif_focal(write_photo(tmp_path / "mm_only.jpg", tags={0x920A: 4.2})) is None  # no sensor scale
+    assert read_exif_focal(write_photo(tmp_path / "bad_unit.jpg", tags={0x920A: 4.2, 0xA20E: 100.0, 0xA210: 9})) is None
+    (tmp_path / "broken.jpg").write_bytes(b"not an image")
+    assert read_exif_focal(tmp_path / "broken.jpg") is None
+
+
+def test_shared_focal_needs_every_photo_and_agreement(tmp_path):
+    same = [write_photo(tmp_path / f"s{i}.jpg", tags={0xA405: 28}) for i in range(3)]
+    focal, message = shared_exif_focal(same)
+    assert focal.relative == pytest.approx(focal_relative_from_35mm(28, 64, 48)) and "EXIF focal" in message
+    # a portrait shot (EXIF orientation 6) of the same camera shares the relative focal
+    rotated = write_photo(tmp_path / "rot.jpg", tags={0xA405: 28}, orientation=6)
+    assert shared_exif_focal(same[:2] + [rotated])[0].relative == pytest.approx(focal.relative)
+    missing = write_photo(tmp_path / "plain.jpg")
+    focal, message = shared_exif_focal(same[:2] + [missing])
+    assert focal is None and "plain.jpg" in message
+    zoomed = write_photo(tmp_path / "zoom.jpg", tags={0xA405: 52})
+    focal, message = shared_exif_focal(same[:2] + [zoomed])
+    assert focal is None and "differ" in message
+    assert shared_exif_focal([])[0] is None
+
+
+@pytest.fixture(scope="module")
+def fern_with_exif(tmp_path_factory):
+    """The standard fern views with the calibrated focal as EXIF FocalLengthIn35mmFilm (28 mm)."""
+    split = standard_split("fern", SHARED_DATA)
+    folder = tmp_path_factory.mktemp("fern_exif")
+    w, h = (int(x) for x in split.image_sizes[0])
+    f35 = round(float(split.intrinsics[0, 0, 0]) / math.hypot(w, h) * math.hypot(36, 24))
+    paths = [write_photo(folder / p.name, tags={0xA405: f35}, source=p) for p in split.image_paths]
+    return split, paths, f35
+
+
+def test_classical_backend_holds_the_exif_focal(fern_with_exif):
+    split, paths, f35 = fern_with_exif
+    fast = DenseSettings(max_side=96, num_depths=16)
+    messages = []
+    prior = estimate_prior(paths, FrontendSettings(backend="classical", dense=fast), progress=messages.append)
+    w, h = (int(x) for x in split.image_sizes[0])
+    np.testing.assert_allclose(prior.intrinsics[:, 0, 0], focal_relative_from_35mm(f35, w, h) * w, rtol=1e-9)
+    assert prior.quality["focal_source"] == f"EXIF FocalLengthIn35mmFilm {f35} mm, fixed"
+    assert any("held fixed" in m for m in messages)
+    metrics = pose_metrics(prior.cam_to_world, split.cam_to_world)
+    assert metrics["rra@5"] == 1.0 and metrics["rta@5"] == 1.0
+    ignored = estimate_prior(paths, FrontendSettings(backend="classical", dense=fast, exif_focal="ignore"), progress=None)
+    assert ignored.quality["focal_source"] == "self-calibrated (EXIF ignored)"
+    assert not np.allclose(ignored.intrinsics[:, 0, 0], prior.intrinsics[:, 0, 0])
+
+
+def test_estimate_cli_rejects_bad_focal_options(tmp_path, fern_dir):
+    from sparsepose_method.frontend.cli import estimate_entrypoint
+
+    base = [str(fern_dir / "images_8"), "-o", str(tmp_path / "prior"), "--views", "1", "10", "19"]
+    with pytest.raises(SparsePoseInputError, match="--fix-focal needs --focal"):
+        estimate_entrypoint(base + ["--fix-focal"])
+    for bad in ("-3", "0"):
+        with pytest.raises(SparsePoseInputError, match="positive"):
+            estimate_entrypoint(base + ["--focal", bad])
+    assert not (tmp_path / "prior").exists()
+
+
+def test_an_exif_focal_that_fits_the_matches_worse_falls_back_to_self_calibration(tmp_path):
+    """DTU scan24's standard views (a 74 mm-equivalent field of view): reconstructed at their calibrated
+    focal they explain about half the matches that self-calibration explains, and end 6-10 degrees off."""
+    split = standard_split("dtu_scan24", SHARED_DATA)
+    folder = tmp_path
+    w, h = (int(x) for x in split.image_sizes[0])
+    f35 = round(float(split.intrinsics[0, 0, 0]) / math.hypot(w, h) * math.hypot(36, 24))
+    paths = [write_photo(folder / p.name, tags={0xA405: f35}, source=p) for p in split.image_paths]
+    messages = []
+    settings = FrontendSettings(backend="classical", dense=DenseSettings(max_side=96, num_depths=16))
+    prior = estimate_prior(paths, settings, progress=messages.append)
+    assert prior.quality["focal_source"].startswith("self-calibrated (EXIF FocalLengthIn35mmFilm 74 mm, fixed explained")
+    assert any("Using the self-calibrated focal" in m for m in messages)
+    metrics = pose_metrics(prior.cam_to_world, split.cam_to_world)
+    assert metrics["rra@5"] == 1.0 and metrics["rta@5"] == 1.0
+    # the check can be switched off: the EXIF focal is then kept, whatever it explains
+    kept = estimate_prior(paths, FrontendSettings(backend="classical", dense=settings.dense, exif_focal_min_fit=0.0), progress=None)
+    assert kept.quality["focal_source"] == "EXIF FocalLengthIn35mmFilm 74 mm, fixed"

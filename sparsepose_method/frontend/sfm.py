@@ -72,6 +72,9 @@ class SfmSettings:
     """Tracks seen under a smaller angle are not triangulated (too uncertain in depth)."""
     max_reprojection_error: float = 0.008
     """Observations with a larger reprojection error after BA are dropped (fraction of longer side)."""
+    polish_max_error: float = 0.004
+    """Final polish: every track observation within this reprojection error (fraction of the longer side,
+    the essential-matrix RANSAC threshold) is re-admitted and kept; larger ones are dropped."""
     seed: int = 0
     """RANSAC random seed (results are reproducible)."""
 
@@ -488,16 +491,19 @@ class _Builder:
     def active(self) -> np.ndarray:
         return self.use & self.registered[None, :]
 
-    def triangulate(self) -> None:
-        """Triangulate every track from its trusted registered observations; drop bad observations."""
+    def triangulate(self, max_error: Optional[float] = None) -> None:
+        """Triangulate every track from its trusted registered observations; drop bad observations
+        (reprojection error above ``max_error``, default ``settings.max_reprojection_error``, a
+        fraction of the longer side)."""
         s = self.settings
+        max_error = s.max_reprojection_error if max_error is None else max_error
         k = self.k_all()
         for _ in range(2):
             mask = self.active()
             points = triangulate_batch(self.w2c, k, self.uv, mask)
             proj, z = project_batch(np.nan_to_num(points), self.w2c, k)
             err = np.linalg.norm(proj - self.uv, axis=-1)
-            bad = mask & ((z <= 0) | ~np.isfinite(err) | (err > s.max_reprojection_error * self.longer))
+            bad = mask & ((z <= 0) | ~np.isfinite(err) | (err > max_error * self.longer))
             if not bad.any():
                 break
             self.use &= ~bad
@@ -512,7 +518,7 @@ class _Builder:
         points[(mask.sum(axis=1) < 2) | (angle < s.min_triangulation_angle_deg)] = np.nan
         self.points = points
 
-    def adjust(self, refine_focal: bool, iterations: int = 50) -> None:
+    def adjust(self, refine_focal: bool, iterations: int = 50, max_error: Optional[float] = None) -> None:
         mask = self.active() & np.isfinite(self.points).all(axis=1)[:, None]
         keep = mask.sum(axis=1) >= 2
         if not keep.any():
@@ -527,7 +533,7 @@ class _Builder:
         scale = 1.0 / dist[dist > 0].mean() if (dist > 0).any() else 1.0
         w2c[:, :3, 3] *= scale
         self.w2c, self.focal_rel = w2c, f_rel
-        self.triangulate()
+        self.triangulate(max_error)
 
     def register_pnp(self, v: int) -> bool:
         import pycolmap
@@ -672,18 +678,21 @@ class _Builder:
             self.adjust(refine_focal=True)
 
     def polish(self, refine_focal: bool, rounds: int = 1) -> None:
-        """Re-admit every track observation, re-triangulate and bundle-adjust, ``rounds`` times.
+        """Re-admit every track observation within ``settings.polish_max_error``, re-triangulate and
+        bundle-adjust, ``rounds`` times.
 
         Observations are dropped while the model is still coarse (after the first pair, after each
-        added view); many were right, and the poses they would have corrected stay off. Measured on
-        fern's standard 3 views: largest pair rotation error 0.78 -> 0.62 degrees self-calibrated and
-        0.58 -> 0.31 at a fixed calibrated focal, dense depth within 5% on 6% -> 20% and 15% -> 61% of
-        the reference points (``benchmarks/results/frontend_depth_bias.md``); DTU scan24 4.0 -> 4.5 degrees.
+        added view); many were right, and the poses they would have corrected stay off. Measured on the
+        standard 3 views (``benchmarks/results/frontend_depth_bias.md`` and ``frontend_poses.md``, against
+        no polish): fern's largest pair rotation error 0.78 -> 0.52 degrees, self-calibrated focal
+        1.023 -> 1.017 x the calibrated one, dense depth within 5% on 6% -> 23% of the reference
+        points; DTU scan24 4.0 -> 3.7 degrees, 10% -> 20%. Re-admitting at the looser pruning
+        threshold (``max_reprojection_error``) instead moved fern's focal to 1.075 x.
         """
         for _ in range(rounds):
             self.use = self.track_kp >= 0
-            self.triangulate()
-            self.adjust(refine_focal=refine_focal)
+            self.triangulate(self.settings.polish_max_error)
+            self.adjust(refine_focal=refine_focal, max_error=self.settings.polish_max_error)
 
     def model(self) -> SparseModel:
         mask = self.active() & np.isfinite(self.points).all(axis=1)[:, None]

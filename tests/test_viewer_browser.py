@@ -257,7 +257,8 @@ def test_ns_viewer_shows_render_and_depth_accumulation_outputs(trained_run, brow
         server.wait_listening()
         browser.get(server.url())
         page = ViewerPage(browser, server.log, tmp_path)
-        assert browser.title == "Viser"
+        # Seen once under load: right after browser.get the title was still empty.
+        wait_until(lambda: browser.title == "Viser", 30, "the page title to become Viser", log=server.log)
         wait_until(lambda: "Connected" in browser.find_element("tag name", "body").text, 30, "the client to connect")
         # Typing a max res also interrupts a full-size render the server may have started already.
         page.set_max_res(64)

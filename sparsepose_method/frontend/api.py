@@ -56,8 +56,9 @@ class FrontendSettings:
     exif_focal: Literal["fix", "refine", "ignore"] = "fix"
     """classical backend, when no focal is given (sfm.focal): use the focal length the photos' EXIF
     records (all photos must agree within 1%): fix holds it in bundle adjustment, refine only starts from
-    it, ignore self-calibrates. fix, because three views constrain the focal weakly (fern: self-calibrated
-    7.5% off the calibrated focal; held at the calibrated one, depth within 5% on 61% of points, not 20%)."""
+    it, ignore self-calibrates. fix, because three views constrain the focal weakly (the data's own
+    optimum is 0.83 x the calibrated focal on DTU scan24); fern held at its calibrated focal: depth within
+    5% on 50% of the reference points, self-calibrated 23%."""
     exif_focal_min_fit: float = 0.75
     """The EXIF focal is kept only if its reconstruction reprojects at least this fraction as many
     observations within sfm.focal_select_px as the self-calibrated one; otherwise the self-calibrated

@@ -310,7 +310,8 @@ def _classical(paths, images, hashes, settings: FrontendSettings, progress, seco
     sfm, focal_source = _focal_settings(paths, sizes, settings, progress)
     t0 = time.perf_counter()
     model = reconstruct_sparse(features, matches, sizes, sfm)
-    if focal_source.startswith("EXIF") and model.num_registered >= 3:
+    from_exif = settings.sfm.focal is None and sfm.focal is not None
+    if from_exif and model.num_registered >= 3:
         model, focal_source = _check_exif_focal(model, focal_source, features, matches, sizes, settings, progress)
     seconds["sfm"] = time.perf_counter() - t0
     seconds["poses"] = time.perf_counter() - t_start  # image loading + checks, features, matching, SfM

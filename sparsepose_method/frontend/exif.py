@@ -1,7 +1,7 @@
 """Focal length from the photos' EXIF: the camera's own calibration, where three views cannot give one.
 
 Three views constrain the focal length weakly: on DTU scan24's standard split, bundle adjustment started
-at the calibrated cameras with the focal free ends at 0.81 of the calibrated focal, with a lower
+at the calibrated cameras with the focal free ends at 0.83 of the calibrated focal, with a lower
 reprojection error than the calibrated cameras (``benchmarks/results/frontend_depth_bias.md``). A phone
 or camera writes its focal into every photo, so when the photos carry one, the front end uses it.
 """
@@ -106,10 +106,9 @@ def shared_exif_focal(paths: Sequence[Path], tolerance: float = 0.01) -> Tuple[O
     if not paths or missing:
         shown = ", ".join(missing[:3]) + (" ..." if len(missing) > 3 else "")
         return None, f"no EXIF focal length in {shown or 'the photos'}"
-    values = sorted(f.relative for f in found)
-    median = values[len(values) // 2]
-    if values[-1] - values[0] > tolerance * median:
-        return None, (f"EXIF focal lengths differ between photos ({values[0]:.3f}-{values[-1]:.3f} x longer side); "
+    ordered = sorted(found, key=lambda f: f.relative)
+    low, high, median = ordered[0].relative, ordered[-1].relative, ordered[len(ordered) // 2]
+    if high - low > tolerance * median.relative:
+        return None, (f"EXIF focal lengths differ between photos ({low:.3f}-{high:.3f} x longer side); "
                       "one shared focal is estimated instead")
-    source = found[[f.relative for f in found].index(median)].source
-    return ExifFocal(median, source), f"EXIF focal {median:.3f} x longer side ({source})"
+    return median, f"EXIF focal {median.relative:.3f} x longer side ({median.source})"

@@ -674,8 +674,6 @@ class _Builder:
                 break
             self.triangulate()
             self.adjust(refine_focal=False, iterations=20)
-        if not self.settings.fix_focal and self.registered.sum() >= 3:
-            self.adjust(refine_focal=True)
 
     def polish(self, refine_focal: bool, rounds: int = 1) -> None:
         """Re-admit every track observation within ``settings.polish_max_error``, re-triangulate and
@@ -752,8 +750,6 @@ def reconstruct_sparse(
 
 
 def _reconstruct_sparse(features, matches, image_sizes, settings) -> SparseModel:
-    import dataclasses
-
     from sparsepose_method.frontend.features import fundamental_from_poses, guided_matches
 
     quiet_pycolmap()
@@ -762,14 +758,14 @@ def _reconstruct_sparse(features, matches, image_sizes, settings) -> SparseModel
     longer = float(sizes.max())
     known = settings.focal is not None
     focal_rel = settings.focal / longer if known else settings.focal_guess
-    fixed = dataclasses.replace(settings, fix_focal=True)
 
-    def build(match_set, f_rel, cfg) -> _Builder:
-        builder = _Builder(features, match_set, sizes, cfg, f_rel)
+    def build(match_set, f_rel) -> _Builder:
+        # A build holds its focal; a free focal is left to the final polish.
+        builder = _Builder(features, match_set, sizes, settings, f_rel)
         builder.run()
         return builder
 
-    first = build(matches, focal_rel, fixed)
+    first = build(matches, focal_rel)
     if first.registered.sum() < 2:
         return first.model()
     # Guided matching along the first model's epipolar lines: its fundamental matrices fit the data
@@ -786,9 +782,9 @@ def _reconstruct_sparse(features, matches, image_sizes, settings) -> SparseModel
     starts = [focal_rel] if known or first.registered.sum() < 3 else list(settings.focal_starts)
     best, best_key = None, None
     for start in starts:
-        builder = build(guided, start, fixed)
+        builder = build(guided, start)
         if builder.registered.sum() < first.registered.sum():
-            builder = build(matches, start, fixed)
+            builder = build(matches, start)
         if builder.registered.sum() >= 3:
             builder.polish(refine_focal=not settings.fix_focal)
         model = builder.model()

@@ -144,3 +144,22 @@ def test_an_exif_focal_that_fits_the_matches_worse_falls_back_to_self_calibratio
     # the check can be switched off: the EXIF focal is then kept, whatever it explains
     kept = estimate_prior(paths, FrontendSettings(backend="classical", dense=settings.dense, exif_focal_min_fit=0.0), progress=None)
     assert kept.quality["focal_source"] == "EXIF FocalLengthIn35mmFilm 74 mm, fixed"
+
+
+def test_estimate_cli_fix_focal_holds_the_given_focal(tmp_path, fern_dir):
+    from sparsepose_method.frontend.cli import estimate_entrypoint
+    from sparsepose_method.frontend.scene_prior import load_prior
+
+    base = [str(fern_dir / "images_8"), "--views", "1", "10", "19", "--focal", "420"]
+    assert estimate_entrypoint(base + ["-o", str(tmp_path / "fixed"), "--fix-focal"]) == 0
+    np.testing.assert_allclose(load_prior(tmp_path / "fixed").intrinsics[:, 0, 0], 420.0)
+    assert estimate_entrypoint(base + ["-o", str(tmp_path / "refined")]) == 0
+    assert not np.allclose(load_prior(tmp_path / "refined").intrinsics[:, 0, 0], 420.0)
+
+
+def test_dataparser_passes_exif_focal_to_the_front_end():
+    from sparsepose_method.data.dataparser import SparsePoseDataParserConfig
+
+    for mode in ("fix", "refine", "ignore"):
+        parser = SparsePoseDataParserConfig(data=SHARED_DATA / "fern_llff", exif_focal=mode).setup()
+        assert parser._frontend_settings().exif_focal == mode

@@ -190,3 +190,30 @@ def test_mast3r_unavailable_is_reported_and_auto_falls_back(tmp_path, capsys):
 
     with pytest.raises(SparsePoseInputError, match="mast3r backend cannot run"):
         run_mast3r([], [], [], FrontendSettings(backend="mast3r", mast3r_checkpoint=str(tmp_path / "none.pth")), None)
+
+
+def test_polish_readmits_dropped_observations_within_its_threshold():
+    """Observations dropped while a model was coarse come back if they fit the polished model within
+    ``polish_max_error``; none beyond it is kept."""
+    from sparsepose_method.eval.splits import standard_split
+    from sparsepose_method.frontend.api import _features_and_matches
+    from sparsepose_method.frontend.images import check_input_images
+    from sparsepose_method.frontend.sfm import SfmSettings, _Builder
+
+    split = standard_split("fern", SHARED_DATA)
+    images = check_input_images(split.image_paths)["images"]
+    features, matches = _features_and_matches(images, FrontendSettings(backend="classical"), {}, None)
+    sizes = np.array([(i.shape[1], i.shape[0]) for i in images])
+    builder = _Builder(features, matches, sizes, SfmSettings(), 0.8)
+    builder.run()
+    assert builder.registered.all()
+    dropped = (builder.track_kp >= 0) & ~builder.use
+    assert dropped.sum() > 0
+    before = int(builder.active().sum())
+    builder.polish(refine_focal=False)
+    assert int(builder.active().sum()) > before
+    assert (builder.use & dropped).any()  # some of the dropped observations are back
+    mask = builder.active() & np.isfinite(builder.points).all(axis=1)[:, None]
+    proj, _ = project_batch(builder.points, builder.w2c, builder.k_all())
+    err = np.linalg.norm(proj - builder.uv, axis=-1)[mask]
+    assert err.max() <= builder.settings.polish_max_error * sizes.max() + 1e-6

@@ -100,7 +100,7 @@ def run_ours(gt, backend="classical", poses_folder=None):
 
 def depth_scores(gt, prior, est, registered):
     """Fraction of GT-triangulated points within 5% (all pixels, and confident ones), or None."""
-    from sparsepose_method.frontend.api import triangulate_with_poses
+    from sparsepose_method.frontend.sfm import triangulate_with_poses
     from sparsepose_method.frontend.features import extract_sift, match_all_pairs
     from sparsepose_method.frontend.images import load_rgb, to_gray
 
@@ -230,7 +230,8 @@ def depth_bias_diagnostics(data: Path, scenes) -> str:
     centres."""
     import dataclasses
 
-    from sparsepose_method.frontend.api import FrontendSettings, _features_and_matches
+    from sparsepose_method.frontend.classical import features_and_matches
+    from sparsepose_method.frontend.settings import FrontendSettings
     from sparsepose_method.frontend.images import check_input_images
     from sparsepose_method.frontend.sfm import bundle_adjust, project_batch, reconstruct_sparse, triangulate_batch
 
@@ -241,7 +242,7 @@ def depth_bias_diagnostics(data: Path, scenes) -> str:
         gt = standard_split(scene, data)
         checked = check_input_images(gt.image_paths)
         settings = FrontendSettings(backend="classical")
-        feats, matches = _features_and_matches(checked["images"], settings, {}, None)
+        feats, matches = features_and_matches(checked["images"], settings, {}, None)
         sizes = np.array([(i.shape[1], i.shape[0]) for i in checked["images"]])
         longer = float(sizes.max())
         centres = gt.cam_to_world[:, :3, 3]
@@ -296,7 +297,7 @@ def exif_focal_runs(data: Path, scenes) -> str:
     whole millimetres as cameras record it): what a camera's own focal buys, held fixed or refined."""
     from PIL import Image
 
-    from sparsepose_method.data.scene_readers import PosedViews
+    from sparsepose_method.cameras import PosedViews
     from sparsepose_method.frontend.api import FrontendSettings, estimate_prior
     from sparsepose_method.frontend.exif import FULL_FRAME_DIAGONAL_MM
 

@@ -20,8 +20,8 @@ import torch
 from PIL import Image
 
 from conftest import REPO
-from sparsepose_method.data.images import load_image_uint8
-from sparsepose_method.data.scene_readers import image_size, list_images
+from sparsepose_method.image_files import load_image_uint8
+from sparsepose_method.image_files import image_size, list_images
 from sparsepose_method.errors import SparsePoseInputError
 from sparsepose_method.frontend.images import load_rgb
 from sparsepose_method.frontend.scene_prior import ScenePrior, is_prior_dir, load_prior, save_prior

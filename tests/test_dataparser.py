@@ -189,8 +189,8 @@ def test_truncated_png_is_found_by_the_reader(fern_dir: Path, tmp_path: Path):
 
 def test_truncated_jpeg_is_found_when_decoded(tmp_path: Path, fern_dir: Path):
     """A JPEG's header survives truncation, so the error comes when the pixels are decoded."""
-    from sparsepose_method.data.images import load_image_uint8
-    from sparsepose_method.data.scene_readers import image_size
+    from sparsepose_method.image_files import load_image_uint8
+    from sparsepose_method.image_files import image_size
 
     path = tmp_path / "photo.jpg"
     Image.open(fern_dir / "images_8" / "image001.png").save(path, quality=95)

@@ -196,13 +196,13 @@ def test_polish_readmits_dropped_observations_within_its_threshold():
     """Observations dropped while a model was coarse come back if they fit the polished model within
     ``polish_max_error``; none beyond it is kept."""
     from sparsepose_method.eval.splits import standard_split
-    from sparsepose_method.frontend.api import _features_and_matches
+    from sparsepose_method.frontend.classical import features_and_matches
     from sparsepose_method.frontend.images import check_input_images
     from sparsepose_method.frontend.sfm import SfmSettings, _Builder
 
     split = standard_split("fern", SHARED_DATA)
     images = check_input_images(split.image_paths)["images"]
-    features, matches = _features_and_matches(images, FrontendSettings(backend="classical"), {}, None)
+    features, matches = features_and_matches(images, FrontendSettings(backend="classical"), {}, None)
     sizes = np.array([(i.shape[1], i.shape[0]) for i in images])
     builder = _Builder(features, matches, sizes, SfmSettings(), 0.8)
     builder.run()

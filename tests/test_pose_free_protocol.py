@@ -9,7 +9,8 @@ from scipy.spatial.transform import Rotation
 
 from conftest import plane_prior, tiny_trainer_config, train
 from sparsepose_method.data.dataparser import SparsePoseDataParserConfig
-from sparsepose_method.data.scene_readers import PosedViews, read_posed_views
+from sparsepose_method.cameras import PosedViews
+from sparsepose_method.data.scene_readers import read_posed_views
 from sparsepose_method.errors import SparsePoseInputError
 
 TRAIN = ["image001.png", "image010.png", "image019.png"]

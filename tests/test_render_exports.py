@@ -218,7 +218,8 @@ def test_export_run_cameras_read_back_to_the_dataset_poses(trained_run, fern_dir
 
 def test_export_run_cameras_in_normalized_frame(trained_run, fern_dir: Path, tmp_path: Path):
     """Normalized frame: the poses are the run's nerfstudio cameras (as the viewer shows them), in OpenCV axes."""
-    from sparsepose_method.data.scene_readers import OPENGL_TO_OPENCV, read_nerfstudio_transforms
+    from sparsepose_method.cameras import OPENGL_TO_OPENCV
+    from sparsepose_method.data.scene_readers import read_nerfstudio_transforms
 
     out = tmp_path / "cameras"
     sparsepose_export("cameras", "--load-config", trained_run["config_path"], "--output-dir", out,

@@ -14,9 +14,8 @@ from nerfstudio.data.scene_box import SceneBox
 from nerfstudio.utils.rich_utils import CONSOLE
 
 from sparsepose_method.data.normalization import SceneNormalization, normalize_scene
+from sparsepose_method.cameras import OPENGL_TO_OPENCV, PosedViews
 from sparsepose_method.data.scene_readers import (
-    OPENGL_TO_OPENCV,
-    PosedViews,
     SceneFormat,
     detect_scene_format,
     read_posed_views,
@@ -173,7 +172,7 @@ class SparsePoseDataParser(DataParser):
 
     def _prior_from_photos(self, data: Path, gt: Optional[PosedViews]) -> ScenePrior:
         """Run (or reuse) the front end on the training photos of a plain photo folder."""
-        from sparsepose_method.data.scene_readers import list_images
+        from sparsepose_method.image_files import list_images
         from sparsepose_method.frontend.api import get_or_compute_prior
 
         photos_dir = data if list_images(data) else data / "images"

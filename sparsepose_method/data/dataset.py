@@ -10,7 +10,7 @@ import torch
 import torch.nn.functional as F
 from nerfstudio.data.datasets.base_dataset import InputDataset
 
-from sparsepose_method.data.images import load_image_uint8
+from sparsepose_method.image_files import load_image_uint8
 from sparsepose_method.data.low_frequency import low_frequency_map
 
 

@@ -7,7 +7,8 @@ from typing import Dict, List
 
 import numpy as np
 
-from sparsepose_method.data.scene_readers import PosedViews, read_posed_views
+from sparsepose_method.cameras import PosedViews
+from sparsepose_method.data.scene_readers import read_posed_views
 
 SCENE_FOLDERS: Dict[str, str] = {
     "fern": "fern_llff",

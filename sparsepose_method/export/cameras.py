@@ -1,6 +1,6 @@
 """Cameras for other tools: a COLMAP text model and a nerfstudio ``transforms.json``.
 
-Both take :class:`~sparsepose_method.data.scene_readers.PosedViews` (OpenCV camera-to-world,
+Both take :class:`~sparsepose_method.cameras.PosedViews` (OpenCV camera-to-world,
 pinhole intrinsics of the image files as stored) and write what the project's own readers
 (:func:`~sparsepose_method.data.scene_readers.read_colmap`,
 :func:`~sparsepose_method.data.scene_readers.read_nerfstudio_transforms`) read back to the same poses.
@@ -15,7 +15,7 @@ from typing import Optional
 
 import numpy as np
 
-from sparsepose_method.data.scene_readers import OPENGL_TO_OPENCV, PosedViews
+from sparsepose_method.cameras import OPENGL_TO_OPENCV, PosedViews
 
 
 def image_root(views: PosedViews) -> Path:

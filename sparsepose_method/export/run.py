@@ -17,7 +17,8 @@ from typing import TYPE_CHECKING, List, Literal, Sequence, Tuple
 
 import numpy as np
 
-from sparsepose_method.data.scene_readers import OPENGL_TO_OPENCV, PosedViews, image_size
+from sparsepose_method.cameras import OPENGL_TO_OPENCV, PosedViews
+from sparsepose_method.image_files import image_size
 from sparsepose_method.errors import SparsePoseInputError
 
 if TYPE_CHECKING:

@@ -38,10 +38,10 @@ def build_parser() -> argparse.ArgumentParser:
 def estimate_entrypoint(argv: Optional[List[str]] = None) -> int:
     install_excepthook()
     args = build_parser().parse_args(argv)
+    from sparsepose_method.errors import SparsePoseInputError
     from sparsepose_method.frontend.api import FrontendSettings, estimate_prior
     from sparsepose_method.frontend.images import resolve_views
     from sparsepose_method.frontend.scene_prior import save_prior
-    from sparsepose_method.errors import SparsePoseInputError
 
     if args.output.exists():
         raise SparsePoseInputError(

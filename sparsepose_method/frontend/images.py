@@ -7,15 +7,15 @@ from typing import Dict, List, Optional, Sequence, Union
 
 import numpy as np
 
-from sparsepose_method.data.images import load_image_uint8
 from sparsepose_method.errors import SparsePoseInputError
 from sparsepose_method.frontend.scene_prior import sha256_of_file
+from sparsepose_method.image_files import load_image_uint8
 
 MIN_VIEWS = 3
 
 
 def load_rgb(path: Path) -> np.ndarray:
-    """``(H, W, 3)`` uint8 RGB of an image file, decoded by :func:`~sparsepose_method.data.images.load_image_uint8`
+    """``(H, W, 3)`` uint8 RGB of an image file, decoded by :func:`~sparsepose_method.image_files.load_image_uint8`
     (EXIF orientation, grey/palette/16-bit handling, clear errors).
 
     Convention: an alpha channel (e.g. NeRF-synthetic renders) is composited onto white, the
@@ -50,7 +50,7 @@ def resolve_views(images_dir: Path, views: Optional[Sequence[Union[str, int]]] =
     ``views`` items are file names (relative to ``images_dir``) or integer indices into the sorted
     image list (strings of digits count as indices unless such a file exists).
     """
-    from sparsepose_method.data.scene_readers import list_images
+    from sparsepose_method.image_files import list_images
 
     images_dir = Path(images_dir)
     if not images_dir.is_dir():

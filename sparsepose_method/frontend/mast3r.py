@@ -99,7 +99,8 @@ def prior_arrays_from_mast3r(
 
 def run_mast3r(paths: Sequence[Path], images: Sequence[np.ndarray], hashes: Sequence[str], settings, progress=print):
     """MASt3R-SfM on ``paths`` -> :class:`ScenePrior` (needs the package and a local checkpoint)."""
-    from sparsepose_method.frontend.api import _say, assemble_prior
+    from sparsepose_method.frontend.assembly import assemble_prior
+    from sparsepose_method.frontend.settings import say
 
     usable, why = mast3r_available(settings.mast3r_checkpoint)
     if not usable:
@@ -116,7 +117,7 @@ def run_mast3r(paths: Sequence[Path], images: Sequence[np.ndarray], hashes: Sequ
 
     t0 = time.perf_counter()
     device = settings.mast3r_device if (settings.mast3r_device != "cuda" or torch.cuda.is_available()) else "cpu"
-    _say(progress, f"front end: MASt3R-SfM on {device} with {settings.mast3r_checkpoint}")
+    say(progress, f"front end: MASt3R-SfM on {device} with {settings.mast3r_checkpoint}")
     model = AsymmetricMASt3R.from_pretrained(str(Path(settings.mast3r_checkpoint).resolve())).to(device)
     files = [str(p) for p in paths]
     loaded = load_images(files, size=MAST3R_IMAGE_SIZE, verbose=False)

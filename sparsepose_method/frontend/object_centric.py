@@ -971,7 +971,7 @@ def _hypotheses_radius(sils: SilhouetteSet, hyp: OrbitHypotheses) -> float:
 def load_alpha(path) -> Optional[np.ndarray]:
     """``(H, W)`` uint8 alpha channel of an image file (the shared decoder: EXIF orientation
     applied), or None without transparency."""
-    from sparsepose_method.data.images import load_image_uint8
+    from sparsepose_method.image_files import load_image_uint8
 
     image = load_image_uint8(Path(path), keep_alpha=True)
     return image[..., 3].copy() if image.shape[-1] == 4 else None
@@ -1048,7 +1048,7 @@ def register_object_centric(
     radius = _object_radius(silset, est.focal_px, float(np.linalg.norm(est.cam_to_world[:, :3, 3], axis=1).max()))
     points = [visual_hull_points(silset, est.cam_to_world, est.focal_px, radius)]
     if constraints:
-        from sparsepose_method.frontend.api import triangulate_with_poses
+        from sparsepose_method.frontend.sfm import triangulate_with_poses
 
         pair_matches = {}
         for fc in constraints:

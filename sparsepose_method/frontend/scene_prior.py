@@ -38,6 +38,7 @@ from typing import Any, Dict, List, Optional, Sequence
 
 import numpy as np
 
+from sparsepose_method.cameras import PosedViews
 from sparsepose_method.errors import SparsePoseInputError
 
 PRIOR_FORMAT = "sparsepose-prior"
@@ -143,9 +144,7 @@ class ScenePrior:
         return np.array([(d.shape[1], d.shape[0]) for d in self.depths], dtype=np.int64).reshape(-1, 2)
 
     def as_posed_views(self):
-        """The prior's cameras as :class:`~sparsepose_method.data.scene_readers.PosedViews`."""
-        from sparsepose_method.data.scene_readers import PosedViews
-
+        """The prior's cameras as :class:`~sparsepose_method.cameras.PosedViews`."""
         return PosedViews(
             names=list(self.names),
             image_paths=[p.resolve() for p in self.image_paths],

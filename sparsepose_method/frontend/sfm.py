@@ -750,7 +750,10 @@ def reconstruct_sparse(
 
 
 def _reconstruct_sparse(features, matches, image_sizes, settings) -> SparseModel:
-    from sparsepose_method.frontend.features import fundamental_from_poses, guided_matches
+    from sparsepose_method.frontend.features import (
+        fundamental_from_poses,
+        guided_matches,
+    )
 
     quiet_pycolmap()
     settings = settings or SfmSettings()
@@ -792,6 +795,55 @@ def _reconstruct_sparse(features, matches, image_sizes, settings) -> SparseModel
         if best_key is None or key > best_key:
             best, best_key = model, key
     return best
+
+
+def triangulate_with_poses(
+    features, matches, intrinsics: np.ndarray, cam_to_world: np.ndarray, max_epipolar_px: float = 2.0,
+    max_reprojection_px: float = 2.0,
+) -> Tuple[np.ndarray, List[Tuple[np.ndarray, np.ndarray]]]:
+    """Triangulate pairwise matches with known cameras (two-view points, no track merging).
+
+    Matches farther than ``max_epipolar_px`` from their epipolar lines are dropped; points behind a
+    camera or reprojecting worse than ``max_reprojection_px`` too.
+
+    Returns:
+        points ``(M, 3)`` and, per view, ``(uv (K, 2), z (K,))`` of its observations of those points.
+    """
+    from sparsepose_method.frontend.features import (
+        epipolar_distance,
+        fundamental_from_poses,
+    )
+
+    n = len(features)
+    w2c = np.linalg.inv(cam_to_world)
+    per_view: List[List[Tuple[np.ndarray, np.ndarray]]] = [[] for _ in range(n)]
+    all_points = []
+    for (i, j), m in matches.items():
+        if len(m) == 0:
+            continue
+        x1, x2 = features[i].keypoints[m[:, 0]], features[j].keypoints[m[:, 1]]
+        fmat = fundamental_from_poses(intrinsics[i], w2c[i], intrinsics[j], w2c[j])
+        d = epipolar_distance(fmat, x1, x2, pairwise=True)
+        keep = d <= max_epipolar_px
+        if keep.sum() == 0:
+            continue
+        uv = np.zeros((keep.sum(), 2, 2))
+        uv[:, 0], uv[:, 1] = x1[keep], x2[keep]
+        pair_w2c = w2c[[i, j]]
+        pair_k = intrinsics[[i, j]]
+        pts = triangulate_batch(pair_w2c, pair_k, uv, np.ones((keep.sum(), 2), dtype=bool))
+        proj, z = project_batch(np.nan_to_num(pts), pair_w2c, pair_k)
+        err = np.linalg.norm(proj - uv, axis=-1)
+        good = np.isfinite(pts).all(1) & (z > 0).all(1) & (err <= max_reprojection_px).all(1)
+        all_points.append(pts[good])
+        per_view[i].append((uv[good, 0], z[good, 0]))
+        per_view[j].append((uv[good, 1], z[good, 1]))
+    points = np.concatenate(all_points) if all_points else np.zeros((0, 3))
+    obs = [
+        (np.concatenate([a for a, _ in v]) if v else np.zeros((0, 2)), np.concatenate([b for _, b in v]) if v else np.zeros(0))
+        for v in per_view
+    ]
+    return points, obs
 
 
 def _reprojection_errors(model: SparseModel) -> np.ndarray:

@@ -1,13 +1,16 @@
-"""Reading user photos the same way everywhere: EXIF rotation, any bit depth or mode, clear errors."""
+"""Reading user photos the same way everywhere (EXIF rotation, any bit depth or mode, clear errors),
+and finding them in a folder. Shared by the front end and the data pipeline."""
 
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Optional, Tuple
+from typing import List, Optional, Tuple
 
 import numpy as np
 
 from sparsepose_method.errors import SparsePoseInputError
+
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp", ".webp")
 
 
 def load_image_uint8(path: Path, size: Optional[Tuple[int, int]] = None, keep_alpha: bool = True) -> np.ndarray:
@@ -52,3 +55,27 @@ def load_image_uint8(path: Path, size: Optional[Tuple[int, int]] = None, keep_al
         shrinking = size[0] < img.size[0]
         img = img.resize(tuple(size), resample=Image.Resampling.BOX if shrinking else Image.Resampling.BILINEAR)
     return np.asarray(img, dtype=np.uint8).copy()
+
+
+def list_images(folder: Path) -> List[Path]:
+    """Image files directly inside ``folder``, sorted by name (hidden files skipped)."""
+    return sorted(
+        p for p in folder.iterdir() if p.is_file() and not p.name.startswith(".") and p.suffix.lower() in IMAGE_SUFFIXES
+    )
+
+
+def image_size(path: Path) -> tuple[int, int]:
+    """``(width, height)`` of an image file as stored (EXIF orientation applied), without decoding it."""
+    from PIL import Image
+
+    try:
+        with Image.open(path) as img:
+            orientation = img.getexif().get(0x0112, 1)
+            width, height = img.size
+    except Exception as exc:  # PIL raises many types for unreadable files
+        raise SparsePoseInputError(
+            f"The image {path} cannot be read ({type(exc).__name__}: {exc}).",
+            "Replace or remove that file; every file with an image extension in the folder must be a readable image.",
+        ) from exc
+    # EXIF orientations 5-8 swap width and height once the rotation is applied.
+    return (height, width) if orientation in (5, 6, 7, 8) else (width, height)

@@ -1,0 +1,72 @@
+"""The front end's options (:class:`FrontendSettings`): everything that changes a prior, and so the
+cache key. Its own module so that every backend and the orchestration import it one way."""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Callable, Dict, Literal, Optional
+
+from sparsepose_method.frontend.dense import DenseSettings
+from sparsepose_method.frontend.object_centric import ObjectCentricSettings
+from sparsepose_method.frontend.sfm import SfmSettings
+
+Backend = Literal["auto", "classical", "mast3r", "given"]
+Progress = Callable[[str], None]
+
+
+@dataclass
+class FrontendSettings:
+    """Everything that changes a prior (all of it is part of the cache key)."""
+
+    backend: Backend = "auto"
+    """auto (mast3r when installed with a checkpoint, else classical), classical, mast3r or given."""
+    max_features: int = 8192
+    """SIFT features per image."""
+    sift_peak_threshold: float = 0.004
+    """SIFT detection threshold (COLMAP default 0.0067; lower finds more on low-contrast objects)."""
+    match_ratio: float = 0.85
+    """Lowe ratio for mutual nearest-neighbour matching."""
+    sfm: SfmSettings = field(default_factory=SfmSettings)
+    """Sparse-view SfM options (classical backend)."""
+    exif_focal: Literal["fix", "refine", "ignore"] = "fix"
+    """classical backend, when no focal is given (sfm.focal): use the focal length the photos' EXIF
+    records (all photos must agree within 1%): fix holds it in bundle adjustment, refine only starts from
+    it, ignore self-calibrates. fix, because three views constrain the focal weakly (the data's own
+    optimum is 0.83 x the calibrated focal on DTU scan24); fern held at its calibrated focal: depth within
+    5% on 50% of the reference points, self-calibrated 23%."""
+    exif_focal_min_fit: float = 0.75
+    """The EXIF focal is kept only if its reconstruction reprojects at least this fraction as many
+    observations within sfm.focal_select_px as the self-calibrated one; otherwise the self-calibrated
+    model is used, with a message. For EXIF that no longer fits (cropped or edited photos) and for
+    narrow fields of view where a fixed focal lands in a wrong solution (DTU scan24 at its calibrated focal
+    as 74 mm EXIF: 166 degrees off without this check; fern passes it)."""
+    dense: DenseSettings = field(default_factory=DenseSettings)
+    """Plane-sweep depth options."""
+    object_centric_fallback: bool = True
+    """classical backend: when feature matching places at most one pair of views and every photo shows
+    one whole object on a clean background, place all views from their silhouettes (orbit prior:
+    upright cameras looking at the object centre), anchored by a feature-matched pair if any."""
+    object_centric: ObjectCentricSettings = field(default_factory=ObjectCentricSettings)
+    """Options of the object-centric fallback."""
+    fusion_min_confidence: float = 0.5
+    """Depth pixels below this confidence are left out of the fused cloud."""
+    near_far_margin: float = 0.05
+    """Margin xi of the near/far bounds (paper eqs. 9-10)."""
+    allow_partial: bool = False
+    """Keep going when some views cannot be registered (they are listed as unregistered) instead of failing."""
+    given_poses: Optional[str] = None
+    """given backend: posed dataset folder (LLFF, Blender, transforms.json, COLMAP, DTU, Middlebury) whose
+    cameras are used, matched by image file name; default: the image folder or its parent."""
+    mast3r_checkpoint: Optional[str] = None
+    """mast3r backend: path of a local MASt3R checkpoint (.pth); nothing is ever downloaded."""
+    mast3r_device: str = "cuda"
+    """mast3r backend: torch device."""
+
+    def to_dict(self) -> Dict[str, object]:
+        return dataclasses.asdict(self)
+
+
+def say(progress: Optional[Progress], message: str) -> None:
+    if progress is not None:
+        progress(message)

@@ -12,6 +12,7 @@ from sparsepose_method.data.scene_readers import read_posed_views
 
 SCENE_FOLDERS: Dict[str, str] = {
     "fern": "fern_llff",
+    "horns": "horns_llff",
     "lego": "lego",
     "dtu_scan24": "dtu_scan24",
     "temple": "middlebury_temple",
@@ -26,10 +27,10 @@ def llff_train_views(num_images: int, num_views: int = 3, test_every: int = 8) -
 
 
 def standard_split(scene: str, data_root: Path) -> PosedViews:
-    """Ground-truth cameras of the standard 3 training views of ``scene`` (fern, lego, dtu_scan24, temple)."""
+    """Ground-truth cameras of the standard 3 training views of ``scene`` (fern, horns, lego, dtu_scan24, temple)."""
     folder = Path(data_root) / SCENE_FOLDERS[scene]
     views = read_posed_views(folder)
-    if scene == "fern":
+    if scene in ("fern", "horns"):
         return views.subset(llff_train_views(len(views)))
     if scene == "lego":
         return views.subset([views.index_of(f"train/r_{i}.png") for i in (26, 86, 2)])

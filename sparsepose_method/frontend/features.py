@@ -30,6 +30,20 @@ def quiet_pycolmap() -> None:
     pycolmap.logging.minloglevel = 2
 
 
+SIFT_UPSAMPLE_MAX_SIDE = 800
+"""Images whose longer side is at most this are upsampled 2x for SIFT's first octave (COLMAP's
+default ``first_octave = -1``); larger ones start at their own resolution. The upsampling exists for
+small images: at 1008 px it found 6x the keypoints of the same view at 504 px (13.5k vs 2.3k on a
+horns view upsampled from 504, i.e. interpolation detail) at 4.6x the time, and made matching the
+slowest stage (``benchmarks/frontend_scaling.py``)."""
+
+
+def sift_first_octave(width: int, height: int) -> int:
+    """COLMAP's ``first_octave`` for an image of this size: -1 (2x upsampled) up to
+    :data:`SIFT_UPSAMPLE_MAX_SIDE`, else 0."""
+    return -1 if max(width, height) <= SIFT_UPSAMPLE_MAX_SIDE else 0
+
+
 def extract_sift(
     gray_images: Sequence[np.ndarray],
     max_features: int = 8192,
@@ -41,21 +55,27 @@ def extract_sift(
 
     ``peak_threshold`` below COLMAP's default (0.0067) keeps more features on low-contrast objects;
     ``affine_shape``/``domain_size_pooling`` trade time for invariance to strong viewpoint change.
+    The first octave follows :func:`sift_first_octave`.
     """
     import pycolmap
 
     quiet_pycolmap()
-    options = pycolmap.FeatureExtractionOptions()
-    options.num_threads = -1
-    options.sift.max_num_features = int(max_features)
-    options.sift.peak_threshold = float(peak_threshold)
-    options.sift.estimate_affine_shape = bool(affine_shape)
-    options.sift.domain_size_pooling = bool(domain_size_pooling)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", DeprecationWarning)
-        sift = pycolmap.Sift(options, device=pycolmap.Device.cpu)
+    extractors = {}
     out = []
     for gray in gray_images:
+        octave = sift_first_octave(gray.shape[1], gray.shape[0])
+        if octave not in extractors:
+            options = pycolmap.FeatureExtractionOptions()
+            options.num_threads = -1
+            options.sift.max_num_features = int(max_features)
+            options.sift.peak_threshold = float(peak_threshold)
+            options.sift.estimate_affine_shape = bool(affine_shape)
+            options.sift.domain_size_pooling = bool(domain_size_pooling)
+            options.sift.first_octave = octave
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", DeprecationWarning)
+                extractors[octave] = pycolmap.Sift(options, device=pycolmap.Device.cpu)
+        sift = extractors[octave]
         kp, desc = sift.extract(np.ascontiguousarray(gray, dtype=np.float32))
         desc = np.asarray(desc, dtype=np.float32)
         desc /= np.maximum(np.linalg.norm(desc, axis=1, keepdims=True), 1e-12)
@@ -81,21 +101,71 @@ def mutual_nn_ratio_matches(desc1: np.ndarray, desc2: np.ndarray, ratio: float =
         return np.zeros((0, 2), dtype=np.int64)
     a = torch.from_numpy(np.ascontiguousarray(desc1, dtype=np.float32))
     b = torch.from_numpy(np.ascontiguousarray(desc2, dtype=np.float32))
-    dist = torch.sqrt(torch.clamp(2.0 - 2.0 * (a @ b.T), min=0.0))
-    best2, idx2 = dist.topk(2, dim=1, largest=False)
+    # For unit vectors the distance sqrt(2 - 2 s) falls as the similarity s rises: neighbours are
+    # found on the similarity matrix and only the two kept per row are turned into distances
+    # (elementwise work on the whole K1 x K2 matrix was most of the matching time).
+    sim = a @ b.T
+    top2, idx2 = sim.topk(2, dim=1)
+    best2 = torch.sqrt(torch.clamp(2.0 - 2.0 * top2, min=0.0))
     forward = idx2[:, 0]
-    backward = dist.argmin(dim=0)
+    backward = sim.argmax(dim=0)
     keep = (backward[forward] == torch.arange(len(forward))) & (best2[:, 0] < ratio * best2[:, 1])
     rows = torch.nonzero(keep).ravel()
     return torch.stack([rows, forward[rows]], dim=1).numpy().astype(np.int64)
 
 
+def match_pairs(
+    features: Sequence[ImageFeatures], pairs: Sequence[Tuple[int, int]], ratio: float = 0.85
+) -> Dict[Tuple[int, int], np.ndarray]:
+    """``{(i, j): (M, 2) matches}`` (:func:`mutual_nn_ratio_matches`) for each listed pair ``i < j``."""
+    return {(i, j): mutual_nn_ratio_matches(features[i].descriptors, features[j].descriptors, ratio) for i, j in pairs}
+
+
 def match_all_pairs(features: Sequence[ImageFeatures], ratio: float = 0.85) -> Dict[Tuple[int, int], np.ndarray]:
     """``{(i, j): (M, 2) matches}`` for every pair ``i < j`` (exhaustive: fine for few views)."""
-    return {
-        (i, j): mutual_nn_ratio_matches(features[i].descriptors, features[j].descriptors, ratio)
-        for i, j in combinations(range(len(features)), 2)
-    }
+    return match_pairs(features, list(combinations(range(len(features)), 2)), ratio)
+
+
+def retrieval_pairs(
+    features: Sequence[ImageFeatures], neighbours: int = 5, sample: int = 1024, ratio: float = 0.85, seed: int = 0
+) -> List[Tuple[int, int]]:
+    """Which pairs of ``N`` views to match: each view with the ``neighbours`` views it shares most
+    descriptors with, plus the edges of the maximum spanning tree of that similarity (so the pair
+    graph is connected whenever any matches join the views).
+
+    The similarity of two views is the number of mutual nearest-neighbour ratio-test matches between
+    ``sample`` descriptors drawn (seeded) from each: all-pairs work on a small subset, ~1/64 of the
+    cost of matching 8k features, so full matching and verification stay linear in ``N``.
+
+    Returns sorted pairs ``(i, j)``, ``i < j``. Convention: with ``N <= neighbours + 1`` this is every
+    pair; views without any similar view keep their ``neighbours`` best partners regardless.
+    """
+    n = len(features)
+    if n <= neighbours + 1:
+        return list(combinations(range(n), 2))
+    rng = np.random.default_rng(seed)
+    subsets = []
+    for f in features:
+        take = rng.choice(len(f.descriptors), min(sample, len(f.descriptors)), replace=False) if len(f.descriptors) else []
+        subsets.append(f.descriptors[np.sort(np.asarray(take, dtype=np.int64))])
+    score = np.zeros((n, n))
+    for i, j in combinations(range(n), 2):
+        score[i, j] = score[j, i] = len(mutual_nn_ratio_matches(subsets[i], subsets[j], ratio))
+    chosen = set()
+    for i in range(n):
+        order = [j for j in np.argsort(-score[i], kind="stable") if j != i][:neighbours]
+        chosen.update((min(i, j), max(i, j)) for j in order)
+    # Prim's maximum spanning tree on the similarity.
+    in_tree, best, parent = np.zeros(n, dtype=bool), np.full(n, -np.inf), -np.ones(n, dtype=np.int64)
+    best[0] = 0.0
+    for _ in range(n):
+        v = int(np.argmax(np.where(in_tree, -np.inf, best)))
+        in_tree[v] = True
+        if parent[v] >= 0:
+            chosen.add((min(v, parent[v]), max(v, parent[v])))
+        closer = ~in_tree & (score[v] > best)
+        best[closer], parent[closer] = score[v, closer], v
+    return sorted((int(i), int(j)) for i, j in chosen)
 
 
 def fundamental_from_poses(k1: np.ndarray, w2c1: np.ndarray, k2: np.ndarray, w2c2: np.ndarray) -> np.ndarray:
@@ -142,15 +212,26 @@ def guided_matches(
 
     if len(feat1.keypoints) < 2 or len(feat2.keypoints) < 2:
         return np.zeros((0, 2), dtype=np.int64)
-    allowed = torch.from_numpy(epipolar_distance(fmat, feat1.keypoints, feat2.keypoints) <= max_epipolar_px)
+    # The same symmetric epipolar distance as :func:`epipolar_distance`, in float32 torch: for 8k
+    # keypoints per view the float64 numpy (K, L) matrices were most of the guided matching time.
+    fm = torch.from_numpy(np.asarray(fmat, dtype=np.float32))
+    h1 = torch.cat([torch.from_numpy(feat1.keypoints.astype(np.float32)), torch.ones(len(feat1.keypoints), 1)], dim=1)
+    h2 = torch.cat([torch.from_numpy(feat2.keypoints.astype(np.float32)), torch.ones(len(feat2.keypoints), 1)], dim=1)
+    l2 = h1 @ fm.T  # epipolar lines in image 2 of the keypoints of image 1, (K, 3)
+    l1 = h2 @ fm  # and in image 1 of those of image 2, (L, 3)
+    alg = (l2 @ h2.T).abs()
+    inv_n2 = 1.0 / l2[:, :2].norm(dim=1).clamp(min=1e-12)
+    inv_n1 = 1.0 / l1[:, :2].norm(dim=1).clamp(min=1e-12)
+    allowed = alg * torch.maximum(inv_n2[:, None], inv_n1[None, :]) <= max_epipolar_px
     a = torch.from_numpy(feat1.descriptors)
     b = torch.from_numpy(feat2.descriptors)
-    dist = torch.sqrt(torch.clamp(2.0 - 2.0 * (a @ b.T), min=0.0))
-    dist = torch.where(allowed, dist, torch.full_like(dist, 10.0))
-    best2, idx2 = dist.topk(2, dim=1, largest=False)
+    # Similarity instead of distance (monotone for unit vectors); 3 marks pairs off the epipolar band.
+    sim = torch.where(allowed, a @ b.T, torch.full((len(a), len(b)), -3.0))
+    top2, idx2 = sim.topk(2, dim=1)
+    best2 = torch.sqrt(torch.clamp(2.0 - 2.0 * top2, min=0.0))
     forward = idx2[:, 0]
-    backward = dist.argmin(dim=0)
-    keep = (best2[:, 0] < 10.0) & (backward[forward] == torch.arange(len(forward)))
-    keep &= (best2[:, 1] >= 10.0) | (best2[:, 0] < ratio * best2[:, 1])
+    backward = sim.argmax(dim=0)
+    keep = (top2[:, 0] > -3.0) & (backward[forward] == torch.arange(len(forward)))
+    keep &= (top2[:, 1] <= -3.0) | (best2[:, 0] < ratio * best2[:, 1])
     rows = torch.nonzero(keep).ravel()
     return torch.stack([rows, forward[rows]], dim=1).numpy().astype(np.int64)

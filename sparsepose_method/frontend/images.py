@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Dict, List, Optional, Sequence, Union
+from typing import Dict, List, Optional, Sequence, Tuple, Union
 
 import numpy as np
 
@@ -31,6 +31,36 @@ def load_rgb(path: Path) -> np.ndarray:
 def to_gray(rgb: np.ndarray) -> np.ndarray:
     """``(H, W, 3)`` uint8 -> ``(H, W)`` float32 luminance in [0, 1] (ITU-R 601 weights)."""
     return (rgb.astype(np.float32) @ np.array([0.299, 0.587, 0.114], dtype=np.float32)) / 255.0
+
+
+def working_size(width: int, height: int, max_side: int) -> Tuple[int, int]:
+    """``(width, height)`` scaled so that the longer side is at most ``max_side`` (rounded, at least 1).
+
+    Convention: images already within ``max_side`` keep their size (never enlarged).
+    """
+    scale = min(1.0, float(max_side) / float(max(width, height)))
+    return max(1, int(round(width * scale))), max(1, int(round(height * scale)))
+
+
+def resize_rgb(rgb: np.ndarray, size: Tuple[int, int]) -> np.ndarray:
+    """``(H, W, 3)`` uint8 resized to ``size = (width, height)`` with an area (box) filter, which
+    averages every source pixel when shrinking (no aliasing); the same array when the size is equal."""
+    from PIL import Image
+
+    if (rgb.shape[1], rgb.shape[0]) == tuple(size):
+        return rgb
+    return np.asarray(Image.fromarray(rgb).resize(tuple(int(s) for s in size), Image.BOX))
+
+
+def scale_intrinsics(intrinsics: np.ndarray, from_sizes: np.ndarray, to_sizes: np.ndarray) -> np.ndarray:
+    """``(N, 3, 3)`` pinhole matrices of images of ``from_sizes`` ``(N, 2)`` for the same views at
+    ``to_sizes``: pixel coordinates scale per axis (``x_to = x_from * W_to / W_from``), so the first
+    row of K scales by the width ratio and the second by the height ratio."""
+    out = np.array(intrinsics, dtype=np.float64, copy=True)
+    ratio = np.asarray(to_sizes, dtype=np.float64) / np.asarray(from_sizes, dtype=np.float64)
+    out[:, 0, :] *= ratio[:, 0:1]
+    out[:, 1, :] *= ratio[:, 1:2]
+    return out
 
 
 def texture_score(gray: np.ndarray) -> float:
@@ -112,7 +142,9 @@ def check_input_images(
             )
         seen[digest] = path
     images = [load_rgb(p) for p in paths]
-    flat = [p.name for p, img in zip(paths, images) if texture_score(to_gray(img)) < min_texture]
+    # Measured at most 1000 px wide, where it costs little at any photo size; smaller photos are as they are.
+    flat = [p.name for p, img in zip(paths, images)
+            if texture_score(to_gray(resize_rgb(img, working_size(img.shape[1], img.shape[0], 1000)))) < min_texture]
     if flat:
         raise SparsePoseInputError(
             f"These images have no texture to match (nearly uniform): {', '.join(flat)}.",

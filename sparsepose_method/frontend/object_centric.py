@@ -968,12 +968,12 @@ def _hypotheses_radius(sils: SilhouetteSet, hyp: OrbitHypotheses) -> float:
 # ------------------------------------------------------------------------------ front-end fallback
 
 
-def load_alpha(path) -> Optional[np.ndarray]:
+def load_alpha(path, size: Optional[Tuple[int, int]] = None) -> Optional[np.ndarray]:
     """``(H, W)`` uint8 alpha channel of an image file (the shared decoder: EXIF orientation
-    applied), or None without transparency."""
+    applied), resized to ``size = (width, height)`` when given, or None without transparency."""
     from sparsepose_method.image_files import load_image_uint8
 
-    image = load_image_uint8(Path(path), keep_alpha=True)
+    image = load_image_uint8(Path(path), size=size, keep_alpha=True)
     return image[..., 3].copy() if image.shape[-1] == 4 else None
 
 
@@ -1026,7 +1026,7 @@ def register_object_centric(
     sizes = {img.shape[:2] for img in images}
     if len(sizes) != 1:
         return None, "object-centric fallback skipped: the images differ in size"
-    sil = [foreground_silhouette(img, load_alpha(p)) for p, img in zip(image_paths, images)]
+    sil = [foreground_silhouette(img, load_alpha(p, (img.shape[1], img.shape[0]))) for p, img in zip(image_paths, images)]
     bad = [getattr(p, "name", str(p)) for p, s in zip(image_paths, sil) if not s.usable]
     if bad:
         return None, f"object-centric fallback skipped: no clean object silhouette in {', '.join(bad)}"

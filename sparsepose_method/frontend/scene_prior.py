@@ -158,6 +158,19 @@ class ScenePrior:
 # ------------------------------------------------------------------------------------------- writing
 
 
+def _json_value(value: Any) -> Any:
+    """numpy scalars and arrays as JSON values (``bool`` stays a bool)."""
+    if isinstance(value, np.bool_):
+        return bool(value)
+    if isinstance(value, np.integer):
+        return int(value)
+    if isinstance(value, np.floating):
+        return float(value)
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    raise TypeError(f"cannot write {type(value).__name__} to the manifest")
+
+
 def _view_file(index: int, name: str) -> str:
     return f"{index:03d}_{Path(name).stem}.npy"
 
@@ -245,7 +258,7 @@ def save_prior(prior: ScenePrior, out_dir: Path) -> Path:
         if prior.unregistered:
             manifest["unregistered"] = list(prior.unregistered)
         if prior.quality:
-            manifest["quality"] = {k: (float(v) if isinstance(v, (int, float, np.floating)) else v) for k, v in prior.quality.items()}
+            manifest["quality"] = json.loads(json.dumps(prior.quality, default=_json_value))
         manifest_tmp = staging / (MANIFEST_NAME + ".tmp")
         with open(manifest_tmp, "w", encoding="utf-8") as handle:
             json.dump(manifest, handle, indent=1)

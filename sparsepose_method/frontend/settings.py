@@ -9,6 +9,7 @@ from typing import Callable, Dict, Literal, Optional
 
 from sparsepose_method.frontend.dense import DenseSettings
 from sparsepose_method.frontend.object_centric import ObjectCentricSettings
+from sparsepose_method.frontend.reliability import ReliabilitySettings
 from sparsepose_method.frontend.sfm import SfmSettings
 
 Backend = Literal["auto", "classical", "mast3r", "given"]
@@ -21,8 +22,17 @@ class FrontendSettings:
 
     backend: Backend = "auto"
     """auto (mast3r when installed with a checkpoint, else classical), classical, mast3r or given."""
+    pose_image_side: int = 1000
+    """Features, matching and poses run on the photos resized so that their longer side is at most this
+    many pixels (intrinsics are scaled back to the photos' own size); dense depth has its own working
+    size (``dense.max_side``). Pose time then no longer grows with the photos' pixel count; the same
+    views at 1008 and 4032 px give poses within 1 degree (``benchmarks/frontend_scaling.py``)."""
     max_features: int = 8192
     """SIFT features per image."""
+    retrieval_neighbours: int = 5
+    """With more than ``retrieval_neighbours + 1`` photos, each is matched only with this many views it
+    shares most descriptors with (plus a spanning tree keeping the pair graph connected), so matching
+    grows linearly with the number of photos instead of with its square."""
     sift_peak_threshold: float = 0.004
     """SIFT detection threshold (COLMAP default 0.0067; lower finds more on low-contrast objects)."""
     match_ratio: float = 0.85
@@ -41,6 +51,8 @@ class FrontendSettings:
     model is used, with a message. For EXIF that no longer fits (cropped or edited photos) and for
     narrow fields of view where a fixed focal lands in a wrong solution (DTU scan24 at its calibrated focal
     as 74 mm EXIF: 166 degrees off without this check; fern passes it)."""
+    reliability: ReliabilitySettings = field(default_factory=ReliabilitySettings)
+    """Thresholds of the reliability verdict written to the prior's ``quality``."""
     dense: DenseSettings = field(default_factory=DenseSettings)
     """Plane-sweep depth options."""
     object_centric_fallback: bool = True

@@ -77,6 +77,15 @@ class SfmSettings:
     the essential-matrix RANSAC threshold) is re-admitted and kept; larger ones are dropped."""
     seed: int = 0
     """RANSAC random seed (results are reproducible)."""
+    mapper_min_views: int = 4
+    """From this many views pycolmap's incremental mapper places them (our keypoints and matches, its
+    verification and Ceres bundle adjustment); fewer go to the sparse-view builder here. Measured on
+    horns (``benchmarks/frontend_scaling.py``): 24 views in 3.3 s with the focal 0.3% off, where the
+    builder took 250 s; on three views the mapper fails on dtu_scan24 and ends fern's focal 12% off
+    (the builder: 1.7%). When it leaves views out of 4-8 photos, the builder is tried too and the
+    model registering more views is kept."""
+    builder_fallback_max_views: int = 8
+    """Largest number of views the builder is tried on after the mapper left views out."""
 
 
 @dataclass
@@ -111,15 +120,22 @@ class SparseModel:
 
     def triangulation_angles_deg(self) -> np.ndarray:
         """``(M,)`` largest angle between the viewing rays of each point (0 for single-view points)."""
+        if len(self.points) == 0:
+            return np.zeros(0)
         centres = self.cam_to_world[:, :3, 3]
         rays = self.points[self.obs_point] - centres[self.obs_view]
         rays /= np.maximum(np.linalg.norm(rays, axis=1, keepdims=True), 1e-12)
-        angles = np.zeros(len(self.points))
-        for p in range(len(self.points)):
-            r = rays[self.obs_point == p]
-            if len(r) >= 2:
-                angles[p] = np.degrees(np.arccos(np.clip((r @ r.T).min(), -1.0, 1.0)))
-        return angles
+        # Rays padded into (M, L, 3) by track, L the longest track: every pair of a track at once.
+        order = np.argsort(self.obs_point, kind="stable")
+        counts = np.bincount(self.obs_point, minlength=len(self.points))
+        starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+        rank = np.arange(len(order)) - starts[self.obs_point[order]]
+        padded = np.zeros((len(self.points), max(int(counts.max()), 1), 3))
+        padded[self.obs_point[order], rank] = rays[order]
+        present = np.linalg.norm(padded, axis=2) > 0
+        cos = np.einsum("pad,pbd->pab", padded, padded)
+        cos = np.where(present[:, :, None] & present[:, None, :], cos, 1.0)
+        return np.degrees(np.arccos(np.clip(cos.min(axis=(1, 2)), -1.0, 1.0)))
 
 
 # ------------------------------------------------------------------------------------------ helpers

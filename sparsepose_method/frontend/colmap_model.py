@@ -1,0 +1,201 @@
+"""A :class:`~sparsepose_method.frontend.sfm.SparseModel` as a pycolmap reconstruction, adjusted by
+pycolmap's Ceres bundle adjustment and read back.
+
+Used where many small adjustments of one model are needed (the focal profile of
+:mod:`.reliability`): Ceres runs one of them for three views in ~0.05 s, the numpy LM of
+:func:`~sparsepose_method.frontend.sfm.bundle_adjust` in ~0.1-0.3 s.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Optional, Tuple
+
+import numpy as np
+
+from sparsepose_method.frontend.sfm import SparseModel, project_batch
+
+
+def to_reconstruction(model: SparseModel, sizes: np.ndarray, focal_px: float):
+    """``(reconstruction, point_ids)``: one shared SIMPLE_PINHOLE camera of ``focal_px`` with the
+    principal point at the image centre (sizes ``(N, 2)``: all views must share the first view's
+    size, as the model's camera does), the registered views with their poses, every model point with
+    its track. ``point_ids[p]`` is the reconstruction's id of model point ``p``."""
+    import pycolmap
+
+    width, height = (int(x) for x in sizes[0])
+    rec = pycolmap.Reconstruction()
+    rec.add_camera_with_trivial_rig(pycolmap.Camera(
+        model="SIMPLE_PINHOLE", width=width, height=height, params=[float(focal_px), width / 2.0, height / 2.0], camera_id=1))
+    w2c = np.linalg.inv(model.cam_to_world)
+    slot = np.zeros(len(model.obs_view), dtype=np.int64)  # index of each observation among its view's points2D
+    for v in np.flatnonzero(model.registered):
+        obs = np.flatnonzero(model.obs_view == v)
+        slot[obs] = np.arange(len(obs))
+        image = pycolmap.Image(name=str(v), keypoints=model.obs_uv[obs].astype(np.float64), camera_id=1, image_id=int(v) + 1)
+        rec.add_image_with_trivial_frame(image, pycolmap.Rigid3d(pycolmap.Rotation3d(w2c[v, :3, :3]), w2c[v, :3, 3]))
+    order = np.argsort(model.obs_point, kind="stable")
+    bounds = np.searchsorted(model.obs_point[order], np.arange(len(model.points) + 1))
+    point_ids = np.zeros(len(model.points), dtype=np.int64)
+    for p in range(len(model.points)):
+        track = pycolmap.Track()
+        for o in order[bounds[p]:bounds[p + 1]]:
+            track.add_element(int(model.obs_view[o]) + 1, int(slot[o]))
+        point_ids[p] = rec.add_point3D(model.points[p].astype(np.float64), track)
+    return rec, point_ids
+
+
+def adjust(rec, refine_focal: bool, loss_scale_px: float = 1.0, max_iterations: int = 50) -> None:
+    """pycolmap's global bundle adjustment of poses and points (and the focal when ``refine_focal``),
+    soft-L1 loss of scale ``loss_scale_px``, principal point held, one thread (in place)."""
+    import pycolmap
+
+    options = pycolmap.BundleAdjustmentOptions()
+    options.refine_focal_length = bool(refine_focal)
+    options.refine_principal_point = False
+    options.refine_extra_params = False
+    options.print_summary = False
+    options.ceres.loss_function_type = pycolmap.LossFunctionType.SOFT_L1
+    options.ceres.loss_function_scale = float(loss_scale_px)
+    options.ceres.solver_options.num_threads = 1
+    options.ceres.solver_options.max_num_iterations = int(max_iterations)
+    pycolmap.bundle_adjustment(rec, options)
+
+
+def read_back(model: SparseModel, rec, point_ids: np.ndarray) -> SparseModel:
+    """``model`` with the poses, points and focal of ``rec`` (same views and observations)."""
+    c2w = model.cam_to_world.copy()
+    for v in np.flatnonzero(model.registered):
+        pose = rec.image(int(v) + 1).cam_from_world()
+        w2c = np.eye(4)
+        w2c[:3] = np.asarray(pose.matrix())
+        c2w[v] = np.linalg.inv(w2c)
+    points = np.stack([np.asarray(rec.point3D(int(i)).xyz) for i in point_ids]) if len(point_ids) else model.points
+    focal = float(rec.camera(1).params[0])
+    intrinsics = model.intrinsics.copy()
+    intrinsics[:, 0, 0] = intrinsics[:, 1, 1] = focal
+    out = dataclasses.replace(model, cam_to_world=c2w, points=points, intrinsics=intrinsics)
+    errors = reprojection_errors(out)
+    longer = float(max(rec.camera(1).width, rec.camera(1).height))
+    return dataclasses.replace(out, focal_relative=focal / longer,
+                               reprojection_error_px=float(errors.mean()) if len(errors) else float("nan"))
+
+
+def reprojection_errors(model: SparseModel) -> np.ndarray:
+    """``(O,)`` pixel reprojection errors of a model's observations."""
+    if len(model.obs_point) == 0:
+        return np.zeros(0)
+    w2c = np.linalg.inv(model.cam_to_world)
+    proj, _ = project_batch(model.points, w2c, model.intrinsics)
+    return np.linalg.norm(proj[model.obs_point, model.obs_view] - model.obs_uv, axis=1)
+
+
+def soft_l1_cost(errors: np.ndarray, scale_px: float = 1.0) -> float:
+    r""":math:`\frac{1}{2}\sum \delta^2 \, 2(\sqrt{1 + e^2/\delta^2} - 1)`, the cost :func:`adjust` minimizes."""
+    d2 = float(scale_px) ** 2
+    return float(0.5 * d2 * (2.0 * (np.sqrt(1.0 + errors**2 / d2) - 1.0)).sum())
+
+
+def adjusted_at_focal(model: SparseModel, sizes: np.ndarray, focal_px: float) -> Tuple[SparseModel, float]:
+    """``model`` re-adjusted with the focal held at ``focal_px``, and its soft-L1 cost."""
+    rec, ids = to_reconstruction(model, sizes, focal_px)
+    adjust(rec, refine_focal=False)
+    out = read_back(model, rec, ids)
+    return out, soft_l1_cost(reprojection_errors(out))
+
+
+# ------------------------------------------------------------------------------- incremental mapping
+
+
+def map_incremental(
+    features, matches, sizes: np.ndarray, focal_px: Optional[float] = None, fix_focal: bool = False,
+    focal_guess: float = 1.2, seed: int = 0,
+) -> SparseModel:
+    """Poses, one shared focal and points of ``N`` views by pycolmap's incremental mapper (its own
+    two-view verification, registration order, triangulation and Ceres bundle adjustment) from our
+    keypoints and putative matches.
+
+    Args:
+        features: ``N`` :class:`~sparsepose_method.frontend.features.ImageFeatures`; matches
+            ``{(i, j): (M, 2)}``; sizes ``(N, 2)`` (all equal: one camera is shared).
+        focal_px: known focal (pixels), refined unless ``fix_focal``; else ``focal_guess`` x longer side
+            (COLMAP's default prior), refined.
+
+    Returns the largest reconstruction as a :class:`SparseModel` (unregistered views: identity poses);
+    nothing registered when the mapper finds no initial pair.
+    """
+    import tempfile
+    from pathlib import Path
+
+    import pycolmap
+
+    n = len(features)
+    width, height = (int(x) for x in sizes[0])
+    focal = float(focal_px) if focal_px is not None else focal_guess * max(width, height)
+    with tempfile.TemporaryDirectory() as tmp:
+        db_path = Path(tmp) / "database.db"
+        db = pycolmap.Database.open(str(db_path))
+        camera = pycolmap.Camera(model="SIMPLE_PINHOLE", width=width, height=height, params=[focal, width / 2.0, height / 2.0])
+        camera.has_prior_focal_length = focal_px is not None
+        camera_id = db.write_camera(camera)
+        sensor = pycolmap.sensor_t(type=pycolmap.SensorType.CAMERA, id=camera_id)
+        rig = pycolmap.Rig()
+        rig.add_ref_sensor(sensor)
+        rig_id = db.write_rig(rig)
+        image_ids = []
+        for k, feat in enumerate(features):
+            image_id = db.write_image(pycolmap.Image(name=f"{k}", camera_id=camera_id))
+            frame = pycolmap.Frame()
+            frame.rig_id = rig_id
+            frame.add_data_id(pycolmap.data_t(sensor_id=sensor, id=image_id))
+            db.write_frame(frame)
+            db.write_keypoints(image_id, feat.keypoints.astype(np.float32))
+            image_ids.append(image_id)
+        for (i, j), m in matches.items():
+            db.write_matches(image_ids[i], image_ids[j], np.asarray(m, dtype=np.uint32))
+        db.close()
+        pairs = Path(tmp) / "pairs.txt"
+        pairs.write_text("".join(f"{i} {j}\n" for i, j in matches))
+        pycolmap.verify_matches(str(db_path), str(pairs), pycolmap.TwoViewGeometryOptions())
+        options = pycolmap.IncrementalPipelineOptions()
+        options.num_threads = 1
+        options.random_seed = int(seed)
+        options.multiple_models = False
+        options.ba_refine_focal_length = not fix_focal
+        maps = pycolmap.incremental_mapping(str(db_path), tmp, str(Path(tmp) / "sparse"), options)
+    return _sparse_model_of(max(maps.values(), key=lambda r: r.num_reg_images()) if maps else None, n, sizes, focal)
+
+
+def _sparse_model_of(rec, n: int, sizes: np.ndarray, focal: float) -> SparseModel:
+    """A pycolmap reconstruction whose image names are view indices, as a :class:`SparseModel`."""
+    c2w = np.tile(np.eye(4), (n, 1, 1))
+    registered = np.zeros(n, dtype=bool)
+    intrinsics = np.stack([np.array([[focal, 0, w / 2.0], [0, focal, h / 2.0], [0, 0, 1.0]]) for w, h in sizes])
+    if rec is None:
+        return SparseModel(intrinsics, c2w, registered, np.zeros((0, 3)), np.zeros(0, np.int64), np.zeros(0, np.int64),
+                           np.zeros((0, 2)))
+    view_of = {}
+    for image_id, image in rec.images.items():
+        v = int(image.name)
+        view_of[image_id] = v
+        w2c = np.eye(4)
+        w2c[:3] = np.asarray(image.cam_from_world().matrix())
+        c2w[v] = np.linalg.inv(w2c)
+        registered[v] = True
+        f = float(rec.camera(image.camera_id).params[0])
+        intrinsics[v, 0, 0] = intrinsics[v, 1, 1] = f
+    points, obs_point, obs_view, obs_uv = [], [], [], []
+    for p, point in enumerate(rec.points3D.values()):
+        points.append(np.asarray(point.xyz))
+        for element in point.track.elements:
+            obs_point.append(p)
+            obs_view.append(view_of[element.image_id])
+            obs_uv.append(np.asarray(rec.image(element.image_id).points2D[element.point2D_idx].xy))
+    model = SparseModel(
+        intrinsics=intrinsics, cam_to_world=c2w, registered=registered,
+        points=np.array(points).reshape(-1, 3), obs_point=np.array(obs_point, dtype=np.int64),
+        obs_view=np.array(obs_view, dtype=np.int64), obs_uv=np.array(obs_uv).reshape(-1, 2),
+        focal_relative=float(intrinsics[registered][0, 0, 0]) / float(np.max(sizes)) if registered.any() else float("nan"),
+    )
+    errors = reprojection_errors(model)
+    return dataclasses.replace(model, reprojection_error_px=float(errors.mean()) if len(errors) else float("nan"))

@@ -1,0 +1,364 @@
+"""Is a front-end result reliable? Measured evidence and the verdict written to ``quality``.
+
+Map of this module:
+- :class:`ReliabilitySettings`: the thresholds, each with the measurement it comes from.
+- :func:`relative_rotation_change_deg`, :func:`profile_half_width`, :func:`camera_prior_focal`: pure
+  functions (tested alone).
+- :func:`focal_profile`: the model re-adjusted with its focal held at other values (pycolmap Ceres).
+- :func:`pair_rotation_disagreement_deg`: each pair's own two-view rotation against the joint model's.
+- :func:`assess_feature_model`: the evidence and verdict for a feature-matched model (may replace the
+  focal by the camera prior when the matches do not pin it); :func:`silhouette_verdict` for poses placed
+  from silhouettes.
+
+Why the focal needs its own evidence: RRA/RTA compare rotations and translation directions, which a
+wrong focal hardly changes on a wide field of view, while training on a focal 20-30% off costs several
+dB. Three views constrain the focal weakly, and where the field of view is narrow the focal trades off
+against the poses: on ``dtu_scan24`` a 10% focal change turns the relative rotations by 3.4-4.5 degrees
+(fern 0.6, horns 0.85), and the self-calibrated focal there is 17% short of the calibrated one while
+the reprojection profile is as sharp as fern's. A sharp profile alone is therefore not trusted: the
+verdict also asks that a focal error would barely move the poses.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Dict, List, Optional, Sequence, Tuple
+
+import numpy as np
+
+from sparsepose_method.frontend.sfm import SparseModel
+
+CHI2_1DOF_99 = 6.635
+"""99% quantile of the chi-square distribution with one degree of freedom (profile-likelihood bound)."""
+
+FULL_FRAME_DIAGONAL_MM = 43.27
+
+
+@dataclass
+class ReliabilitySettings:
+    """Thresholds of the verdict (``FrontendSettings.reliability``)."""
+
+    focal_step: float = 1.1
+    """The focal profile holds the focal at the estimate divided and multiplied by this."""
+    max_focal_half_width: float = 0.05
+    """The focal is pinned when the 99% profile-likelihood interval is within this relative half width
+    (the acceptance bound of 5%): fern 4.4%, horns 3.4% with self-calibration."""
+    max_rotation_per_focal_step_deg: float = 1.5
+    """...and when a focal error of ``focal_step`` turns the median pair's relative rotation by at most
+    this (standard 3 views: fern 0.6, horns 0.85, dtu_scan24 3.4-4.5 degrees, where the focal is 17%
+    off; the median, because with many views the widest pairs turn most)."""
+    max_pair_disagreement_deg: float = 5.0
+    """A pair's own two-view rotation (essential matrix from the model's shared observations at the
+    model's focal) may differ from the joint model's relative rotation by at most this."""
+    min_pair_observations: int = 15
+    """Fewest shared observations for a pair's own rotation to be measured."""
+    max_reprojection_px: float = 1.0
+    """Mean reprojection error (pixels at the pose working size) of a trusted model."""
+    min_median_triangulation_deg: float = 1.0
+    """Median triangulation angle below this: the baseline is too short for depth and focal."""
+    min_views_per_observation: int = 30
+    """A registered view with fewer observations than this is weakly placed."""
+    camera_prior_f35_mm: float = 28.0
+    """Camera prior used when the matches do not pin the focal: 28 mm full-frame equivalent (diagonal
+    field of view 75 degrees), the main camera of most phones (24-28 mm) and the wide end of kit
+    zooms (18 mm on APS-C is 27-29 mm)."""
+    camera_prior_sigma: float = 0.47
+    """Standard deviation of the prior in log focal (ln 1.6: 17-45 mm at one sigma)."""
+
+
+# ----------------------------------------------------------------------------------- pure functions
+
+
+def relative_rotation_change_deg(rot_a: Sequence[np.ndarray], rot_b: Sequence[np.ndarray]) -> np.ndarray:
+    """Change of every pairwise relative rotation between two camera sets.
+
+    Args:
+        rot_a, rot_b: ``N`` world-to-camera rotations ``(3, 3)`` each, of the same views.
+
+    Returns:
+        ``(N (N - 1) / 2,)`` degrees, ``angle((R_j R_i^T)_a, (R_j R_i^T)_b)`` for ``i < j``.
+        Convention: fewer than two views gives an empty array.
+    """
+    out = []
+    for i in range(len(rot_a)):
+        for j in range(i + 1, len(rot_a)):
+            rel_a = rot_a[j] @ rot_a[i].T
+            rel_b = rot_b[j] @ rot_b[i].T
+            cos = (np.trace(rel_a @ rel_b.T) - 1.0) / 2.0
+            out.append(math.degrees(math.acos(float(np.clip(cos, -1.0, 1.0)))))
+    return np.array(out)
+
+
+def profile_half_width(log_steps: np.ndarray, chi2: np.ndarray, bound: float = CHI2_1DOF_99) -> float:
+    r"""Relative half width of the focal's profile-likelihood interval from a few profile points.
+
+    Fits :math:`\chi^2(\ell) = a \ell^2` (``\ell`` = log focal offset from the estimate) by least
+    squares through the origin and returns :math:`e^{\sqrt{bound / a}} - 1`.
+
+    Args:
+        log_steps: ``(K,)`` log focal offsets (nonzero); chi2: ``(K,)`` profile statistic
+            :math:`2 \Delta C / \sigma^2` at them.
+
+    Convention: a flat or falling profile (``a <= 0``) gives ``inf``.
+    """
+    x2 = np.asarray(log_steps, dtype=np.float64) ** 2
+    y = np.asarray(chi2, dtype=np.float64)
+    a = float((x2 * y).sum() / max((x2**2).sum(), 1e-300))
+    if not a > 0:
+        return float("inf")
+    return float(math.expm1(math.sqrt(bound / a)))
+
+
+def camera_prior_focal(
+    estimate_px: float, curvature: float, prior_px: float, prior_sigma: float
+) -> float:
+    r"""Maximum a-posteriori focal from a quadratic data term and a log-normal camera prior.
+
+    Minimizes :math:`a (\ell - \hat\ell)^2 + ((\ell - \ell_0) / \sigma)^2` over :math:`\ell = \ln f`:
+    :math:`\ell^* = (a \hat\ell + \ell_0 / \sigma^2) / (a + 1 / \sigma^2)`.
+
+    Args:
+        estimate_px: the data's optimum; curvature: ``a`` (chi-square units per squared log focal,
+            ``>= 0``); prior_px and prior_sigma: the prior's centre and log-space deviation.
+
+    Convention: ``curvature`` of 0 (no information) returns the prior; inf returns the estimate.
+    """
+    if math.isinf(curvature):
+        return float(estimate_px)
+    a = max(float(curvature), 0.0)
+    w = 1.0 / prior_sigma**2
+    log_f = (a * math.log(estimate_px) + w * math.log(prior_px)) / (a + w)
+    return float(math.exp(log_f))
+
+
+# ------------------------------------------------------------------------------------------ evidence
+
+
+def _rotations(model: SparseModel) -> List[np.ndarray]:
+    w2c = np.linalg.inv(model.cam_to_world[model.registered])
+    return [m[:3, :3] for m in w2c]
+
+
+def focal_profile(model: SparseModel, sizes: np.ndarray, step: float) -> Dict[str, object]:
+    """The model re-adjusted with its focal held at ``f / step`` and ``f * step`` (and at ``f`` itself).
+
+    Returns ``{"model": the free-focal re-adjusted model, "chi2": [2 dC / sigma^2 at f/step, f*step],
+    "rotation_change_deg": [(P,) per pair at f/step, (P,) at f*step], "half_width": relative 99%
+    interval, "curvature": a}``; sigma^2 is the noise level of the free model's residuals (cost per
+    degree of freedom).
+    """
+    from sparsepose_method.frontend.colmap_model import (
+        adjust, read_back, reprojection_errors, soft_l1_cost, to_reconstruction, adjusted_at_focal,
+    )
+
+    focal = float(model.intrinsics[0, 0, 0])
+    rec, ids = to_reconstruction(model, sizes, focal)
+    adjust(rec, refine_focal=True)
+    free = read_back(model, rec, ids)
+    cost = soft_l1_cost(reprojection_errors(free))
+    dof = max(2 * len(free.obs_uv) - 3 * len(free.points) - 6 * (free.num_registered - 1) - 1, 1)
+    sigma2 = max(2.0 * cost / dof, 1e-12)
+    base_rot = _rotations(free)
+    chi2, turn, logs = [], [], []
+    for factor in (1.0 / step, step):
+        held, held_cost = adjusted_at_focal(free, sizes, float(free.intrinsics[0, 0, 0]) * factor)
+        chi2.append(max(2.0 * (held_cost - cost) / sigma2, 0.0))
+        turn.append(relative_rotation_change_deg(base_rot, _rotations(held)))
+        logs.append(math.log(factor))
+    half = profile_half_width(np.array(logs), np.array(chi2))
+    x2 = np.array(logs) ** 2
+    curvature = float((x2 * np.array(chi2)).sum() / (x2**2).sum())
+    return {"model": free, "chi2": chi2, "rotation_change_deg": turn, "half_width": half, "curvature": curvature}
+
+
+def pair_rotation_disagreement_deg(
+    model: SparseModel, sizes: np.ndarray, min_observations: int = 15, seed: int = 0
+) -> Dict[Tuple[int, int], float]:
+    """``{(i, j): degrees}``: for each pair of registered views sharing at least ``min_observations``
+    model observations, the angle between the pair's own relative rotation (pycolmap's essential
+    matrix of those observations at the model's focal) and the joint model's relative rotation.
+
+    A view placed wrongly by the incremental steps (e.g. along a wrong baseline direction) that still
+    reprojects its few observations shows here; a consistent model gives fractions of a degree.
+    """
+    import pycolmap
+
+    from sparsepose_method.frontend.sfm import _camera
+
+    w2c = np.linalg.inv(model.cam_to_world)
+    sizes = np.asarray(sizes)
+    by_view = {}
+    for v in np.flatnonzero(model.registered):
+        obs = np.flatnonzero(model.obs_view == v)
+        by_view[int(v)] = dict(zip(model.obs_point[obs].tolist(), model.obs_uv[obs]))
+    out = {}
+    views = sorted(by_view)
+    for a_i, i in enumerate(views):
+        for j in views[a_i + 1:]:
+            common = sorted(set(by_view[i]) & set(by_view[j]))
+            if len(common) < min_observations:
+                continue
+            x1 = np.array([by_view[i][p] for p in common])
+            x2 = np.array([by_view[j][p] for p in common])
+            longer = float(sizes.max())
+            focal_rel = float(model.focal_relative)
+            opts = pycolmap.RANSACOptions(max_error=0.004 * longer, random_seed=seed, max_num_trials=2000, min_num_trials=100)
+            est = pycolmap.estimate_essential_matrix(x1, x2, _camera(focal_rel, sizes[i]), _camera(focal_rel, sizes[j]), opts)
+            if est is None:
+                out[(i, j)] = 180.0
+                continue
+            pair = np.asarray(est["cam2_from_cam1"].rotation.matrix())
+            joint = w2c[j, :3, :3] @ w2c[i, :3, :3].T
+            cos = (np.trace(pair @ joint.T) - 1.0) / 2.0
+            out[(i, j)] = math.degrees(math.acos(float(np.clip(cos, -1.0, 1.0))))
+    return out
+
+
+# -------------------------------------------------------------------------------------------- verdict
+
+
+REMEDY_FOCAL = ("give the focal length: keep the photos' EXIF (or --exif-focal fix), or pass --focal F "
+                "(pixels of the photos) with --fix-focal")
+REMEDY_OVERLAP = "add photos between these views (neighbouring views at most ~30 degrees apart, overlapping by half or more)"
+
+
+def assess_feature_model(
+    model: SparseModel, sizes: np.ndarray, focal_known: bool, settings: Optional[ReliabilitySettings] = None,
+) -> Dict[str, object]:
+    """Evidence and verdict for a feature-matched model (``sizes`` ``(N, 2)`` at the pose working size).
+
+    Returns ``{"model": the model to use, "reliable": bool, "reasons": [...], "remedies": [...],
+    "focal_reliable": bool, "evidence": {...}}`` plus ``"focal_source"`` when the camera prior replaced
+    an unpinned focal. The model is the input one, or, when the focal is not known and the profile
+    can be measured, the same model re-adjusted by Ceres (free focal), or re-adjusted at the camera
+    prior's focal when the matches do not pin it.
+    """
+    settings = settings or ReliabilitySettings()
+    focal_source: Optional[str] = None
+    reasons: List[str] = []
+    remedies: List[str] = []
+    evidence: Dict[str, object] = {}
+    reg = np.flatnonzero(model.registered)
+    names = [int(v) for v in reg]
+
+    evidence["reprojection_error_px"] = round(float(model.reprojection_error_px), 3)
+    if not model.reprojection_error_px <= settings.max_reprojection_px:
+        reasons.append(f"mean reprojection error {model.reprojection_error_px:.2f} px (> {settings.max_reprojection_px:g} px)")
+        remedies.append(REMEDY_OVERLAP)
+    angles = model.triangulation_angles_deg()
+    median_angle = float(np.median(angles)) if len(angles) else 0.0
+    evidence["median_triangulation_angle_deg"] = round(median_angle, 2)
+    if median_angle < settings.min_median_triangulation_deg:
+        reasons.append(f"median triangulation angle {median_angle:.2f} deg (< {settings.min_median_triangulation_deg:g}): "
+                       "the views are too close together for depth")
+        remedies.append("take the photos further apart (a step of a few percent of the distance to the scene)")
+    per_view = np.bincount(model.obs_view, minlength=len(model.registered))[reg]
+    evidence["observations_per_view"] = [int(x) for x in per_view]
+    weak = [names[k] for k, c in enumerate(per_view) if c < settings.min_views_per_observation]
+    if weak:
+        reasons.append(f"views {weak} hold fewer than {settings.min_views_per_observation} observations")
+        remedies.append(REMEDY_OVERLAP)
+
+    focal_reliable = True
+    same_size = bool((np.asarray(sizes) == np.asarray(sizes)[0]).all())
+    if not focal_known and model.num_registered >= 3 and same_size:
+        profile = focal_profile(model, np.asarray(sizes), settings.focal_step)
+        model = profile["model"]
+        evidence["focal_interval_half_width"] = round(profile["half_width"], 4) if math.isfinite(profile["half_width"]) else None
+        evidence["focal_profile_chi2"] = [round(float(x), 2) for x in profile["chi2"]]
+        # The typical pair (median), not the widest: with many views the widest pairs turn most.
+        turns = [float(np.median(x)) if len(x) else 0.0 for x in profile["rotation_change_deg"]]
+        evidence["rotation_change_per_focal_step_deg"] = {
+            "median": [round(x, 3) for x in turns],
+            "max": [round(float(x.max()) if len(x) else 0.0, 3) for x in profile["rotation_change_deg"]]}
+        evidence["focal_step"] = settings.focal_step
+        turn = max(turns)
+        step_pct = 100 * (settings.focal_step - 1)
+        if profile["half_width"] > settings.max_focal_half_width:
+            focal_reliable = False
+            width = "unbounded" if not math.isfinite(profile["half_width"]) else f"+-{100 * profile['half_width']:.0f}%"
+            reasons.append(f"the matches do not pin the focal length (99% interval {width}, > +-{100 * settings.max_focal_half_width:.0f}%)")
+        if turn > settings.max_rotation_per_focal_step_deg:
+            focal_reliable = False
+            reasons.append(f"the focal length trades off against the poses: a {step_pct:.0f}% focal change turns a typical pair of views "
+                           f"by {turn:.1f} deg (> {settings.max_rotation_per_focal_step_deg:g}); narrow field of view or few views")
+        if not focal_reliable:
+            remedies.append(REMEDY_FOCAL)
+            longer = float(np.max(sizes))
+            diag = float(np.hypot(*np.asarray(sizes)[0]))
+            prior_px = settings.camera_prior_f35_mm / FULL_FRAME_DIAGONAL_MM * diag
+            estimate = float(model.intrinsics[0, 0, 0])
+            chosen = camera_prior_focal(estimate, profile["curvature"], prior_px, settings.camera_prior_sigma)
+            evidence["focal_self_calibrated_relative"] = round(estimate / longer, 4)
+            if abs(math.log(chosen / estimate)) > 0.01:
+                from sparsepose_method.frontend.colmap_model import adjusted_at_focal
+
+                model, _ = adjusted_at_focal(model, np.asarray(sizes), chosen)
+                focal_source = (f"self-calibrated focal not pinned by the matches; camera prior "
+                                f"({settings.camera_prior_f35_mm:g} mm equivalent, sigma ln {math.exp(settings.camera_prior_sigma):.2g}) "
+                                f"moved it from {estimate / longer:.3f} to {chosen / longer:.3f} x longer side")
+            else:
+                focal_source = (f"self-calibrated, not pinned by the matches (the {settings.camera_prior_f35_mm:g} mm camera "
+                                "prior does not move it: the data outweigh it)")
+    elif not focal_known:
+        evidence["focal_interval_half_width"] = None
+        focal_reliable = model.num_registered >= 3 and same_size
+        if not focal_reliable:
+            reasons.append("the focal length could not be profiled (fewer than 3 views registered or photos of different sizes)")
+            remedies.append(REMEDY_FOCAL)
+
+    disagreement = pair_rotation_disagreement_deg(model, sizes, settings.min_pair_observations)
+    evidence["pair_rotation_disagreement_deg"] = {f"{i}-{j}": round(d, 3) for (i, j), d in disagreement.items()}
+    bad = {k: d for k, d in disagreement.items() if d > settings.max_pair_disagreement_deg}
+    if bad:
+        worst = max(bad, key=bad.get)
+        reasons.append(f"views {worst[0]} and {worst[1]} disagree with the joint model by {bad[worst]:.1f} deg "
+                       f"(their own two-view rotation; > {settings.max_pair_disagreement_deg:g})")
+        remedies.append(REMEDY_OVERLAP)
+    verdict: Dict[str, object] = {
+        "model": model, "reliable": not reasons, "reasons": reasons,
+        "remedies": list(dict.fromkeys(remedies)), "focal_reliable": focal_reliable, "evidence": evidence,
+    }
+    if focal_source is not None:
+        verdict["focal_source"] = focal_source
+    return verdict
+
+
+def silhouette_verdict(focal_source: str) -> Dict[str, object]:
+    """Poses placed from silhouettes are never reported reliable: few outlines fit more than one camera
+    set (middlebury_temple's standard views: all registered, largest pair error 16.8 degrees)."""
+    return {
+        "reliable": False,
+        "reasons": ["poses placed from object silhouettes (no verified feature matches between these views); "
+                    "the outlines of few views can fit more than one camera set"],
+        "remedies": [REMEDY_OVERLAP, "or --backend mast3r with a checkpoint"],
+        "focal_reliable": not focal_source.startswith("self-calibrated"),
+        "evidence": {},
+    }
+
+
+def describe(quality: Dict[str, object]) -> str:
+    """One paragraph for the terminal: the verdict, its reasons and what would fix them."""
+    if "reliable" not in quality:
+        return "front end: reliability not assessed for this prior"
+    if quality["reliable"]:
+        return "front end: result reliable (" + ", ".join(f"{k} {v}" for k, v in _headline(quality).items()) + ")"
+    lines = ["front end: result NOT reliable:"]
+    lines += [f"  - {r}" for r in quality.get("reasons", [])]
+    if quality.get("remedies"):
+        lines.append("  what would help: " + "; ".join(quality["remedies"]))
+    lines.append("  training turns pose refinement on for this prior")
+    return "\n".join(lines)
+
+
+def _headline(quality: Dict[str, object]) -> Dict[str, object]:
+    ev = quality.get("evidence", {}) or {}
+    out = {}
+    if ev.get("focal_interval_half_width") is not None:
+        out["focal +-"] = f"{100 * ev['focal_interval_half_width']:.1f}%"
+    if ev.get("reprojection_error_px") is not None:
+        out["reprojection"] = f"{ev['reprojection_error_px']:.2f} px"
+    if ev.get("pair_rotation_disagreement_deg"):
+        out["pair disagreement"] = f"{max(ev['pair_rotation_disagreement_deg'].values()):.2f} deg"
+    return out

@@ -119,6 +119,25 @@ def test_pose_refinement_follows_the_front_end_residual():
     assert make_plan(facts("prior:classical", None), config).value("camera_refinement") is True  # e.g. silhouettes
 
 
+def test_pose_refinement_turns_on_for_an_unreliable_front_end_result():
+    from dataclasses import replace
+
+    from sparsepose_method.data.scene_plan import SceneFacts, make_plan
+    from sparsepose_method.model.model import SparsePoseModelConfig
+
+    base = SceneFacts(
+        num_views=3, scene_format="prior", pose_source="prior:classical", has_depth_prior=True,
+        scene_kind="forward-facing", scene_kind_evidence="", max_axis_angle_deg=5.0,
+        low_frequency_fraction=0.2, exposure_spread=0.01, pose_residual_px=0.4,
+    )
+    config = SparsePoseModelConfig()
+    assert make_plan(replace(base, pose_reliable=True), config).value("camera_refinement") is False
+    plan = make_plan(replace(base, pose_reliable=False, pose_unreliable_reasons=["the matches do not pin the focal length"]), config)
+    assert plan.value("camera_refinement") is True
+    decision = next(d for d in plan.decisions if d.name == "camera_refinement")
+    assert "unreliable" in decision.reason and "pin the focal" in decision.reason
+
+
 def test_depth_patches_follow_the_share_of_pixels_they_may_cover():
     """Textureless pixels count only where the prior is confident enough for a patch (when measured)."""
     from sparsepose_method.data.scene_plan import SceneFacts, make_plan
@@ -175,7 +194,11 @@ def test_prior_quality_reaches_the_plan(tmp_path):
     prior = ScenePrior(
         names=["a.png"], images_dir=tmp_path, intrinsics=np.eye(3)[None], cam_to_world=np.eye(4)[None],
         depths=[np.ones((2, 2), np.float32)], confidences=[np.ones((2, 2), np.float32)],
-        points=np.zeros((3, 3), np.float32), quality={"pose_method": "features", "reprojection_error_px": 0.42},
+        points=np.zeros((3, 3), np.float32),
+        quality={"pose_method": "features", "reprojection_error_px": 0.42, "reliable": np.bool_(False),
+                 "reasons": ["focal"], "evidence": {"observations_per_view": [np.int64(40)]}},
     )
     loaded = load_prior(save_prior(prior, tmp_path / "p"), verify_images=False)
-    assert loaded.quality == {"pose_method": "features", "reprojection_error_px": 0.42}
+    assert loaded.quality == {"pose_method": "features", "reprojection_error_px": 0.42, "reliable": False,
+                              "reasons": ["focal"], "evidence": {"observations_per_view": [40]}}
+    assert loaded.quality["reliable"] is False  # a bool, not 0.0

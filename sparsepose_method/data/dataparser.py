@@ -62,6 +62,9 @@ class SparsePoseDataParserConfig(DataParserConfig):
     exif_focal: Literal["fix", "refine", "ignore"] = "fix"
     """classical front end: use the focal length recorded in the photos' EXIF (when all agree), held fixed
     or refined, or ignore it and self-calibrate."""
+    pose_image_side: int = 1000
+    """Photo folders: the front end finds features and poses on the photos resized to this longer side
+    (cameras are scaled back to the photos' size)."""
     near_far_margin: float = 0.05
     """Margin xi added to the cloud's depth range on both sides for near/far (paper: 5%)."""
     max_image_side: int = 1600
@@ -140,6 +143,10 @@ class SparsePoseDataParser(DataParser):
             prior = load_prior(Path(self.config.depth_prior))
         elif prior is None:
             prior = self._prior_on_dataset_poses(data, views, scene_format)
+        if prior is not None and scene_format == "prior":
+            from sparsepose_method.frontend.reliability import describe
+
+            CONSOLE.print(describe(prior.quality), highlight=False, markup=False)
         self._inputs = _SceneInputs(views=views, prior=prior, scene_format=scene_format)
         return self._inputs
 
@@ -165,6 +172,7 @@ class SparsePoseDataParser(DataParser):
             mast3r_checkpoint=self.config.mast3r_checkpoint,
             near_far_margin=self.config.near_far_margin,
             exif_focal=self.config.exif_focal,
+            pose_image_side=self.config.pose_image_side,
         )
         for key, value in overrides.items():
             setattr(settings, key, value)
@@ -325,6 +333,9 @@ class SparsePoseDataParser(DataParser):
             "test_pose_alignment": self.test_alignment,
             # How well estimated training poses fit their images (the plan's pose-refinement decision).
             "pose_residual_px": (prior.quality.get("reprojection_error_px") if prior is not None and inputs.scene_format == "prior" else None),
+            # The front end's verdict on its poses (None: not assessed, e.g. priors written before it).
+            "pose_reliable": (prior.quality.get("reliable") if prior is not None and inputs.scene_format == "prior" else None),
+            "pose_unreliable_reasons": (list(prior.quality.get("reasons", [])) if prior is not None and inputs.scene_format == "prior" else []),
         }
         return DataparserOutputs(
             image_filenames=[views.image_paths[i] for i in split_idx],

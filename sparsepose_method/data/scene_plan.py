@@ -55,6 +55,9 @@ class SceneFacts:
     exposure_spread: Optional[float] = None
     """Spread (max - min) of the per-image median luminance."""
     pose_residual_px: Optional[float] = None
+    pose_reliable: Optional[bool] = None
+    """The front end's verdict on its poses (``quality.reliable``); None when not assessed."""
+    pose_unreliable_reasons: List[str] = field(default_factory=list)
 
 
 @dataclass
@@ -202,6 +205,8 @@ def scene_facts(
     median_lumas: Sequence[float],
     low_frequency_fraction: Optional[float],
     pose_residual_px: Optional[float] = None,
+    pose_reliable: Optional[bool] = None,
+    pose_unreliable_reasons: Optional[Sequence[str]] = None,
     frustum_points: Optional[np.ndarray] = None,
     patch_region_fraction: Optional[float] = None,
     patch_region_colours: Optional[Dict[str, float]] = None,
@@ -233,6 +238,8 @@ def scene_facts(
         patch_region_colours=patch_region_colours,
         exposure_spread=float(max(median_lumas) - min(median_lumas)) if median_lumas else None,
         pose_residual_px=pose_residual_px,
+        pose_reliable=pose_reliable,
+        pose_unreliable_reasons=list(pose_unreliable_reasons or []),
     )
 
 
@@ -312,6 +319,9 @@ def make_plan(facts: SceneFacts, model_config) -> ScenePlan:
 
     if facts.pose_source == "dataset":
         cam, cam_reason = False, "poses come from the dataset (ground truth or calibrated)"
+    elif facts.pose_reliable is False:
+        why = "; ".join(facts.pose_unreliable_reasons) or "no reason recorded"
+        cam, cam_reason = True, f"the front end marked its poses unreliable ({why}): refine poses with a small learning rate"
     elif facts.pose_residual_px is not None and facts.pose_residual_px <= POSE_RESIDUAL_OK_PX:
         cam, cam_reason = False, f"front-end reprojection error {facts.pose_residual_px:.2f} px (<= {POSE_RESIDUAL_OK_PX} px)"
     else:

@@ -40,7 +40,7 @@ def evaluate_prior_poses(prior_dir: Path, gt_path: Path) -> Dict[str, object]:
     """Pose metrics of a prior against a posed dataset, over the views the prior was asked for
     (its registered views plus those listed as unregistered)."""
     from sparsepose_method.data.scene_readers import read_posed_views
-    from sparsepose_method.eval.pose_metrics import pose_metrics
+    from sparsepose_method.eval.pose_metrics import focal_error, pose_metrics
     from sparsepose_method.frontend.scene_prior import load_prior
 
     start = time.perf_counter()
@@ -65,6 +65,13 @@ def evaluate_prior_poses(prior_dir: Path, gt_path: Path) -> Dict[str, object]:
             est[row] = prior.cam_to_world[match[g]]
             registered[row] = True
     metrics = pose_metrics(est, gt_sub.cam_to_world, registered)
+    rows = [match[g] for g in order if match[g] < len(prior.names)]
+    errors = focal_error(prior.intrinsics[rows], gt_sub.intrinsics[registered], prior.image_sizes()[rows],
+                         gt_sub.image_sizes[registered])
+    metrics["focal_error"] = float(np.median(errors)) if len(errors) else None
+    metrics["focal_error_per_view"] = [float(e) for e in errors]
+    metrics["reliable"] = prior.quality.get("reliable")
+    metrics["reasons"] = list(prior.quality.get("reasons", []))
     metrics["names"] = [wanted[match[g]] for g in order]
     metrics["backend"] = prior.backend
     metrics["prior_seconds"] = prior.seconds
@@ -88,8 +95,10 @@ def eval_poses_entrypoint(argv: Optional[List[str]] = None) -> int:
         json.dump(metrics, handle, indent=1)
     os.link(tmp, args.json)  # fails rather than replacing a file created meanwhile
     os.unlink(tmp)
-    keys = ["registration_rate", "ate", "ate_percent", "rra@5", "rta@5", "rra@15", "rta@15", "maa@30"]
+    keys = ["registration_rate", "ate", "ate_percent", "rra@5", "rta@5", "rra@15", "rta@15", "maa@30", "focal_error", "reliable"]
     print(" ".join(f"{k}={metrics[k]:.4g}" if isinstance(metrics[k], float) else f"{k}={metrics[k]}" for k in keys))
+    if metrics["reasons"]:
+        print("unreliable: " + "; ".join(metrics["reasons"]))
     return 0
 
 

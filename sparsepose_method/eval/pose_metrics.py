@@ -184,3 +184,26 @@ def pose_metrics(
     out["pair_rotation_deg"] = finite(rel["rotation_deg"])
     out["pair_translation_deg"] = finite(rel["translation_deg"])
     return out
+
+
+def focal_error(
+    est_intrinsics: np.ndarray, gt_intrinsics: np.ndarray, est_sizes: np.ndarray, gt_sizes: np.ndarray
+) -> np.ndarray:
+    """Relative focal error of each view, ``estimated / true - 1``.
+
+    Args:
+        est_intrinsics, gt_intrinsics: ``(N, 3, 3)`` pinhole matrices; est_sizes, gt_sizes: ``(N, 2)``
+            ``(width, height)`` of the images each is for.
+
+    Returns:
+        ``(N,)``: the focal length (mean of fx, fy) in units of the image's longer side, estimated over
+        true, minus 1. Convention: comparing in units of the longer side makes priors at a different
+        image size than the ground truth comparable; a non-positive true focal gives NaN.
+    """
+    def relative(k, sizes):
+        k = np.asarray(k, dtype=np.float64)
+        return 0.5 * (k[:, 0, 0] + k[:, 1, 1]) / np.asarray(sizes, dtype=np.float64).max(axis=1)
+
+    true = relative(gt_intrinsics, gt_sizes)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(true > 0, relative(est_intrinsics, est_sizes) / true - 1.0, np.nan)

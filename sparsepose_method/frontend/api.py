@@ -91,6 +91,9 @@ def estimate_prior(
 
 def _estimate_prior(image_paths, settings, progress) -> ScenePrior:
     settings = settings or FrontendSettings()
+    if settings.pose_image_side < 64:
+        raise SparsePoseInputError(f"pose_image_side must be at least 64 pixels, got {settings.pose_image_side}.",
+                                   "Use about 1000 (the default); smaller sizes lose the detail features need.")
     paths = [Path(p) for p in image_paths]
     t0 = time.perf_counter()
     checked = check_input_images(paths)

@@ -28,6 +28,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--exif-focal", choices=["fix", "refine", "ignore"], default="fix",
                         help="without --focal: use the focal length in the photos' EXIF (held fixed, or only a start), "
                         "or ignore it and self-calibrate")
+    parser.add_argument("--pose-image-side", type=int, default=1000,
+                        help="features, matching and poses on the photos resized to this longer side in pixels "
+                        "(intrinsics are scaled back to the photos' size; default 1000)")
     parser.add_argument("--allow-partial", action="store_true", help="continue without views that cannot be registered")
     parser.add_argument("--given-poses", type=str, default=None, help="given backend: posed dataset folder")
     parser.add_argument("--mast3r-checkpoint", type=str, default=None, help="mast3r backend: local checkpoint .pth")
@@ -41,6 +44,7 @@ def estimate_entrypoint(argv: Optional[List[str]] = None) -> int:
     from sparsepose_method.errors import SparsePoseInputError
     from sparsepose_method.frontend.api import FrontendSettings, estimate_prior
     from sparsepose_method.frontend.images import resolve_views
+    from sparsepose_method.frontend.reliability import describe
     from sparsepose_method.frontend.scene_prior import save_prior
 
     if args.output.exists():
@@ -51,7 +55,11 @@ def estimate_entrypoint(argv: Optional[List[str]] = None) -> int:
     settings = FrontendSettings(
         backend=args.backend, allow_partial=args.allow_partial, given_poses=args.given_poses,
         mast3r_checkpoint=args.mast3r_checkpoint, mast3r_device=args.mast3r_device, exif_focal=args.exif_focal,
+        pose_image_side=args.pose_image_side,
     )
+    if args.pose_image_side < 64:
+        raise SparsePoseInputError(f"--pose-image-side must be at least 64 pixels, got {args.pose_image_side}.",
+                                   "Use about 1000 (the default); smaller sizes lose the detail features need.")
     if args.fix_focal and args.focal is None:
         raise SparsePoseInputError("--fix-focal needs --focal.", "Pass the focal length in pixels with --focal, or drop --fix-focal.")
     if args.focal is not None:
@@ -66,6 +74,7 @@ def estimate_entrypoint(argv: Optional[List[str]] = None) -> int:
     save_prior(prior, args.output)
     timing = ", ".join(f"{k} {v:.1f}s" for k, v in prior.seconds.items())
     print(f"wrote {args.output} ({len(prior)} views, backend {prior.backend}; {timing}; total {time.perf_counter() - start:.1f}s)")
+    print(describe(prior.quality))
     return 0
 
 

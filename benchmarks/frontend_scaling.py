@@ -1,0 +1,222 @@
+"""Front-end time and accuracy against the number of views and against the photos' size.
+
+    python benchmarks/frontend_scaling.py [--data ../shared/data] [--views 3 6 12 24] [--sides 504 1008 2016 4032]
+                                          [--part views|sizes|all]
+
+Views: 3, 6, 12, 24 training views of ``horns_llff`` (62 views; LLFF split, every 8th image held out,
+training views spread evenly over the rest), our classical backend end to end beside plain pycolmap
+(SIFT extraction, exhaustive matching, incremental mapping, all defaults). Sizes: horns' standard 3
+views resampled (bicubic, JPEG quality 95, EXIF dropped so the focal is self-calibrated) to long sides
+504, 1008, 2016, 4032, the same two methods; poses are compared with those of the 1008 run.
+
+Writes ``benchmarks/results/frontend_scaling.csv``, ``.md`` and ``.png`` (command, CPU, date, load).
+Times are wall seconds on this machine; compare them with the pycolmap row of the same run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import datetime as dt
+import os
+import shlex
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "benchmarks"))
+
+from frontend_poses import cpu_model, fmt, run_pycolmap_defaults  # noqa: E402
+
+from sparsepose_method.cameras import PosedViews  # noqa: E402
+from sparsepose_method.data.scene_readers import read_posed_views  # noqa: E402
+from sparsepose_method.eval.pose_metrics import focal_error, pose_metrics  # noqa: E402
+from sparsepose_method.eval.splits import llff_train_views  # noqa: E402
+
+COLUMNS = ["part", "views", "image_side", "method", "registered", "rra@5", "rta@5", "ate_percent", "focal_error",
+           "reliable", "pose_seconds", "seconds_per_view", "time_vs_pycolmap", "features_seconds", "sfm_seconds",
+           "reliability_seconds", "dense_seconds", "rotation_vs_1008_deg", "reasons"]
+
+
+def horns_views(data: Path, count: int) -> PosedViews:
+    views = read_posed_views(data / "horns_llff")
+    return views.subset(llff_train_views(len(views), count))
+
+
+def resampled(gt: PosedViews, side: int, folder: Path) -> PosedViews:
+    """``gt``'s photos resampled to ``side`` (longer side), as JPEG without EXIF, with scaled intrinsics."""
+    from PIL import Image
+
+    from sparsepose_method.frontend.images import scale_intrinsics
+
+    folder.mkdir(parents=True, exist_ok=True)
+    paths, sizes = [], []
+    for src in gt.image_paths:
+        with Image.open(src) as img:
+            img = img.convert("RGB")
+            w, h = img.size
+            new = (int(round(w * side / max(w, h))), int(round(h * side / max(w, h))))
+            out = folder / (Path(src).stem + ".jpg")
+            img.resize(new, Image.BICUBIC).save(out, quality=95)
+        paths.append(out)
+        sizes.append(new)
+    sizes = np.array(sizes)
+    return PosedViews([p.name for p in paths], paths, scale_intrinsics(gt.intrinsics, gt.image_sizes, sizes),
+                      gt.cam_to_world, sizes, "resampled")
+
+
+def run_ours(gt: PosedViews, exif_focal: str):
+    from sparsepose_method.frontend.api import estimate_prior
+    from sparsepose_method.frontend.settings import FrontendSettings
+
+    settings = FrontendSettings(backend="classical", allow_partial=True, exif_focal=exif_focal)
+    prior = estimate_prior(gt.image_paths, settings, progress=None)
+    names = [Path(p).name for p in gt.image_paths]
+    est = np.tile(np.eye(4), (len(gt), 1, 1))
+    reg = np.zeros(len(gt), dtype=bool)
+    rows = []
+    for j, name in enumerate(prior.names):
+        i = names.index(name)
+        est[i], reg[i] = prior.cam_to_world[j], True
+        rows.append(i)
+    focal = focal_error(prior.intrinsics, gt.intrinsics[rows], prior.image_sizes(), gt.image_sizes[rows])
+    return est, reg, prior, float(np.median(focal))
+
+
+def row_for(part, gt, method, est, reg, seconds, focal=None, prior=None, baseline=None, reference=None):
+    m = pose_metrics(est, gt.cam_to_world, reg)
+    row = {c: None for c in COLUMNS}
+    row.update({
+        "part": part, "views": len(gt), "image_side": int(gt.image_sizes.max()), "method": method,
+        "registered": f"{int(reg.sum())}/{len(reg)}", "rra@5": m["rra@5"], "rta@5": m["rta@5"],
+        "ate_percent": m["ate_percent"], "focal_error": focal, "pose_seconds": seconds.get("poses"),
+        "seconds_per_view": seconds.get("poses") / len(gt) if seconds.get("poses") else None,
+    })
+    if baseline:
+        row["time_vs_pycolmap"] = row["pose_seconds"] / baseline
+    if prior is not None:
+        row.update({"features_seconds": seconds.get("features"), "sfm_seconds": seconds.get("sfm"),
+                    "reliability_seconds": seconds.get("reliability"), "dense_seconds": seconds.get("dense"),
+                    "reliable": prior.quality.get("reliable"), "reasons": "; ".join(prior.quality.get("reasons", []))})
+    if reference is not None and reg.all():
+        from sparsepose_method.frontend.reliability import relative_rotation_change_deg
+
+        rot = lambda c2w: [np.linalg.inv(m)[:3, :3] for m in c2w]  # noqa: E731
+        row["rotation_vs_1008_deg"] = float(relative_rotation_change_deg(rot(est), rot(reference)).max())
+    return row
+
+
+def plot(rows, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+    for ax, part, key, label in ((axes[0], "views", "views", "number of views (horns, 504x378)"),
+                                 (axes[1], "sizes", "image_side", "longer image side (px; horns' 3 standard views)")):
+        for method, style in (("ours_classical", "o-"), ("pycolmap_defaults", "s--")):
+            sel = [r for r in rows if r["part"] == part and r["method"] == method and r["pose_seconds"] is not None]
+            if not sel:
+                continue
+            ax.plot([r[key] for r in sel], [r["pose_seconds"] for r in sel], style, label=method)
+            for r in sel:
+                ax.annotate(f"{r['registered']}, RRA@5 {fmt(r['rra@5'], True)}", (r[key], r["pose_seconds"]), fontsize=7,
+                            textcoords="offset points", xytext=(3, 4))
+        ax.set_xlabel(label)
+        ax.set_ylabel("pose seconds (load + features + matching + SfM + verdict)")
+        if part == "sizes":
+            ax.set_xscale("log", base=2)
+        ax.grid(alpha=0.3)
+        ax.legend()
+    axes[0].set_title("time against the number of views")
+    axes[1].set_title("time against the photo size")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--data", type=Path, default=ROOT.parent / "shared" / "data")
+    parser.add_argument("--views", nargs="+", type=int, default=[3, 6, 12, 24])
+    parser.add_argument("--sides", nargs="+", type=int, default=[504, 1008, 2016, 4032])
+    parser.add_argument("--part", choices=["views", "sizes", "all"], default="all")
+    parser.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "frontend_scaling")
+    args = parser.parse_args()
+    load_start = os.getloadavg()
+    rows = []
+    if args.part in ("views", "all"):
+        for count in args.views:
+            gt = horns_views(args.data, count)
+            est, reg, secs = run_pycolmap_defaults(gt)
+            rows.append(row_for("views", gt, "pycolmap_defaults", est, reg, {"poses": secs}, baseline=secs))
+            print("  " + ", ".join(f"{k}={fmt(v)}" for k, v in rows[-1].items()), flush=True)
+            est, reg, prior, focal = run_ours(gt, "fix")
+            rows.append(row_for("views", gt, "ours_classical", est, reg, prior.seconds, focal, prior, baseline=secs))
+            print("  " + ", ".join(f"{k}={fmt(v)}" for k, v in rows[-1].items()), flush=True)
+    if args.part in ("sizes", "all"):
+        base = horns_views(args.data, 3)
+        with tempfile.TemporaryDirectory() as tmp:
+            sets = {side: resampled(base, side, Path(tmp) / str(side)) for side in args.sides}
+            results = {side: run_ours(sets[side], "ignore") for side in args.sides}
+            reference = results.get(1008, results[args.sides[0]])[0]
+            for side in args.sides:
+                gt = sets[side]
+                est, reg, secs = run_pycolmap_defaults(gt)
+                rows.append(row_for("sizes", gt, "pycolmap_defaults", est, reg, {"poses": secs}, baseline=secs))
+                print("  " + ", ".join(f"{k}={fmt(v)}" for k, v in rows[-1].items()), flush=True)
+                est, reg, prior, focal = results[side]
+                rows.append(row_for("sizes", gt, "ours_classical", est, reg, prior.seconds, focal, prior, baseline=secs,
+                                    reference=reference))
+                print("  " + ", ".join(f"{k}={fmt(v)}" for k, v in rows[-1].items()), flush=True)
+    command = "python " + " ".join(shlex.quote(a) for a in sys.argv)
+    load_end = os.getloadavg()
+    header = (f"command: {command}\nmachine: {cpu_model()}\ndate: {dt.datetime.now().astimezone().isoformat(timespec='seconds')}\n"
+              f"load average (1 min) at start/end: {load_start[0]:.1f} / {load_end[0]:.1f} (other processes share the cores)\n")
+    out = args.out
+    if args.part != "all":
+        out = out.with_name(f"{out.name}_{args.part}")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    with open(out.with_suffix(".csv"), "w", newline="") as handle:
+        for line in header.splitlines():
+            handle.write(f"# {line}\n")
+        writer = csv.DictWriter(handle, fieldnames=COLUMNS)
+        writer.writeheader()
+        writer.writerows(rows)
+    pct = {"rra@5", "rta@5"}
+    lines = ["| " + " | ".join(COLUMNS) + " |", "|" + "---|" * len(COLUMNS)]
+    for r in rows:
+        cells = []
+        for c in COLUMNS:
+            v = r[c]
+            if c == "focal_error" and v is not None:
+                cells.append(f"{100 * v:+.1f}%")
+            elif c in ("reasons", "registered", "part", "method") or isinstance(v, bool):
+                cells.append("-" if v in (None, "") else str(v))
+            else:
+                cells.append(fmt(v, c in pct))
+        lines.append("| " + " | ".join(cells) + " |")
+    table = "\n".join(lines)
+    print(table)
+    plot(rows, out.with_suffix(".png"))
+    out.with_suffix(".md").write_text(
+        "# Front end: time and accuracy against the number of views and the photo size\n\n```\n" + header + "```\n\n"
+        + table + "\n\n" + NOTES + "\n")
+    return 0
+
+
+NOTES = """pose_seconds = image loading and checks + features + pair choice and matching + SfM + the reliability
+verdict (ours), extraction + exhaustive matching + incremental mapping (pycolmap); dense_seconds is
+the plane sweep, reported separately. focal_error = estimated / true focal - 1 (median over views).
+rotation_vs_1008_deg: largest difference of a relative rotation from the 1008-px run of the same views.
+The views part uses the photos as stored (horns' PNGs carry an EXIF focal, which ours uses and holds);
+the sizes part drops EXIF, so ours self-calibrates there. ![plot](frontend_scaling.png)"""
+
+
+if __name__ == "__main__":
+    sys.exit(main())

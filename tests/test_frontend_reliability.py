@@ -1,0 +1,207 @@
+"""The front end's reliability verdict and its scaling pieces: pure functions alone, then real scenes
+(a clear case, focal-ambiguous cases built from shared data), two input sizes, many views."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from sparsepose_method.eval.pose_metrics import focal_error, pose_metrics
+from sparsepose_method.eval.splits import standard_split
+from sparsepose_method.frontend.classical import features_and_matches, sparse_model
+from sparsepose_method.frontend.features import ImageFeatures, retrieval_pairs
+from sparsepose_method.frontend.images import load_rgb, scale_intrinsics, working_size
+from sparsepose_method.frontend.reliability import (
+    assess_feature_model,
+    camera_prior_focal,
+    describe,
+    profile_half_width,
+    relative_rotation_change_deg,
+)
+from sparsepose_method.frontend.settings import FrontendSettings
+
+from conftest import SHARED_DATA
+
+# ------------------------------------------------------------------------------------ pure functions
+
+
+def test_profile_half_width_inverts_a_quadratic_profile():
+    # chi2 = a l^2 with a = 6.635 / ln(1.05)^2 puts the 99% bound exactly at +-5%.
+    a = 6.635 / math.log(1.05) ** 2
+    steps = np.log([1 / 1.1, 1.1])
+    assert profile_half_width(steps, a * steps**2) == pytest.approx(0.05, rel=1e-3)
+    assert profile_half_width(steps, np.zeros(2)) == math.inf
+    assert profile_half_width(steps, -np.ones(2)) == math.inf
+
+
+def test_camera_prior_focal_weighs_data_against_prior():
+    assert camera_prior_focal(1000.0, math.inf, 500.0, 0.47) == 1000.0
+    assert camera_prior_focal(1000.0, 0.0, 500.0, 0.47) == pytest.approx(500.0)
+    # Equal weights: the geometric mean.
+    assert camera_prior_focal(1000.0, 1 / 0.47**2, 500.0, 0.47) == pytest.approx(math.sqrt(1000 * 500))
+    # Sharp data hardly move.
+    assert camera_prior_focal(1000.0, 5000.0, 500.0, 0.47) == pytest.approx(1000.0, rel=1e-3)
+
+
+def test_relative_rotation_change_ignores_a_common_rotation_and_sees_a_relative_one():
+    rng = np.random.default_rng(0)
+    rots = [Rotation.random(random_state=rng).as_matrix() for _ in range(3)]
+    common = Rotation.from_rotvec([0.3, -0.2, 0.1]).as_matrix()
+    assert np.allclose(relative_rotation_change_deg(rots, [r @ common for r in rots]), 0.0, atol=1e-4)
+    turned = [rots[0], Rotation.from_rotvec([0, np.radians(2.0), 0]).as_matrix() @ rots[1], rots[2]]
+    change = relative_rotation_change_deg(rots, turned)
+    assert change.shape == (3,)
+    assert change.max() == pytest.approx(2.0, abs=1e-4)
+    assert relative_rotation_change_deg(rots[:1], rots[:1]).shape == (0,)
+
+
+def test_retrieval_pairs_keep_neighbours_and_connect_the_graph():
+    rng = np.random.default_rng(1)
+
+    def feats(base, noise):
+        d = base + noise * rng.normal(size=base.shape)
+        return ImageFeatures(keypoints=np.zeros((len(d), 2)), descriptors=(d / np.linalg.norm(d, axis=1, keepdims=True)).astype(np.float32))
+
+    # Two groups of views sharing descriptors within a group, one weak link between the groups.
+    group_a, group_b = rng.normal(size=(300, 32)), rng.normal(size=(300, 32))
+    views = [feats(group_a, 0.05) for _ in range(5)] + [feats(group_b, 0.05) for _ in range(5)]
+    views[4] = feats(np.concatenate([group_a[:200], group_b[:100]]), 0.05)
+    pairs = retrieval_pairs(views, neighbours=2, sample=300)
+    assert all(i < j for i, j in pairs) and len(set(pairs)) == len(pairs)
+    assert len(pairs) < 45
+    # Connected: a walk from view 0 reaches every view.
+    reach, frontier = {0}, [0]
+    while frontier:
+        v = frontier.pop()
+        for i, j in pairs:
+            for a, b in ((i, j), (j, i)):
+                if a == v and b not in reach:
+                    reach.add(b)
+                    frontier.append(b)
+    assert reach == set(range(10))
+    assert len(retrieval_pairs(views[:4], neighbours=5)) == 6  # few views: every pair
+
+
+def test_working_size_and_intrinsics_scaling():
+    assert working_size(4032, 3024, 1000) == (1000, 750)
+    assert working_size(504, 378, 1000) == (504, 378)
+    k = np.array([[[400.0, 0, 252], [0, 400.0, 189], [0, 0, 1]]])
+    big = scale_intrinsics(k, np.array([[504, 378]]), np.array([[4032, 3024]]))
+    assert np.allclose(big[0], [[3200, 0, 2016], [0, 3200, 1512], [0, 0, 1]])
+    assert np.allclose(scale_intrinsics(big, np.array([[4032, 3024]]), np.array([[504, 378]])), k)
+
+
+def test_focal_error_compares_in_units_of_the_longer_side():
+    k = lambda f, w, h: np.array([[f, 0, w / 2], [0, f, h / 2], [0, 0, 1.0]])  # noqa: E731
+    err = focal_error(np.stack([k(440, 504, 378), k(800, 1008, 756)]), np.stack([k(400, 504, 378), k(400, 504, 378)]),
+                      np.array([[504, 378], [1008, 756]]), np.array([[504, 378], [504, 378]]))
+    assert np.allclose(err, [0.1, 0.0])
+
+
+def test_describe_names_reasons_and_remedies():
+    text = describe({"reliable": False, "reasons": ["the matches do not pin the focal length"], "remedies": ["pass --focal"]})
+    assert "NOT reliable" in text and "pin the focal" in text and "--focal" in text
+    assert "reliable" in describe({"reliable": True, "evidence": {"reprojection_error_px": 0.4}})
+
+
+# ------------------------------------------------------------------------------------- real scenes
+
+
+def _crop(images, fraction):
+    out = []
+    for im in images:
+        h, w = im.shape[:2]
+        ch, cw = int(h * fraction), int(w * fraction)
+        out.append(np.ascontiguousarray(im[(h - ch) // 2:(h - ch) // 2 + ch, (w - cw) // 2:(w - cw) // 2 + cw]))
+    return out
+
+
+def _verdict(scene, crop=1.0):
+    gt = standard_split(scene, SHARED_DATA)
+    images = _crop([load_rgb(p) for p in gt.image_paths], crop)
+    settings = FrontendSettings()
+    features, matches = features_and_matches(images, settings, {}, None)
+    sizes = np.array([(i.shape[1], i.shape[0]) for i in images])
+    model = sparse_model(features, matches, sizes, settings.sfm)
+    assert model.num_registered == 3
+    return gt, assess_feature_model(model, sizes, focal_known=False)
+
+
+def test_clear_case_is_reliable():
+    """fern's standard views, self-calibrated (focal 2% off): pinned focal, consistent pairs."""
+    gt, verdict = _verdict("fern")
+    assert verdict["reliable"], verdict["reasons"]
+    assert verdict["evidence"]["focal_interval_half_width"] <= 0.05
+    assert abs(verdict["model"].intrinsics[0, 0, 0] / gt.intrinsics[0, 0, 0] - 1) < 0.05
+
+
+@pytest.mark.parametrize("scene, crop, reason", [
+    ("fern", 0.5, "do not pin the focal"),  # a narrower field of view, no EXIF: focal 22% off
+    ("dtu_scan24", 1.0, "trades off against the poses"),  # narrow field of view: focal 17% off
+])
+def test_focal_ambiguous_cases_are_unreliable(scene, crop, reason):
+    gt, verdict = _verdict(scene, crop)
+    focal = verdict["model"].intrinsics[0, 0, 0] / gt.intrinsics[0, 0, 0]  # a crop keeps the focal in pixels
+    assert not verdict["reliable"]
+    assert not verdict["focal_reliable"]
+    assert any(reason in r for r in verdict["reasons"]), verdict["reasons"]
+    assert verdict["remedies"]
+    # These are cases where the focal is indeed wrong: the verdict is not over-cautious here.
+    assert abs(focal - 1) > 0.05
+
+
+def test_same_views_at_two_sizes_give_the_same_poses(tmp_path):
+    """fern's 3 views as stored (504 px) and enlarged to 2016 px (worked at 1000 px): relative
+    rotations within 1 degree, the focal scaled with the photos, the prior's intrinsics at each
+    photo size, the verdict recorded in the manifest."""
+    from PIL import Image
+
+    from sparsepose_method.frontend.api import estimate_prior
+    from sparsepose_method.frontend.dense import DenseSettings
+    from sparsepose_method.frontend.reliability import relative_rotation_change_deg
+    from sparsepose_method.frontend.scene_prior import save_prior
+
+    gt = standard_split("fern", SHARED_DATA)
+    big = []
+    for p in gt.image_paths:
+        with Image.open(p) as img:
+            out = tmp_path / (p.stem + ".jpg")
+            img.convert("RGB").resize((2016, 1512), Image.BICUBIC).save(out, quality=95)
+        big.append(out)
+    settings = FrontendSettings(backend="classical", exif_focal="ignore", dense=DenseSettings(max_side=48, num_depths=8))
+    small_prior = estimate_prior(gt.image_paths, settings, progress=None)
+    messages = []
+    big_prior = estimate_prior(big, settings, progress=messages.append)
+    assert any("poses at 1000x750" in m for m in messages)
+    assert big_prior.image_sizes().tolist() == [[2016, 1512]] * 3
+    rot = lambda prior: [np.linalg.inv(m)[:3, :3] for m in prior.cam_to_world]  # noqa: E731
+    assert relative_rotation_change_deg(rot(small_prior), rot(big_prior)).max() < 1.0
+    ratio = big_prior.intrinsics[:, 0, 0] / small_prior.intrinsics[:, 0, 0]
+    assert np.allclose(ratio, 4.0, rtol=0.03)
+    assert np.allclose(big_prior.intrinsics[:, :2, 2], [1008, 756])
+    assert big_prior.quality["pose_image_size"] == [1000, 750]
+    save_prior(big_prior, tmp_path / "prior")
+    quality = json.loads((tmp_path / "prior" / "manifest.json").read_text())["quality"]
+    assert quality["reliable"] is True and quality["reasons"] == []
+
+
+def test_many_views_register_with_chosen_pairs():
+    """12 horns views: pairs chosen by retrieval (not all 66), pycolmap's mapper places all of them."""
+    from sparsepose_method.data.scene_readers import read_posed_views
+    from sparsepose_method.eval.splits import llff_train_views
+
+    views = read_posed_views(SHARED_DATA / "horns_llff")
+    gt = views.subset(llff_train_views(len(views), 12))
+    images = [load_rgb(p) for p in gt.image_paths]
+    settings = FrontendSettings()
+    features, matches = features_and_matches(images, settings, {}, None)
+    assert len(matches) < 66
+    model = sparse_model(features, matches, gt.image_sizes, settings.sfm)
+    assert model.num_registered == 12
+    metrics = pose_metrics(model.cam_to_world, gt.cam_to_world)
+    assert metrics["rra@5"] == 1.0 and metrics["rta@5"] >= 0.9
+    assert abs(model.intrinsics[0, 0, 0] / gt.intrinsics[0, 0, 0] - 1) < 0.05

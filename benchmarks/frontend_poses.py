@@ -28,7 +28,7 @@ sys.path.insert(0, str(ROOT))
 
 from sparsepose_method.eval.alignment import DegenerateAlignmentError, umeyama_sim3  # noqa: E402
 from sparsepose_method.eval.depth_metrics import depth_accuracy, sample_depth  # noqa: E402
-from sparsepose_method.eval.pose_metrics import pose_metrics  # noqa: E402
+from sparsepose_method.eval.pose_metrics import focal_error, pose_metrics  # noqa: E402
 from sparsepose_method.eval.splits import SCENE_FOLDERS, standard_split  # noqa: E402
 
 
@@ -98,6 +98,16 @@ def run_ours(gt, backend="classical", poses_folder=None):
     return est, registered, prior.seconds, prior
 
 
+def focal_error_of(prior, gt):
+    """Median over the prior's views of estimated / true focal - 1, or None without a prior."""
+    if prior is None:
+        return None
+    names = [Path(p).name for p in gt.image_paths]
+    rows = [names.index(n) for n in prior.names]
+    errors = focal_error(prior.intrinsics, gt.intrinsics[rows], prior.image_sizes(), gt.image_sizes[rows])
+    return float(np.median(errors))
+
+
 def depth_scores(gt, prior, est, registered):
     """Fraction of GT-triangulated points within 5% (all pixels, and confident ones), or None."""
     from sparsepose_method.frontend.sfm import triangulate_with_poses
@@ -147,19 +157,25 @@ def depth_scores(gt, prior, est, registered):
 
 def target_report(rows) -> str:
     """The issue's acceptance targets against this run's ``ours_classical`` rows, with the gap when missed."""
-    lines = ["## Targets (issue 3), ours_classical, computed from the table above", ""]
+    lines = ["## Targets (issue 15), ours_classical, computed from the table above", "",
+             "A result marked unreliable meets a pose or focal target by saying so; a wrong result marked reliable "
+             "never does.", ""]
     for r in (r for r in rows if r["method"] == "ours_classical"):
         done, total = (int(x) for x in r["registered"].split("/"))
+        accurate = done == total and r["rra@5"] >= 0.95 and r["rta@5"] >= 0.90
+        focal_ok = r.get("focal_error") is not None and abs(r["focal_error"]) <= 0.05
+        flagged = r.get("reliable") is False
+        focal_text = "-" if r.get("focal_error") is None else f"{100 * r['focal_error']:+.1f}%"
         checks = [
-            ("all views registered", done == total, f"{done}/{total}"),
-            ("RRA@5 >= 95%", r["rra@5"] >= 0.95, f"{100 * r['rra@5']:.0f}%"),
-            ("RTA@5 >= 90%", r["rta@5"] >= 0.90, f"{100 * r['rta@5']:.0f}%"),
+            ("registration 100% with RRA@5 >= 95% and RTA@5 >= 90%, or marked unreliable", accurate or flagged,
+             f"{done}/{total}, RRA@5 {100 * r['rra@5']:.0f}%, RTA@5 {100 * r['rta@5']:.0f}%, reliable {r.get('reliable')}"),
+            ("focal within 5%, or marked unreliable", focal_ok or flagged,
+             f"focal {focal_text}, reliable {r.get('reliable')}"),
         ]
         depth = r.get("depth_within5")
-        checks.append(("depth within 5% on >= 80%", depth is not None and depth >= 0.8,
+        checks.append(("(issue 3) depth within 5% on >= 80%", depth is not None and depth >= 0.8,
                        "not measurable (< 3 registered views)" if depth is None else f"{100 * depth:.0f}%"))
-        if r.get("image_size") == "504x378":
-            checks.append(("poses <= 4 s at 504x378", r["pose_seconds"] <= 4.0, f"{r['pose_seconds']:.2f} s"))
+        checks.append(("poses <= 4 s", r["pose_seconds"] <= 4.0, f"{r['pose_seconds']:.2f} s"))
         text = "; ".join(f"{name}: {'met' if ok else 'MISSED'} ({value})" for name, ok, value in checks)
         lines.append(f"- {r['scene']} ({r.get('image_size')}): {text}")
     return "\n".join(lines)
@@ -350,7 +366,7 @@ def fmt(x, pct=False):
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--data", type=Path, default=ROOT.parent / "shared" / "data")
-    parser.add_argument("--scenes", nargs="+", default=["fern", "lego", "dtu_scan24", "temple"])
+    parser.add_argument("--scenes", nargs="+", default=["fern", "horns", "lego", "dtu_scan24", "temple"])
     parser.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "frontend_poses")
     parser.add_argument("--depth-bias", action="store_true",
                         help="also diagnose the depth scale bias on fern and dtu_scan24 -> frontend_depth_bias.md")
@@ -381,7 +397,13 @@ def main() -> int:
                 "rra@15": m["rra@15"], "rta@15": m["rta@15"], "maa@30": m["maa@30"],
                 "pose_seconds": None if method == "ours_given_gt_poses" else seconds.get("poses"),
                 "fallback_seconds": seconds.get("object_centric") if method == "ours_classical" else None,
+                "features_seconds": seconds.get("features") if method == "ours_classical" else None,
+                "sfm_seconds": seconds.get("sfm") if method == "ours_classical" else None,
+                "reliability_seconds": seconds.get("reliability") if method == "ours_classical" else None,
                 "dense_seconds": seconds.get("dense"),
+                "focal_error": focal_error_of(prior, gt) if method == "ours_classical" else None,
+                "reliable": prior.quality.get("reliable") if method == "ours_classical" and prior is not None else None,
+                "reasons": "; ".join(prior.quality.get("reasons", [])) if method == "ours_classical" and prior is not None else None,
                 "depth_within5": None, "depth_within5_conf": None, "depth_within5_medscale": None,
                 "depth_scale_bias": None, "depth_points": None,
             }
@@ -410,8 +432,9 @@ def main() -> int:
         writer = csv.DictWriter(handle, fieldnames=list(rows[0]))
         writer.writeheader()
         writer.writerows(rows)
-    cols = ["scene", "method", "registered", "ate_percent", "rra@5", "rta@5", "rra@15", "rta@15", "maa@30",
-            "pose_seconds", "pose_time_vs_pycolmap", "fallback_seconds", "dense_seconds", "depth_within5", "depth_within5_conf", "depth_within5_medscale",
+    cols = ["scene", "method", "registered", "ate_percent", "rra@5", "rta@5", "rra@15", "rta@15", "maa@30", "focal_error",
+            "reliable", "pose_seconds", "pose_time_vs_pycolmap", "features_seconds", "sfm_seconds", "reliability_seconds",
+            "fallback_seconds", "dense_seconds", "depth_within5", "depth_within5_conf", "depth_within5_medscale",
             "depth_scale_bias"]
     pct = {"rra@5", "rta@5", "rra@15", "rta@15", "maa@30", "depth_within5", "depth_within5_conf", "depth_within5_medscale"}
     lines = ["| " + " | ".join(c.replace("ate_percent", "ATE % rig") for c in cols) + " |", "|" + "---|" * len(cols)]
@@ -419,9 +442,17 @@ def main() -> int:
         vals = []
         for c in cols:
             v = r[c]
-            vals.append(fmt(v, c in pct) if c not in ("scene", "method", "registered") else str(v))
+            if c == "focal_error" and v is not None:
+                vals.append(f"{100 * v:+.1f}%")
+            elif c in ("scene", "method", "registered") or isinstance(v, bool):
+                vals.append(str(v))
+            else:
+                vals.append(fmt(v, c in pct))
         lines.append("| " + " | ".join(vals) + " |")
     table = "\n".join(lines)
+    reasons = [f"- {r['scene']}: {r['reasons']}" for r in rows if r["method"] == "ours_classical" and r.get("reasons")]
+    if reasons:
+        table += "\n\nWhy results are marked unreliable (quality.reasons):\n\n" + "\n".join(reasons)
     md = f"# Front end: classical vs pycolmap defaults, 3-view standard splits\n\n```\n{header}```\n\n{table}\n\n" \
          "ATE after Sim(3) alignment as % of the GT rig extent (largest GT camera-centre distance); '-' = fewer " \
          "than 3 registered views. RRA/RTA/mAA over all 3 pairs, a pair with an unregistered view counts as a miss. " \

@@ -29,6 +29,12 @@ def _optimizers(field_lr: float, field_lr_final: float, max_steps: int) -> dict:
             "optimizer": AdamOptimizerConfig(lr=1e-3, eps=1e-15),
             "scheduler": ExponentialDecaySchedulerConfig(lr_final=1e-4, max_steps=max_steps),
         },
+        # The log scale of the shared focal (model.focal_refinement): one parameter, a step of 1e-3 is
+        # a 0.1% focal change.
+        "focal_opt": {
+            "optimizer": AdamOptimizerConfig(lr=1e-3, eps=1e-15),
+            "scheduler": ExponentialDecaySchedulerConfig(lr_final=1e-4, max_steps=max_steps),
+        },
     }
 
 

@@ -66,6 +66,7 @@ def plan_from_datamanager(datamanager, model_config) -> ScenePlan:
         patch_region_colours=stats.get("patch_region_colours"),
         pose_residual_px=meta.get("pose_residual_px"),
         pose_reliable=meta.get("pose_reliable"),
+        focal_reliable=meta.get("focal_reliable"),
         pose_unreliable_reasons=meta.get("pose_unreliable_reasons"),
         frustum_points=corners,
     )

@@ -335,6 +335,9 @@ class SparsePoseDataParser(DataParser):
             "pose_residual_px": (prior.quality.get("reprojection_error_px") if prior is not None and inputs.scene_format == "prior" else None),
             # The front end's verdict on its poses (None: not assessed, e.g. priors written before it).
             "pose_reliable": (prior.quality.get("reliable") if prior is not None and inputs.scene_format == "prior" else None),
+            "focal_reliable": (prior.quality.get("focal_reliable") if prior is not None and inputs.scene_format == "prior" else None),
+            # Camera-to-world rotations of this split's cameras (OpenGL axes), for focal refinement.
+            "train_rotations": c2w_gl[:, :3, :3].astype(np.float32),
             "pose_unreliable_reasons": (list(prior.quality.get("reasons", [])) if prior is not None and inputs.scene_format == "prior" else []),
         }
         return DataparserOutputs(

@@ -58,6 +58,8 @@ class SceneFacts:
     pose_reliable: Optional[bool] = None
     """The front end's verdict on its poses (``quality.reliable``); None when not assessed."""
     pose_unreliable_reasons: List[str] = field(default_factory=list)
+    focal_reliable: Optional[bool] = None
+    """Whether the front end's matches pinned the focal length (``quality.focal_reliable``)."""
 
 
 @dataclass
@@ -207,6 +209,7 @@ def scene_facts(
     pose_residual_px: Optional[float] = None,
     pose_reliable: Optional[bool] = None,
     pose_unreliable_reasons: Optional[Sequence[str]] = None,
+    focal_reliable: Optional[bool] = None,
     frustum_points: Optional[np.ndarray] = None,
     patch_region_fraction: Optional[float] = None,
     patch_region_colours: Optional[Dict[str, float]] = None,
@@ -240,6 +243,7 @@ def scene_facts(
         pose_residual_px=pose_residual_px,
         pose_reliable=pose_reliable,
         pose_unreliable_reasons=list(pose_unreliable_reasons or []),
+        focal_reliable=focal_reliable,
     )
 
 
@@ -328,6 +332,14 @@ def make_plan(facts: SceneFacts, model_config) -> ScenePlan:
         residual = "unknown" if facts.pose_residual_px is None else f"{facts.pose_residual_px:.2f} px"
         cam, cam_reason = True, f"front-end reprojection error {residual}: refine poses with a small learning rate"
     decisions.append(_decide("camera_refinement", cfg.camera_refinement, cam, cam_reason))
+    if facts.pose_source != "dataset" and facts.focal_reliable is False:
+        focal, focal_reason = True, "the front end's matches did not pin the focal length: learn its scale in training"
+    elif facts.pose_source == "dataset":
+        focal, focal_reason = False, "intrinsics come from the dataset"
+    else:
+        focal, focal_reason = False, ("the focal length is pinned (or given)" if facts.focal_reliable
+                                      else "no focal verdict from the front end")
+    decisions.append(_decide("focal_refinement", cfg.focal_refinement, focal, focal_reason))
 
     plan = ScenePlan(facts=facts, decisions=decisions)
     if not plan.value("scene_contraction"):
@@ -381,11 +393,13 @@ PLANNED_OPTIONS = (
     "background_color",
     "appearance_embedding",
     "camera_refinement",
+    "focal_refinement",
 )
 
 
 def apply_plan(plan: ScenePlan, model_config) -> None:
     """Write the plan's decisions into ``model_config`` (in place), so the saved config holds them."""
     for name in PLANNED_OPTIONS:
-        setattr(model_config, name, plan.value(name))
+        if any(d.name == name for d in plan.decisions):  # plans saved before an option existed lack it
+            setattr(model_config, name, plan.value(name))
     model_config.camera_optimizer.mode = "SO3xR3" if plan.value("camera_refinement") else "off"

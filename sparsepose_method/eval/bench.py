@@ -285,6 +285,9 @@ def run_method(method: str, settings: BenchSettings) -> Dict:
         )
         trainer.train()
         final = dict(progress.rows[-1]) if progress.rows else {"method": method}
+        log_focal_scale = getattr(trainer.pipeline.model, "log_focal_scale", None)
+        if log_focal_scale is not None:  # focal refinement: the learned scale of the training focal
+            final["focal_scale"] = float(log_focal_scale.detach().exp())
         final.update(status="ok", iterations=int(final.get("step", -1)) + 1, run_dir=str(config.get_base_dir()))
         final["rays_per_second"] = final["iterations"] * settings.rays_per_batch / max(final.get("train_seconds", 0.0), 1e-9)
         if settings.time_render:

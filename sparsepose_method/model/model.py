@@ -31,6 +31,7 @@ from torch.nn import Parameter
 
 from sparsepose_method.eval.image_metrics import LazyLPIPS, psnr, ssim
 from sparsepose_method.model.field import ProposalDensityField, SparsePoseField
+from sparsepose_method.model.focal_refinement import scale_ray_focal
 from sparsepose_method.model.losses import confidence_depth_loss, pearson_depth_loss, z_depth_to_ray_distance
 from sparsepose_method.model.schedules import (
     annealing_progress,
@@ -168,6 +169,9 @@ class SparsePoseModelConfig(ModelConfig):
     accurate front-end poses)."""
     camera_optimizer: CameraOptimizerConfig = field(default_factory=lambda: CameraOptimizerConfig(mode="off"))
     """Camera optimizer settings (its mode follows camera_refinement when that is set)."""
+    focal_refinement: Optional[bool] = None
+    """Learn one scale of the training cameras' shared focal length (optimizer group ``focal_opt``);
+    None = scene plan decides (on when the front end marked its focal length unreliable)."""
 
 
 # Values of the scene-plan options when no plan resolved them (a model built outside SparsePosePipeline).
@@ -178,6 +182,7 @@ UNPLANNED_DEFAULTS = {
     "appearance_embedding": False,
     "low_frequency_regularization": True,
     "confidence_depth_loss": True,
+    "focal_refinement": False,
 }
 
 
@@ -228,6 +233,13 @@ class SparsePoseModel(Model):
         self.camera_optimizer: CameraOptimizer = self.config.camera_optimizer.setup(
             num_cameras=self.num_train_data, device="cpu"
         )
+        self.log_focal_scale: Optional[Parameter] = None
+        if self.option("focal_refinement"):
+            rotations = metadata.get("train_rotations")
+            if rotations is None:
+                raise ValueError("focal refinement needs the training cameras' rotations (dataparser metadata train_rotations)")
+            self.register_buffer("train_rotations", torch.as_tensor(np.asarray(rotations), dtype=torch.float32), persistent=False)
+            self.log_focal_scale = Parameter(torch.zeros(()))
         self.proposal_networks = torch.nn.ModuleList()
         for i in range(self.config.num_proposal_iterations):
             args = self.config.proposal_net_args_list[min(i, len(self.config.proposal_net_args_list) - 1)]
@@ -329,11 +341,16 @@ class SparsePoseModel(Model):
             "fields": list(self.field.parameters()),
         }
         self.camera_optimizer.get_param_groups(param_groups=groups)
+        if self.log_focal_scale is not None:
+            groups["focal_opt"] = [self.log_focal_scale]
         return groups
 
     # ------------------------------------------------------------------------------- rendering
     def get_outputs(self, ray_bundle: RayBundle) -> Dict[str, torch.Tensor]:
         if self.training:
+            if self.log_focal_scale is not None and ray_bundle.camera_indices is not None:
+                cams = ray_bundle.camera_indices[..., 0].long()
+                ray_bundle.directions = scale_ray_focal(ray_bundle.directions, self.train_rotations[cams], self.log_focal_scale)
             self.camera_optimizer.apply_to_raybundle(ray_bundle)
         ray_samples, weights_list, ray_samples_list = self.proposal_sampler(ray_bundle, density_fns=self.density_fns)
         field_outputs = self.field.forward(ray_samples)
@@ -365,6 +382,8 @@ class SparsePoseModel(Model):
             metrics["annealing_bands"] = self.field.position_encoding.band_weights.sum()
             metrics["confidence_loss_weight"] = torch.tensor(self.confidence_loss_weight())
         self.camera_optimizer.get_metrics_dict(metrics)
+        if self.log_focal_scale is not None:
+            metrics["focal_scale"] = self.log_focal_scale.detach().exp()
         return metrics
 
     def _prior_ray_distance(self, outputs, batch) -> Optional[torch.Tensor]:

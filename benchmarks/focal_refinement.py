@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import json
 import datetime as dt
 import os
 import shlex
@@ -41,7 +42,11 @@ def main() -> int:
     gt = standard_split("fern", args.data)
     true_focal = float(gt.intrinsics[0, 0, 0])
     runs = args.out / "runs"  # checkpoints and logs stay out of git (.gitignore)
-    rows = []
+    # Each finished run is appended to rows.jsonl and skipped when the script is started again
+    # (a session may end mid-benchmark).
+    done_file = args.out / "rows.jsonl"
+    args.out.mkdir(parents=True, exist_ok=True)
+    rows = [json.loads(line) for line in done_file.read_text().splitlines()] if done_file.exists() else []
     load_start = os.getloadavg()
     for start in args.starts:
         prior_dir = runs / f"prior_x{start:g}"
@@ -49,6 +54,8 @@ def main() -> int:
             settings = FrontendSettings(backend="classical", sfm=SfmSettings(focal=start * true_focal, fix_focal=True))
             save_prior(estimate_prior(gt.image_paths, settings, progress=None), prior_dir)
         for refine in ([True] if start == 1.0 else [False, True]):
+            if any(r["start_focal_vs_true"] == start and r["focal_refinement"] == refine for r in rows):
+                continue
             bench = BenchSettings(
                 data=prior_dir, out=runs / f"x{start:g}_{'refine' if refine else 'fixed'}", train_views=("all",),
                 test_poses_from=args.data / SCENE_FOLDERS["fern"], max_image_side=252, iterations=args.iterations,
@@ -60,6 +67,8 @@ def main() -> int:
                    "learned_scale": scale, "end_focal_vs_true": start * scale, "iterations": final.get("iterations"),
                    "psnr": final.get("psnr"), "ssim": final.get("ssim"), "train_seconds": final.get("train_seconds")}
             rows.append(row)
+            with open(done_file, "a") as handle:
+                handle.write(json.dumps(row) + "\n")
             print(row, flush=True)
     load_end = os.getloadavg()
     header = (f"command: python {' '.join(shlex.quote(a) for a in sys.argv)}\nmachine: {machine_description()}\n"

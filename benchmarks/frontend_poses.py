@@ -357,6 +357,21 @@ def exif_focal_runs(data: Path, scenes) -> str:
     return "\n".join(lines)
 
 
+def markdown_table(rows, cols, pct=(), text=("scene", "method", "registered"), headers=None) -> str:
+    """Rows as a markdown table: ``pct`` columns as percentages, ``focal_error`` signed, ``text`` columns
+    and booleans as they are, numbers by :func:`fmt`."""
+    def cell(c, v):
+        if c == "focal_error" and v is not None:
+            return f"{100 * v:+.1f}%"
+        if c in text or isinstance(v, bool):
+            return "-" if v in (None, "") else str(v)
+        return fmt(v, c in pct)
+
+    lines = ["| " + " | ".join((headers or {}).get(c, c) for c in cols) + " |", "|" + "---|" * len(cols)]
+    lines += ["| " + " | ".join(cell(c, r[c]) for c in cols) + " |" for r in rows]
+    return "\n".join(lines)
+
+
 def fmt(x, pct=False):
     if x is None or (isinstance(x, float) and not np.isfinite(x)):
         return "-"
@@ -437,19 +452,7 @@ def main() -> int:
             "fallback_seconds", "dense_seconds", "depth_within5", "depth_within5_conf", "depth_within5_medscale",
             "depth_scale_bias"]
     pct = {"rra@5", "rta@5", "rra@15", "rta@15", "maa@30", "depth_within5", "depth_within5_conf", "depth_within5_medscale"}
-    lines = ["| " + " | ".join(c.replace("ate_percent", "ATE % rig") for c in cols) + " |", "|" + "---|" * len(cols)]
-    for r in rows:
-        vals = []
-        for c in cols:
-            v = r[c]
-            if c == "focal_error" and v is not None:
-                vals.append(f"{100 * v:+.1f}%")
-            elif c in ("scene", "method", "registered") or isinstance(v, bool):
-                vals.append(str(v))
-            else:
-                vals.append(fmt(v, c in pct))
-        lines.append("| " + " | ".join(vals) + " |")
-    table = "\n".join(lines)
+    table = markdown_table(rows, cols, pct, headers={"ate_percent": "ATE % rig"})
     reasons = [f"- {r['scene']}: {r['reasons']}" for r in rows if r["method"] == "ours_classical" and r.get("reasons")]
     if reasons:
         table += "\n\nWhy results are marked unreliable (quality.reasons):\n\n" + "\n".join(reasons)

@@ -8,6 +8,8 @@ training views spread evenly over the rest), our classical backend end to end be
 (SIFT extraction, exhaustive matching, incremental mapping, all defaults). Sizes: horns' standard 3
 views resampled (bicubic, JPEG quality 95, EXIF dropped so the focal is self-calibrated) to long sides
 504, 1008, 2016, 4032, the same two methods; poses are compared with those of the 1008 run.
+Mappers: the sparse-view builder and pycolmap's incremental mapper on the same keypoints and matches
+of 3, 6, 12 horns views (what ``SfmSettings.mapper_min_views`` was chosen from).
 
 Writes ``benchmarks/results/frontend_scaling.csv``, ``.md`` and ``.png`` (command, CPU, date, load).
 Times are wall seconds on this machine; compare them with the pycolmap row of the same run.
@@ -22,6 +24,7 @@ import os
 import shlex
 import sys
 import tempfile
+import time
 from pathlib import Path
 
 import numpy as np
@@ -30,7 +33,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
-from frontend_poses import cpu_model, fmt, run_pycolmap_defaults  # noqa: E402
+from frontend_poses import cpu_model, fmt, markdown_table, run_pycolmap_defaults  # noqa: E402
 
 from sparsepose_method.cameras import PosedViews  # noqa: E402
 from sparsepose_method.data.scene_readers import read_posed_views  # noqa: E402
@@ -110,6 +113,33 @@ def row_for(part, gt, method, est, reg, seconds, focal=None, prior=None, baselin
     return row
 
 
+def compare_mappers(data: Path, counts) -> list:
+    """The sparse-view builder and pycolmap's incremental mapper on the same keypoints and matches of
+    ``count`` horns views (EXIF ignored: both self-calibrate), for choosing between them."""
+    from sparsepose_method.frontend.classical import features_and_matches
+    from sparsepose_method.frontend.colmap_model import map_incremental
+    from sparsepose_method.frontend.images import load_rgb
+    from sparsepose_method.frontend.settings import FrontendSettings
+    from sparsepose_method.frontend.sfm import reconstruct_sparse
+
+    rows = []
+    settings = FrontendSettings()
+    for count in counts:
+        gt = horns_views(data, count)
+        features, matches = features_and_matches([load_rgb(p) for p in gt.image_paths], settings, {}, None)
+        for name, run in (("builder (numpy LM, 5 focal starts)", lambda: reconstruct_sparse(features, matches, gt.image_sizes, settings.sfm)),
+                          ("pycolmap incremental mapper", lambda: map_incremental(features, matches, gt.image_sizes))):
+            t0 = time.perf_counter()
+            model = run()
+            seconds = time.perf_counter() - t0
+            m = pose_metrics(model.cam_to_world, gt.cam_to_world, model.registered)
+            focal = float(model.intrinsics[model.registered][0, 0, 0] / gt.intrinsics[0, 0, 0] - 1) if model.registered.any() else None
+            rows.append({"views": count, "mapper": name, "registered": f"{model.num_registered}/{count}", "rra@5": m["rra@5"],
+                         "rta@5": m["rta@5"], "ate_percent": m["ate_percent"], "focal_error": focal, "sfm_seconds": seconds})
+            print("  " + ", ".join(f"{k}={fmt(v)}" for k, v in rows[-1].items()), flush=True)
+    return rows
+
+
 def plot(rows, path: Path) -> None:
     import matplotlib
 
@@ -144,7 +174,8 @@ def main() -> int:
     parser.add_argument("--data", type=Path, default=ROOT.parent / "shared" / "data")
     parser.add_argument("--views", nargs="+", type=int, default=[3, 6, 12, 24])
     parser.add_argument("--sides", nargs="+", type=int, default=[504, 1008, 2016, 4032])
-    parser.add_argument("--part", choices=["views", "sizes", "all"], default="all")
+    parser.add_argument("--part", choices=["views", "sizes", "mappers", "all"], default="all")
+    parser.add_argument("--mapper-views", nargs="+", type=int, default=[3, 6, 12])
     parser.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "frontend_scaling")
     args = parser.parse_args()
     load_start = os.getloadavg()
@@ -173,6 +204,7 @@ def main() -> int:
                 rows.append(row_for("sizes", gt, "ours_classical", est, reg, prior.seconds, focal, prior, baseline=secs,
                                     reference=reference))
                 print("  " + ", ".join(f"{k}={fmt(v)}" for k, v in rows[-1].items()), flush=True)
+    mapper_rows = compare_mappers(args.data, args.mapper_views) if args.part in ("mappers", "all") else []
     command = "python " + " ".join(shlex.quote(a) for a in sys.argv)
     load_end = os.getloadavg()
     header = (f"command: {command}\nmachine: {cpu_model()}\ndate: {dt.datetime.now().astimezone().isoformat(timespec='seconds')}\n"
@@ -184,25 +216,17 @@ def main() -> int:
     with open(out.with_suffix(".csv"), "w", newline="") as handle:
         for line in header.splitlines():
             handle.write(f"# {line}\n")
-        writer = csv.DictWriter(handle, fieldnames=COLUMNS)
+        writer = csv.DictWriter(handle, fieldnames=COLUMNS + ["mapper"], extrasaction="ignore")
         writer.writeheader()
         writer.writerows(rows)
-    pct = {"rra@5", "rta@5"}
-    lines = ["| " + " | ".join(COLUMNS) + " |", "|" + "---|" * len(COLUMNS)]
-    for r in rows:
-        cells = []
-        for c in COLUMNS:
-            v = r[c]
-            if c == "focal_error" and v is not None:
-                cells.append(f"{100 * v:+.1f}%")
-            elif c in ("reasons", "registered", "part", "method") or isinstance(v, bool):
-                cells.append("-" if v in (None, "") else str(v))
-            else:
-                cells.append(fmt(v, c in pct))
-        lines.append("| " + " | ".join(cells) + " |")
-    table = "\n".join(lines)
+        writer.writerows({**r, "part": "mappers", "method": r["mapper"]} for r in mapper_rows)
+    table = markdown_table(rows, COLUMNS, {"rra@5", "rta@5"}, text=("reasons", "registered", "part", "method")) if rows else ""
+    if mapper_rows:
+        table += ("\n\n## Mappers on the same keypoints and matches (horns, EXIF ignored)\n\n"
+                  + markdown_table(mapper_rows, list(mapper_rows[0]), {"rra@5", "rta@5"}, text=("mapper", "registered")))
     print(table)
-    plot(rows, out.with_suffix(".png"))
+    if rows:
+        plot(rows, out.with_suffix(".png"))
     out.with_suffix(".md").write_text(
         "# Front end: time and accuracy against the number of views and the photo size\n\n```\n" + header + "```\n\n"
         + table + "\n\n" + NOTES + "\n")

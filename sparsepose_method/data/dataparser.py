@@ -62,6 +62,8 @@ class SparsePoseDataParserConfig(DataParserConfig):
     exif_focal: Literal["fix", "refine", "ignore"] = "fix"
     """classical front end: use the focal length recorded in the photos' EXIF (when all agree), held fixed
     or refined, or ignore it and self-calibrate."""
+    features: Literal["sift", "aliked", "disk"] = "sift"
+    """Photo folders: the front end's local features (SIFT, or ALIKED / DISK with LightGlue)."""
     pose_image_side: int = 1000
     """Photo folders: the front end finds features and poses on the photos resized to this longer side
     (cameras are scaled back to the photos' size)."""
@@ -173,6 +175,7 @@ class SparsePoseDataParser(DataParser):
             near_far_margin=self.config.near_far_margin,
             exif_focal=self.config.exif_focal,
             pose_image_side=self.config.pose_image_side,
+            features=self.config.features,
         )
         for key, value in overrides.items():
             setattr(settings, key, value)

@@ -38,11 +38,22 @@ def features_and_matches(images, settings: FrontendSettings, seconds: Dict[str, 
     :func:`retrieval_pairs` chooses (every pair for a few views)."""
     t0 = time.perf_counter()
     grays = [to_gray(i) for i in images]
-    features = extract_sift(grays, settings.max_features, settings.sift_peak_threshold)
+    if settings.features == "sift":
+        features = extract_sift(grays, settings.max_features, settings.sift_peak_threshold)
+    else:
+        from sparsepose_method.frontend.learned_features import extract_learned
+
+        features = extract_learned(grays, settings.features, settings.learned_max_keypoints)
     pairs = retrieval_pairs(features, settings.retrieval_neighbours, ratio=settings.match_ratio)
-    say(progress, "front end: SIFT " + ", ".join(str(len(f.keypoints)) for f in features) + " keypoints; "
-        f"matching {len(pairs)} of {len(list(combinations(range(len(images)), 2)))} pairs")
-    matches = match_pairs(features, pairs, settings.match_ratio)
+    say(progress, f"front end: {settings.features.upper()} " + ", ".join(str(len(f.keypoints)) for f in features)
+        + f" keypoints; matching {len(pairs)} of {len(list(combinations(range(len(images)), 2)))} pairs")
+    if settings.features == "sift":
+        matches = match_pairs(features, pairs, settings.match_ratio)
+    else:
+        from sparsepose_method.frontend.learned_features import match_learned
+
+        sizes = np.array([(g.shape[1], g.shape[0]) for g in grays])
+        matches = match_learned(features, pairs, settings.features, sizes)
     seconds["features"] = time.perf_counter() - t0
     return features, matches
 

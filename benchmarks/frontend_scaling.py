@@ -9,7 +9,8 @@ training views spread evenly over the rest), our classical backend end to end be
 views resampled (bicubic, JPEG quality 95, EXIF dropped so the focal is self-calibrated) to long sides
 504, 1008, 2016, 4032, the same two methods; poses are compared with those of the 1008 run.
 Mappers: the sparse-view builder and pycolmap's incremental mapper on the same keypoints and matches
-of 3, 6, 12 horns views (what ``SfmSettings.mapper_min_views`` was chosen from).
+of 3, 6, 12 horns views and of fern's and dtu_scan24's standard 3 views (what
+``SfmSettings.mapper_min_views`` was chosen from; ``--part mappers`` runs this part alone).
 
 Writes ``benchmarks/results/frontend_scaling.csv``, ``.md`` and ``.png`` (command, CPU, date, load).
 Times are wall seconds on this machine; compare them with the pycolmap row of the same run.
@@ -122,10 +123,14 @@ def compare_mappers(data: Path, counts) -> list:
     from sparsepose_method.frontend.settings import FrontendSettings
     from sparsepose_method.frontend.sfm import reconstruct_sparse
 
+    from sparsepose_method.eval.splits import standard_split
+
     rows = []
     settings = FrontendSettings()
-    for count in counts:
-        gt = horns_views(data, count)
+    cases = [(f"horns, {count} views", horns_views(data, count)) for count in counts]
+    cases += [(f"{scene}, standard 3 views", standard_split(scene, data)) for scene in ("fern", "dtu_scan24")]
+    for label, gt in cases:
+        count = len(gt)
         features, matches = features_and_matches([load_rgb(p) for p in gt.image_paths], settings, {}, None)
         for name, run in (("builder (numpy LM, 5 focal starts)", lambda: reconstruct_sparse(features, matches, gt.image_sizes, settings.sfm)),
                           ("pycolmap incremental mapper", lambda: map_incremental(features, matches, gt.image_sizes))):
@@ -134,7 +139,7 @@ def compare_mappers(data: Path, counts) -> list:
             seconds = time.perf_counter() - t0
             m = pose_metrics(model.cam_to_world, gt.cam_to_world, model.registered)
             focal = float(model.intrinsics[model.registered][0, 0, 0] / gt.intrinsics[0, 0, 0] - 1) if model.registered.any() else None
-            rows.append({"views": count, "mapper": name, "registered": f"{model.num_registered}/{count}", "rra@5": m["rra@5"],
+            rows.append({"views": label, "mapper": name, "registered": f"{model.num_registered}/{count}", "rra@5": m["rra@5"],
                          "rta@5": m["rta@5"], "ate_percent": m["ate_percent"], "focal_error": focal, "sfm_seconds": seconds})
             print("  " + ", ".join(f"{k}={fmt(v)}" for k, v in rows[-1].items()), flush=True)
     return rows
@@ -222,8 +227,8 @@ def main() -> int:
         writer.writerows({**r, "part": "mappers", "method": r["mapper"]} for r in mapper_rows)
     table = markdown_table(rows, COLUMNS, {"rra@5", "rta@5"}, text=("reasons", "registered", "part", "method")) if rows else ""
     if mapper_rows:
-        table += ("\n\n## Mappers on the same keypoints and matches (horns, EXIF ignored)\n\n"
-                  + markdown_table(mapper_rows, list(mapper_rows[0]), {"rra@5", "rta@5"}, text=("mapper", "registered")))
+        table += ("\n\n## Mappers on the same keypoints and matches (EXIF ignored: both self-calibrate)\n\n"
+                  + markdown_table(mapper_rows, list(mapper_rows[0]), {"rra@5", "rta@5"}, text=("views", "mapper", "registered")))
     print(table)
     if rows:
         plot(rows, out.with_suffix(".png"))

@@ -333,7 +333,9 @@ def make_plan(facts: SceneFacts, model_config) -> ScenePlan:
         cam, cam_reason = True, f"front-end reprojection error {residual}: refine poses with a small learning rate"
     decisions.append(_decide("camera_refinement", cfg.camera_refinement, cam, cam_reason))
     if facts.pose_source != "dataset" and facts.focal_reliable is False:
-        focal, focal_reason = True, "the front end's matches did not pin the focal length: learn its scale in training"
+        focal, focal_reason = True, ("the front end's matches did not pin the focal length: learn its scale in training "
+                                     "(measured on fern started 20% short: not recovered in 600 iterations; give the "
+                                     "focal length if it is known)")
     elif facts.pose_source == "dataset":
         focal, focal_reason = False, "intrinsics come from the dataset"
     else:

@@ -23,6 +23,7 @@ from sparsepose_method.data.scene_readers import (
 from sparsepose_method.data.view_selection import split_views
 from sparsepose_method.errors import SparsePoseInputError
 from sparsepose_method.frontend.bounds import near_far_from_points
+from sparsepose_method.frontend.images import scale_intrinsics, working_size
 from sparsepose_method.frontend.scene_prior import ScenePrior, load_prior
 
 # Formats whose files describe one calibration for all images: mixed sizes there mean a wrong pose file.
@@ -280,22 +281,15 @@ class SparsePoseDataParser(DataParser):
         norm = normalize_scene(train_c2w, points_world, bounds, orient=self.config.orient_up)
 
         c2w_split = norm.apply_to_poses(views.cam_to_world[split_idx])
-        intrinsics = views.intrinsics[split_idx].copy()
+        intrinsics = views.intrinsics[split_idx]
         sizes = views.image_sizes[split_idx].copy()
-        downscale = np.ones(len(split_idx))
-        for k, (width, height) in enumerate(sizes):
-            longest = max(width, height)
-            if longest > self.config.max_image_side:
-                downscale[k] = self.config.max_image_side / longest
-        if (downscale < 1).any() and split == "train":
+        new_sizes = np.array([working_size(w, h, self.config.max_image_side) for w, h in sizes], dtype=np.int64).reshape(-1, 2)
+        if (new_sizes != sizes).any() and split == "train":
             CONSOLE.print(
                 f"[yellow]sparsepose: images larger than {self.config.max_image_side} px are downscaled on load "
                 "(set --pipeline.datamanager.dataparser.max-image-side to change this)."
             )
-        new_sizes = np.maximum(1, np.round(sizes * downscale[:, None])).astype(np.int64)
-        ratio = new_sizes / np.maximum(sizes, 1)
-        intrinsics[:, 0, :] *= ratio[:, :1]
-        intrinsics[:, 1, :] *= ratio[:, 1:2]
+        intrinsics = scale_intrinsics(intrinsics, sizes, new_sizes)
 
         points_norm = norm.apply_to_points(points_world) if points_world is not None else None
         near_far = self._near_far(views, norm, points_norm, c2w_split, intrinsics, new_sizes, split_idx)

@@ -1,9 +1,10 @@
-"""A :class:`~sparsepose_method.frontend.sfm.SparseModel` as a pycolmap reconstruction, adjusted by
-pycolmap's Ceres bundle adjustment and read back.
+"""Our :class:`~sparsepose_method.frontend.sfm.SparseModel` and pycolmap's reconstructions.
 
-Used where many small adjustments of one model are needed (the focal profile of
-:mod:`.reliability`): Ceres runs one of them for three views in ~0.05 s, the numpy LM of
-:func:`~sparsepose_method.frontend.sfm.bundle_adjust` in ~0.1-0.3 s.
+- :func:`to_reconstruction`, :func:`adjust`, :func:`read_back`, :func:`adjusted_at_focal`: a model
+  re-adjusted by pycolmap's Ceres bundle adjustment, where many small adjustments of one model are
+  needed (the focal profile of :mod:`.reliability`: ~0.05 s each for three views, the numpy LM of
+  :func:`~sparsepose_method.frontend.sfm.bundle_adjust` ~0.1-0.3 s).
+- :func:`map_incremental`: pycolmap's incremental mapper on our keypoints and matches (4+ views).
 """
 
 from __future__ import annotations
@@ -13,7 +14,7 @@ from typing import Optional, Tuple
 
 import numpy as np
 
-from sparsepose_method.frontend.sfm import SparseModel, project_batch
+from sparsepose_method.frontend.sfm import SparseModel, reprojection_errors
 
 
 def to_reconstruction(model: SparseModel, sizes: np.ndarray, focal_px: float):
@@ -79,15 +80,6 @@ def read_back(model: SparseModel, rec, point_ids: np.ndarray) -> SparseModel:
     longer = float(max(rec.camera(1).width, rec.camera(1).height))
     return dataclasses.replace(out, focal_relative=focal / longer,
                                reprojection_error_px=float(errors.mean()) if len(errors) else float("nan"))
-
-
-def reprojection_errors(model: SparseModel) -> np.ndarray:
-    """``(O,)`` pixel reprojection errors of a model's observations."""
-    if len(model.obs_point) == 0:
-        return np.zeros(0)
-    w2c = np.linalg.inv(model.cam_to_world)
-    proj, _ = project_batch(model.points, w2c, model.intrinsics)
-    return np.linalg.norm(proj[model.obs_point, model.obs_view] - model.obs_uv, axis=1)
 
 
 def soft_l1_cost(errors: np.ndarray, scale_px: float = 1.0) -> float:

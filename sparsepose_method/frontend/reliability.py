@@ -27,12 +27,11 @@ from typing import Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
+from sparsepose_method.frontend.exif import FULL_FRAME_DIAGONAL_MM
 from sparsepose_method.frontend.sfm import SparseModel
 
 CHI2_1DOF_99 = 6.635
 """99% quantile of the chi-square distribution with one degree of freedom (profile-likelihood bound)."""
-
-FULL_FRAME_DIAGONAL_MM = 43.27
 
 
 @dataclass
@@ -80,14 +79,21 @@ def relative_rotation_change_deg(rot_a: Sequence[np.ndarray], rot_b: Sequence[np
         ``(N (N - 1) / 2,)`` degrees, ``angle((R_j R_i^T)_a, (R_j R_i^T)_b)`` for ``i < j``.
         Convention: fewer than two views gives an empty array.
     """
-    out = []
-    for i in range(len(rot_a)):
-        for j in range(i + 1, len(rot_a)):
-            rel_a = rot_a[j] @ rot_a[i].T
-            rel_b = rot_b[j] @ rot_b[i].T
-            cos = (np.trace(rel_a @ rel_b.T) - 1.0) / 2.0
-            out.append(math.degrees(math.acos(float(np.clip(cos, -1.0, 1.0)))))
-    return np.array(out)
+    return np.array([_angle_between_deg(rot_a[j] @ rot_a[i].T, rot_b[j] @ rot_b[i].T)
+                     for i in range(len(rot_a)) for j in range(i + 1, len(rot_a))])
+
+
+def _angle_between_deg(rot_a: np.ndarray, rot_b: np.ndarray) -> float:
+    """Angle of the rotation taking ``(3, 3)`` ``rot_b`` to ``rot_a``, in degrees."""
+    cos = (np.trace(rot_a @ rot_b.T) - 1.0) / 2.0
+    return math.degrees(math.acos(float(np.clip(cos, -1.0, 1.0))))
+
+
+def profile_curvature(log_steps: np.ndarray, chi2: np.ndarray) -> float:
+    r"""``a`` of the least-squares fit :math:`\chi^2(\ell) = a \ell^2` through the origin
+    (``(K,)`` log focal offsets and the profile statistic at them, as :func:`profile_half_width`)."""
+    x2 = np.asarray(log_steps, dtype=np.float64) ** 2
+    return float((x2 * np.asarray(chi2, dtype=np.float64)).sum() / max((x2**2).sum(), 1e-300))
 
 
 def profile_half_width(log_steps: np.ndarray, chi2: np.ndarray, bound: float = CHI2_1DOF_99) -> float:
@@ -102,9 +108,7 @@ def profile_half_width(log_steps: np.ndarray, chi2: np.ndarray, bound: float = C
 
     Convention: a flat or falling profile (``a <= 0``) gives ``inf``.
     """
-    x2 = np.asarray(log_steps, dtype=np.float64) ** 2
-    y = np.asarray(chi2, dtype=np.float64)
-    a = float((x2 * y).sum() / max((x2**2).sum(), 1e-300))
+    a = profile_curvature(log_steps, chi2)
     if not a > 0:
         return float("inf")
     return float(math.expm1(math.sqrt(bound / a)))
@@ -167,8 +171,7 @@ def focal_profile(model: SparseModel, sizes: np.ndarray, step: float) -> Dict[st
         turn.append(relative_rotation_change_deg(base_rot, _rotations(held)))
         logs.append(math.log(factor))
     half = profile_half_width(np.array(logs), np.array(chi2))
-    x2 = np.array(logs) ** 2
-    curvature = float((x2 * np.array(chi2)).sum() / (x2**2).sum())
+    curvature = profile_curvature(np.array(logs), np.array(chi2))
     return {"model": free, "chi2": chi2, "rotation_change_deg": turn, "half_width": half, "curvature": curvature}
 
 
@@ -188,6 +191,8 @@ def pair_rotation_disagreement_deg(
 
     w2c = np.linalg.inv(model.cam_to_world)
     sizes = np.asarray(sizes)
+    longer = float(sizes.max())
+    opts = pycolmap.RANSACOptions(max_error=0.004 * longer, random_seed=seed, max_num_trials=2000, min_num_trials=100)
     by_view = {}
     for v in np.flatnonzero(model.registered):
         obs = np.flatnonzero(model.obs_view == v)
@@ -201,17 +206,13 @@ def pair_rotation_disagreement_deg(
                 continue
             x1 = np.array([by_view[i][p] for p in common])
             x2 = np.array([by_view[j][p] for p in common])
-            longer = float(sizes.max())
-            focal_rel = float(model.focal_relative)
-            opts = pycolmap.RANSACOptions(max_error=0.004 * longer, random_seed=seed, max_num_trials=2000, min_num_trials=100)
-            est = pycolmap.estimate_essential_matrix(x1, x2, _camera(focal_rel, sizes[i]), _camera(focal_rel, sizes[j]), opts)
+            est = pycolmap.estimate_essential_matrix(
+                x1, x2, _camera(model.focal_relative, sizes[i]), _camera(model.focal_relative, sizes[j]), opts)
             if est is None:
                 out[(i, j)] = 180.0
                 continue
             pair = np.asarray(est["cam2_from_cam1"].rotation.matrix())
-            joint = w2c[j, :3, :3] @ w2c[i, :3, :3].T
-            cos = (np.trace(pair @ joint.T) - 1.0) / 2.0
-            out[(i, j)] = math.degrees(math.acos(float(np.clip(cos, -1.0, 1.0))))
+            out[(i, j)] = _angle_between_deg(pair, w2c[j, :3, :3] @ w2c[i, :3, :3].T)
     return out
 
 

@@ -862,7 +862,7 @@ def triangulate_with_poses(
     return points, obs
 
 
-def _reprojection_errors(model: SparseModel) -> np.ndarray:
+def reprojection_errors(model: SparseModel) -> np.ndarray:
     """``(O,)`` pixel reprojection errors of a model's observations."""
     if len(model.obs_point) == 0:
         return np.zeros(0)
@@ -873,4 +873,4 @@ def _reprojection_errors(model: SparseModel) -> np.ndarray:
 def observations_explained(model: SparseModel, max_error_px: float) -> int:
     """How many of a model's observations it reprojects within ``max_error_px`` pixels: what ranks
     reconstructions of the same matches that differ in focal length or initialization."""
-    return int((_reprojection_errors(model) < max_error_px).sum())
+    return int((reprojection_errors(model) < max_error_px).sum())

@@ -91,6 +91,9 @@ def test_prior_round_trip_and_pose_evaluation_cli(fern_prior, tmp_path):
     for key in ("registration_rate", "ate", "ate_percent", "rra@5", "rta@5", "rra@15", "rta@15", "maa@30", "num_views", "seconds"):
         assert key in metrics
     assert metrics["num_views"] == 3 and metrics["registration_rate"] == 1.0 and metrics["rra@5"] == 1.0
+    # The focal error beside the pose metrics (fern self-calibrates within a few percent), and the verdict.
+    assert abs(metrics["focal_error"]) < 0.05 and len(metrics["focal_error_per_view"]) == 3
+    assert metrics["reliable"] == fern_prior.quality["reliable"] and metrics["reasons"] == fern_prior.quality["reasons"]
     with pytest.raises(SparsePoseInputError, match="already exists"):
         eval_poses_entrypoint(["--prior", str(out), "--gt", str(SHARED_DATA / "fern_llff"), "--json", str(tmp_path / "m.json")])
 

@@ -123,6 +123,8 @@ def test_estimate_cli_rejects_bad_focal_options(tmp_path, fern_dir):
     for bad in ("-3", "0"):
         with pytest.raises(SparsePoseInputError, match="positive"):
             estimate_entrypoint(base + ["--focal", bad])
+    with pytest.raises(SparsePoseInputError, match="--pose-image-side must be at least 64"):
+        estimate_entrypoint(base + ["--pose-image-side", "10"])
     assert not (tmp_path / "prior").exists()
 
 

@@ -1,9 +1,10 @@
-"""The four shared scenes with their standard 3-view splits, as the benchmarks use them.
+"""The five shared scenes with their standard 3-view splits and evaluation sizes, as the benchmarks use them.
 
 Indices address each scene's image list as sparsepose-data reads it (sorted by file name; Blender:
-transforms_train.json, then transforms_test.json). Held-out views are the standard ones where the
-protocol defines them; where evaluating all of them would take hours on a CPU, a fixed subset is used
-and the benchmark says so.
+transforms_train.json, then transforms_test.json). LLFF: every 8th image held out, 3 training views
+spread evenly over the rest (``sparsepose_method.eval.splits.llff_train_views``), 504x378; Blender: the
+25 shared test views at 400x400; DTU and temple at their shared size. The temple has no standard
+sparse split: its held-out views are the four between the training views.
 """
 
 from __future__ import annotations
@@ -37,12 +38,14 @@ class Scene:
 
 
 SCENES = {
-    "fern": Scene("fern", "fern_llff", ("3",), (), 252, "images_8",
-                  "LLFF 1/8 images (504x378) evaluated at 252x189; test views 0, 8, 16"),
-    "lego": Scene("lego", "lego", ("26", "86", "2"), (100, 105, 110, 115, 120), 200, "train",
-                  "training views r_26, r_86, r_2 at 200x200; 5 of the 25 test views (r_0, r_40, r_80, r_120, r_160)"),
-    "dtu_scan24": Scene("dtu_scan24", "dtu_scan24", ("25", "22", "28"), (), 192, "image",
-                        "views 25, 22, 28 at 192x192; test views every 8th (0, 8, ..., 48)"),
-    "temple": Scene("temple", "middlebury_temple", ("0", "4", "8"), (2, 6, 10, 14), 320, "",
-                    "templeSR0001/0005/0009 at 320x240; test views templeSR0003/0007/0011/0015"),
+    "fern": Scene("fern", "fern_llff", ("3",), (), 504, "images_8",
+                  "LLFF 1/8 images at 504x378; training views 1, 10, 19 (LLFF split: 3 spread over the rest); test views 0, 8, 16"),
+    "horns": Scene("horns", "horns_llff", ("3",), (), 504, "images_8",
+                   "LLFF 1/8 images at 504x378; training views 1, 30, 61 (LLFF split); test views 0, 8, ..., 56"),
+    "lego": Scene("lego", "lego", ("26", "86", "2"), tuple(range(100, 125)), 400, "train",
+                  "training views r_26, r_86, r_2 at 400x400; all 25 test views"),
+    "dtu_scan24": Scene("dtu_scan24", "dtu_scan24", ("25", "22", "28"), (), 384, "image",
+                        "views 25, 22, 28 at the shared 384x384; test views every 8th (0, 8, ..., 48)"),
+    "temple": Scene("temple", "middlebury_temple", ("0", "4", "8"), (2, 6, 10, 14), 640, "",
+                    "templeSR0001/0005/0009 at the shared 640x480; test views templeSR0003/0007/0011/0015"),
 }

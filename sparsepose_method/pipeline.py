@@ -21,6 +21,7 @@ from torch.nn.parallel import DistributedDataParallel as DDP
 from sparsepose_method.nerfstudio_compat import make_checkpoint_saving_atomic
 from sparsepose_method.eval.progress import TrainingProgress, log_spaced_steps
 from sparsepose_method.data.scene_plan import ScenePlan, apply_plan, frustum_corners, make_plan, scene_facts
+from sparsepose_method.training_budget import TrainingTimeBudget, resolve_budget
 
 PLAN_FILE = "plan.json"
 
@@ -33,6 +34,17 @@ class SparsePosePipelineConfig(VanillaPipelineConfig):
     progress_eval_points: int = 8
     """Evaluate the held-out views at this many log-spaced steps and write progress.csv / progress.jsonl
     (PSNR, SSIM, LPIPS, depth error vs the prior, against training wall time); 0 turns it off."""
+    progress_sampled_pixels: Optional[int] = None
+    """Intermediate progress evaluations compute PSNR on this many fixed held-out pixels only; the last
+    one renders every held-out view in full. None: every evaluation is full."""
+    time_budget_s: Optional[float] = None
+    """Train for this many seconds instead of a fixed count: the time per step is measured over the first
+    steps and the iteration count (at most --max-num-iterations) set so that every schedule spans the
+    budget. Held-out evaluations and the front end come on top. On a CPU the default is a budget (see
+    README, "CPU defaults"); None: exactly --max-num-iterations."""
+    machine_defaults: tyro.conf.Suppress[Dict[str, Any]] = field(default_factory=dict)
+    """The registered defaults this config started from ({"time_budget_s", "max_num_iterations",
+    "description"}), so that start-up can tell the options a user set from the defaults."""
     scene_plan: tyro.conf.Suppress[Optional[Dict[str, Any]]] = None
     """The plan of a trained run (filled in and saved to config.yml by training; reused by ns-render,
     ns-eval and the viewer). Leave unset: options are overridden on the model, e.g.
@@ -135,14 +147,55 @@ class SparsePosePipeline(VanillaPipeline):
             base_dir.mkdir(parents=True, exist_ok=True)
             (base_dir / PLAN_FILE).write_text(self.scene_plan.to_json())
             trainer.config.save_config()
-            if self.config.progress_eval_points > 0:
-                start = trainer._start_step
-                steps = log_spaced_steps(start + trainer.config.max_num_iterations, self.config.progress_eval_points)
-                self.progress = TrainingProgress(
-                    trainer,
-                    base_dir,
-                    [s for s in steps if s >= start],
-                    method=trainer.config.method_name,
-                    depth_maps=self.datamanager.train_dataparser_outputs.metadata.get("depth_maps"),
-                )
-        return super().get_training_callbacks(training_callback_attributes)
+        callbacks = super().get_training_callbacks(training_callback_attributes)
+        if trainer is not None:
+            # After the model's callbacks (they take T from max_num_iterations), before the progress
+            # recorder (whose evaluations must not count as training time).
+            self.time_budget = self._attach_time_budget(trainer)
+        if trainer is not None and trainer.local_rank == 0 and self.config.progress_eval_points > 0:
+            start = trainer._start_step
+            count = self.config.progress_eval_points
+            steps = log_spaced_steps(start + trainer.config.max_num_iterations, count)
+            self.progress = TrainingProgress(
+                trainer,
+                trainer.config.get_base_dir(),
+                [s for s in steps if s >= start],
+                method=trainer.config.method_name,
+                depth_maps=self.datamanager.train_dataparser_outputs.metadata.get("depth_maps"),
+                sampled_pixels=self.config.progress_sampled_pixels,
+                last_step=start + trainer.config.max_num_iterations - 1,
+            )
+            if self.time_budget is not None:
+                def reschedule(total: int) -> None:
+                    self.progress.reschedule([s for s in log_spaced_steps(total, count) if s >= start], total - 1)
+
+                self.time_budget.listeners.append(reschedule)
+                if self.time_budget.total_steps is not None:  # resumed
+                    reschedule(self.time_budget.total_steps)
+        if trainer is not None and trainer.local_rank == 0 and self.time_budget is not None:
+            self.time_budget.listeners.append(lambda total: trainer.config.save_config())  # config.yml records T
+        return callbacks
+
+    def _attach_time_budget(self, trainer) -> Optional[TrainingTimeBudget]:
+        """Resolve budget vs fixed count (explicit options win over the machine's defaults), say what was
+        chosen, and wrap the trainer's iterations when it is a budget."""
+        defaults = self.config.machine_defaults or {}
+        choice = resolve_budget(
+            self.config.time_budget_s,
+            trainer.config.max_num_iterations,
+            defaults.get("time_budget_s"),
+            defaults.get("max_num_iterations", trainer.config.max_num_iterations),
+        )
+        if trainer.local_rank == 0:
+            if defaults.get("description"):
+                CONSOLE.print(f"sparsepose: {defaults['description']}", markup=False, highlight=False)
+            CONSOLE.print(f"sparsepose: {choice.reason}", markup=False, highlight=False)
+        if choice.budget_s is None:
+            return None
+        announce = (lambda line: CONSOLE.print(f"sparsepose: {line}", markup=False, highlight=False)) if trainer.local_rank == 0 else None
+        budget = TrainingTimeBudget(trainer, choice.budget_s, choice.max_iterations, announce=announce)
+        model = getattr(self.model, "module", self.model)
+        if trainer._start_step > 0 and getattr(model, "total_steps", 0) > 0:
+            # A resumed budgeted run keeps the T it measured (in the checkpoint) instead of measuring again.
+            budget.resume(model.total_steps)
+        return budget

@@ -13,16 +13,19 @@ EXAMPLE = REPO / "examples" / "fern"
 
 @pytest.fixture(scope="session", autouse=True)
 def hermetic_cache(tmp_path_factory):
-    """Front-end caches for read-only data go to a per-session folder, not the user's ~/.cache."""
+    """Front-end caches for read-only data go to a per-session folder, not the user's ~/.cache, and
+    nothing is downloaded (LPIPS' weights: SPARSEPOSE_OFFLINE)."""
     import os
 
-    previous = os.environ.get("XDG_CACHE_HOME")
+    previous = {name: os.environ.get(name) for name in ("XDG_CACHE_HOME", "SPARSEPOSE_OFFLINE")}
     os.environ["XDG_CACHE_HOME"] = str(tmp_path_factory.mktemp("xdg-cache"))
+    os.environ["SPARSEPOSE_OFFLINE"] = "1"
     yield
-    if previous is None:
-        os.environ.pop("XDG_CACHE_HOME", None)
-    else:
-        os.environ["XDG_CACHE_HOME"] = previous
+    for name, value in previous.items():
+        if value is None:
+            os.environ.pop(name, None)
+        else:
+            os.environ[name] = value
 
 
 def shared_scene(name: str) -> Path:
@@ -108,6 +111,7 @@ def tiny_trainer_config(data: Path, output_dir: Path, steps: int = 30, **datapar
     config.timestamp = "run"
     config.vis = "tensorboard"
     config.max_num_iterations = steps
+    config.pipeline.progress_sampled_pixels = None  # every progress row in full: tests read them
     config.steps_per_save = max(steps // 2, 1)
     config.steps_per_eval_batch = 10_000
     config.steps_per_eval_image = 10_000

@@ -27,8 +27,10 @@ import numpy as np
 import torch
 
 from sparsepose_method.data.dataparser import SparsePoseDataParser, SparsePoseDataParserConfig
-from sparsepose_method.eval.image_metrics import lpips_available
+from sparsepose_method.eval.image_metrics import ensure_lpips_weights
+from sparsepose_method.eval.nvs import refine_test_poses
 from sparsepose_method.eval.progress import PROGRESS_COLUMNS, TrainingProgress, log_spaced_steps, read_progress
+from sparsepose_method.training_budget import TrainingTimeBudget
 
 
 # ------------------------------------------------------------------------------------ baselines' data
@@ -96,9 +98,10 @@ class _UnavailableLPIPS(torch.nn.Module):
 
 @contextlib.contextmanager
 def baseline_lpips(policy: str):
-    """``skip``: nerfstudio models that build LPIPS get NaN (reported unavailable) instead of
-    downloading weights; ``require``: left alone (offline, such a baseline then fails)."""
-    if policy != "skip" or lpips_available():
+    """``skip``: where LPIPS' weights cannot be had (:func:`ensure_lpips_weights`), nerfstudio models that
+    build LPIPS get NaN (reported unavailable) instead of failing; ``require``: left alone (offline, such a
+    baseline then fails)."""
+    if policy != "skip" or ensure_lpips_weights() is None:
         yield
         return
     import torchmetrics.image.lpip as lpip
@@ -184,7 +187,8 @@ class BenchSettings:
     max_image_side: int = 1600
     iterations: int = 1000
     seconds: Optional[float] = None
-    """Training-time budget per method (then ``iterations`` is only an upper bound)."""
+    """Training-time budget per method (``--pipeline.time-budget-s``; then ``iterations`` is only its
+    cap): the iteration count comes from the measured time per step and the schedules span it."""
     rays_per_batch: int = 1024
     eval_points: int = 8
     baseline_lpips: str = "skip"
@@ -195,6 +199,10 @@ class BenchSettings:
     """With sampled_pixels: also evaluate every held-out image in full at the end."""
     time_render: bool = False
     """Also time the rendering of the first held-out view at full resolution."""
+    refine_test_steps: int = 0
+    """Pose-free protocol: after training, refine the held-out cameras photometrically for this many
+    steps (``sparsepose-eval-nvs``'s refinement) and evaluate again (``psnr_refined``, ...); methods
+    without sparsepose's datamanager get no refined row."""
     seed: int = 0
     """Seeds Python's, NumPy's and torch's generators before each method, and sparsepose's ray sampler."""
     model_overrides: Dict[str, object] = field(default_factory=dict)
@@ -237,6 +245,9 @@ def configure(method: str, settings: BenchSettings):
         datamanager.data = None
     if method.startswith("sparsepose"):
         config.pipeline.progress_eval_points = 0  # the benchmark attaches its own recorder
+        # Everything here is explicit: no machine defaults to tell apart, the budget is the benchmark's.
+        config.pipeline.machine_defaults = {}
+        config.pipeline.time_budget_s = settings.seconds
         datamanager.seed = settings.seed
         for key, value in settings.model_overrides.items():
             setattr(config.pipeline.model, key, value)
@@ -269,29 +280,45 @@ def run_method(method: str, settings: BenchSettings) -> Dict:
             trainer = config.setup(local_rank=0, world_size=1)
             trainer.setup()
         depth_maps = trainer.pipeline.datamanager.train_dataparser_outputs.metadata.get("depth_maps")
-        steps = log_spaced_steps(settings.iterations, settings.eval_points) if settings.seconds is None else [settings.iterations - 1]
-        times = () if settings.seconds is None else list(np.geomspace(settings.seconds / 30, settings.seconds, settings.eval_points))
+        # sparsepose's pipeline attached its budget (the option users set); the baselines get the same
+        # class, so their learning-rate schedules span the budget too.
+        budget = getattr(trainer.pipeline, "time_budget", None)
+        if budget is None and settings.seconds is not None:
+            budget = TrainingTimeBudget(trainer, settings.seconds, settings.iterations)
         progress = TrainingProgress(
             trainer,
             config.get_base_dir(),
-            steps,
+            log_spaced_steps(settings.iterations, settings.eval_points),
             method=method,
             depth_maps=depth_maps,
-            eval_times=times,
-            time_budget=settings.seconds,
             sampled_pixels=settings.sampled_pixels,
             last_step=settings.iterations - 1,
             final_full_eval=settings.final_full_eval,
         )
+        if budget is not None:
+            budget.listeners.append(
+                lambda total: progress.reschedule(log_spaced_steps(total, settings.eval_points), total - 1)
+            )
         trainer.train()
         final = dict(progress.rows[-1]) if progress.rows else {"method": method}
         log_focal_scale = getattr(trainer.pipeline.model, "log_focal_scale", None)
         if log_focal_scale is not None:  # focal refinement: the learned scale of the training focal
             final["focal_scale"] = float(log_focal_scale.detach().exp())
         final.update(status="ok", iterations=int(final.get("step", -1)) + 1, run_dir=str(config.get_base_dir()))
+        if budget is not None:
+            final["budget_seconds"] = settings.seconds
+            final["seconds_per_step_measured"] = budget.seconds_per_step
         final["rays_per_second"] = final["iterations"] * settings.rays_per_batch / max(final.get("train_seconds", 0.0), 1e-9)
         if settings.time_render:
             final["render_seconds"] = time_first_test_view(trainer.pipeline)
+        if settings.refine_test_steps > 0 and hasattr(trainer.pipeline.datamanager, "eval_pool"):
+            # The unrefined metrics are the recorder's last row; only the refined ones are new.
+            refine_start = time.perf_counter()
+            refine_test_poses(trainer.pipeline, steps=settings.refine_test_steps, seed=settings.seed)
+            final["refine_seconds"] = time.perf_counter() - refine_start
+            trainer.pipeline.eval()
+            refined = trainer.pipeline.get_average_eval_image_metrics()
+            final.update({f"{key}_refined": float(refined[key]) for key in ("psnr", "ssim", "lpips") if key in refined})
     except Exception as exc:  # a failing method is a result, not the end of the benchmark
         final = {
             "method": method,
@@ -334,7 +361,7 @@ def machine_description() -> str:
 
 FINAL_COLUMNS = (
     "method", "status", "iterations", "train_seconds", "rays_per_second", "render_seconds", "psnr", "ssim", "lpips",
-    "psnr_sampled", "depth_abs_rel_vs_prior", "time_ratio_vs_first",
+    "psnr_refined", "ssim_refined", "lpips_refined", "psnr_sampled", "depth_abs_rel_vs_prior", "time_ratio_vs_first",
 )
 
 

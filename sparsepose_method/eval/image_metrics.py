@@ -1,7 +1,10 @@
-"""Image quality metrics: PSNR and SSIM always, LPIPS only when its weights are already on disk."""
+"""Image quality metrics: PSNR and SSIM always; LPIPS when its AlexNet weights can be had (already in
+the torch cache, or fetched once the way torchvision fetches them), else reported unavailable."""
 
 from __future__ import annotations
 
+import os
+import socket
 from pathlib import Path
 from typing import Callable, Optional
 
@@ -47,15 +50,58 @@ def alexnet_weights_path() -> Path:
     return Path(torch.hub.get_dir()) / "checkpoints" / file_name
 
 
+OFFLINE_ENV = "SPARSEPOSE_OFFLINE"
+"""Set to 1 to never try a download (the tests set it)."""
+DOWNLOAD_TIMEOUT_S = 20.0
+
+_fetch_failure: Optional[str] = None
+"""Why the one download attempt of this process failed (None: not tried, or it worked)."""
+_fetch_tried = False
+
+
 def lpips_available() -> bool:
     """True when LPIPS can be built without a download."""
     return alexnet_weights_path().is_file()
 
 
-class LazyLPIPS:
-    """LPIPS(alex) built on first use when its weights are on disk, else ``None`` with one log line.
+def ensure_lpips_weights() -> Optional[str]:
+    """Make LPIPS' AlexNet weights available; returns None when they are, else why not.
 
-    Calling it returns a 0-d tensor or ``None`` ("unavailable"); it never downloads anything.
+    The weights are fetched at most once per process, with torchvision's URL and hash check, into the
+    torch cache (where torchvision and nerfacto look), unless ``SPARSEPOSE_OFFLINE=1``. A failed or
+    refused attempt is not retried.
+    """
+    global _fetch_failure, _fetch_tried
+    path = alexnet_weights_path()
+    if path.is_file():
+        return None
+    if os.environ.get(OFFLINE_ENV, "") not in ("", "0"):
+        return f"{OFFLINE_ENV} is set, so they are not downloaded"
+    if _fetch_tried:
+        return _fetch_failure or "the download did not leave the file"
+    _fetch_tried = True
+    from torchvision.models import AlexNet_Weights
+
+    url = AlexNet_Weights.IMAGENET1K_V1.url
+    hash_prefix = path.stem.rsplit("-", 1)[-1]  # torchvision names files <name>-<sha256 prefix>.pth
+    previous_timeout = socket.getdefaulttimeout()
+    socket.setdefaulttimeout(DOWNLOAD_TIMEOUT_S)  # urllib has no timeout of its own: never hang offline
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        torch.hub.download_url_to_file(url, str(path), hash_prefix=hash_prefix, progress=False)
+    except Exception as exc:  # offline, refused, wrong hash: LPIPS is unavailable, training goes on
+        _fetch_failure = f"fetching {url} failed ({type(exc).__name__}: {str(exc)[:120]})"
+        return _fetch_failure
+    finally:
+        socket.setdefaulttimeout(previous_timeout)
+    return None if path.is_file() else "the download did not leave the file"
+
+
+class LazyLPIPS:
+    """LPIPS(alex) built on first use when :func:`ensure_lpips_weights` has its weights, else ``None``
+    with one log line.
+
+    Calling it returns a 0-d tensor or ``None`` ("unavailable").
     """
 
     def __init__(self) -> None:
@@ -66,14 +112,15 @@ class LazyLPIPS:
         """``pred``, ``target``: ``(B, 3, H, W)`` in [0, 1]."""
         if not self._checked:
             self._checked = True
-            if lpips_available():
+            missing = ensure_lpips_weights()
+            if missing is None:
                 from torchmetrics.image.lpip import LearnedPerceptualImagePatchSimilarity
 
                 self._metric = LearnedPerceptualImagePatchSimilarity(net_type="alex", normalize=True)
             else:
                 message = (
-                    f"LPIPS is unavailable: the AlexNet weights are not at {alexnet_weights_path()} and sparsepose "
-                    "never downloads them. Put the file there to get LPIPS."
+                    f"LPIPS is unavailable: the AlexNet weights are not at {alexnet_weights_path()} and {missing}. "
+                    "Put the file there (or run once with network access) to get LPIPS."
                 )
                 from nerfstudio.utils.rich_utils import CONSOLE
 

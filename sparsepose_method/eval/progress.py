@@ -135,11 +135,8 @@ class TrainingProgress:
         eval_steps: steps after which to evaluate (see :func:`log_spaced_steps`).
         method: the method's name written in every row.
         depth_maps: prior depth of the training views (normalized), for ``depth_abs_rel_vs_prior``.
-        eval_times: training wall-time marks (seconds) at which to evaluate as well.
-        time_budget: stop training (``trainer.stop_training``) once this much training time is spent,
-            evaluating a last time.
         sampled_pixels: when set, intermediate evaluations compute only ``psnr_sampled`` on this many
-            held-out pixels; the last one (the last step, or the time budget) is a full evaluation too.
+            held-out pixels; the last one (the last step) is a full evaluation too.
         last_step: the final step of the run (for ``sampled_pixels``).
         final_full_eval: with ``sampled_pixels``, evaluate the last point in full as well.
     """
@@ -151,8 +148,6 @@ class TrainingProgress:
         eval_steps: Sequence[int],
         method: str,
         depth_maps: Optional[Sequence[np.ndarray]] = None,
-        eval_times: Sequence[float] = (),
-        time_budget: Optional[float] = None,
         sampled_pixels: Optional[int] = None,
         last_step: Optional[int] = None,
         final_full_eval: bool = True,
@@ -161,8 +156,6 @@ class TrainingProgress:
         self.final_full_eval = final_full_eval
         self.last_step = last_step
         self.trainer = trainer
-        self.eval_times = sorted(float(t) for t in eval_times)
-        self.time_budget = time_budget
         self.out_dir = Path(out_dir)
         self.eval_steps = set(int(s) for s in eval_steps)
         self.method = method
@@ -186,17 +179,17 @@ class TrainingProgress:
             torch.cuda.synchronize()
         self.train_seconds += time.perf_counter() - start
         due = step in self.eval_steps
-        while self.eval_times and self.train_seconds >= self.eval_times[0]:
-            self.eval_times.pop(0)
-            due = True
         final = step == self.last_step
-        if self.time_budget is not None and self.train_seconds >= self.time_budget:
-            self.trainer.stop_training = True
-            due = final = True
         if due or final:
             full = self.sampled_pixels is None or (final and self.final_full_eval)
             self.evaluate(step, {"loss_total": loss, **loss_dict}, full=full)
         return loss, loss_dict, metrics_dict
+
+    def reschedule(self, eval_steps: Sequence[int], last_step: int) -> None:
+        """Evaluate at ``eval_steps`` from now on and treat ``last_step`` as the final one (a time budget
+        sets the run's length after it started)."""
+        self.eval_steps = set(int(s) for s in eval_steps)
+        self.last_step = int(last_step)
 
     def evaluate(self, step: int, losses: Dict[str, torch.Tensor], full: bool = True) -> Dict:
         """Evaluate now and append a row (not counted as training time)."""

@@ -287,6 +287,14 @@ class SparsePoseModel(Model):
         """T of the schedules (0 = no schedule: every schedule at its end value)."""
         return int(self.schedule_total_steps.item())
 
+    def set_total_steps(self, total_steps: int) -> None:
+        """Set T of the schedules (a time budget measures it once training has started); an explicit
+        ``schedule_steps`` wins."""
+        if self.config.schedule_steps is not None:
+            return
+        self.schedule_total_steps.fill_(int(total_steps))
+        self._apply_schedules(int(self.train_step.item()))
+
     def low_frequency_phase_active(self, step: Optional[int] = None) -> bool:
         """Whether patch sampling and L_U are on at ``step`` (default: the current training step)."""
         step = int(self.train_step.item()) if step is None else step

@@ -1,0 +1,198 @@
+"""Wall-time training budgets: how many iterations fit, measured on the run itself.
+
+A budget replaces a fixed iteration count: training runs a few steps, measures the time per step,
+and sets the total T that fills the budget. Everything scheduled over T then spans the budget: the
+learning-rate decays, and in sparsepose the frequency annealing, the L_U first half and the L_M ramp.
+
+- :func:`resolve_budget` decides between a budget and a fixed count from the options (pure);
+- :func:`iterations_for_budget` is the arithmetic (pure);
+- :class:`TrainingTimeBudget` is the glue: it times a nerfstudio trainer's iterations, applies T once
+  it is measured (:func:`apply_total_steps`) and stops the trainer after step T - 1.
+
+Training time means the time of the training iterations (forward, backward, optimizer step),
+as :class:`~sparsepose_method.eval.progress.TrainingProgress` counts it; held-out evaluations, the
+front end and start-up come on top.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from typing import Callable, List, Optional
+
+import torch
+
+MEASURE_FROM_STEP = 5
+"""Steps before this one are not timed: the first ones build caches and kernels (measured ~2x slower)."""
+MEASURE_STEPS = 20
+"""Steps averaged for the time per step."""
+
+
+@dataclass(frozen=True)
+class BudgetChoice:
+    """What :func:`resolve_budget` decided."""
+
+    budget_s: Optional[float]
+    """Seconds of training, or None for a fixed iteration count."""
+    max_iterations: int
+    """The fixed count, or the most iterations a budget may set."""
+    reason: str
+    """One sentence for the start-up log."""
+
+
+def resolve_budget(
+    time_budget_s: Optional[float],
+    max_num_iterations: int,
+    default_time_budget_s: Optional[float],
+    default_max_num_iterations: int,
+) -> BudgetChoice:
+    """Budget or fixed count, from the options and the method's registered defaults.
+
+    Args:
+        time_budget_s: ``--pipeline.time-budget-s`` (None: no budget).
+        max_num_iterations: ``--max-num-iterations``.
+        default_time_budget_s, default_max_num_iterations: the registered defaults of this machine
+            (on a CPU the budget has a default, and the iteration default is only the budget's cap).
+
+    Convention:
+        An option that differs from its default was set by the user, and explicit options win: a
+        user who sets ``--max-num-iterations`` but leaves the default budget gets exactly that many
+        iterations. Both set: the budget, capped at that many. A budget <= 0 or not finite raises.
+    """
+    if time_budget_s is None:
+        return BudgetChoice(None, int(max_num_iterations), f"{int(max_num_iterations)} iterations (no time budget)")
+    if not math.isfinite(time_budget_s) or time_budget_s <= 0:
+        raise ValueError(
+            f"--pipeline.time-budget-s must be a positive number of seconds, got {time_budget_s}; "
+            "pass None for a fixed --max-num-iterations."
+        )
+    iterations_set = int(max_num_iterations) != int(default_max_num_iterations)
+    budget_is_default = default_time_budget_s is not None and float(time_budget_s) == float(default_time_budget_s)
+    if iterations_set and budget_is_default:
+        return BudgetChoice(
+            None,
+            int(max_num_iterations),
+            f"{int(max_num_iterations)} iterations as set by --max-num-iterations (the default time budget of "
+            f"{time_budget_s:g} s is not used; pass --pipeline.time-budget-s to cap the time as well)",
+        )
+    return BudgetChoice(
+        float(time_budget_s),
+        int(max_num_iterations),
+        f"training time budget {time_budget_s:g} s: the iteration count is set from the measured time per step "
+        f"after {MEASURE_FROM_STEP + MEASURE_STEPS} steps (at most {int(max_num_iterations)})",
+    )
+
+
+def iterations_for_budget(
+    budget_s: float, elapsed_s: float, steps_done: int, seconds_per_step: float, max_iterations: int
+) -> int:
+    """Total iterations T so that the remaining steps at ``seconds_per_step`` fill the budget.
+
+    Args:
+        budget_s: training seconds in all.
+        elapsed_s: training seconds spent in the ``steps_done`` steps so far.
+        seconds_per_step: measured time of one step.
+        max_iterations: upper bound of T.
+
+    Returns:
+        ``steps_done + floor((budget_s - elapsed_s) / seconds_per_step)``, clipped to
+        ``[steps_done + 1, max_iterations]``.
+
+    Convention:
+        A budget already spent gives one more step (T = steps_done + 1), never fewer steps than were
+        run. ``seconds_per_step <= 0`` raises.
+    """
+    if seconds_per_step <= 0 or not math.isfinite(seconds_per_step):
+        raise ValueError(f"seconds_per_step must be positive, got {seconds_per_step}")
+    remaining = max(budget_s - elapsed_s, 0.0)
+    total = steps_done + int(remaining // seconds_per_step)
+    return int(min(max(total, steps_done + 1), max(int(max_iterations), steps_done + 1)))
+
+
+def apply_total_steps(trainer, total_steps: int) -> None:
+    """Schedule everything over ``total_steps``: the optimizers' schedulers (``max_steps``), the
+    model's own schedules (``set_total_steps`` where it has one) and ``trainer.config.max_num_iterations``
+    (what config.yml records)."""
+    trainer.config.max_num_iterations = int(total_steps)
+    # nerfstudio's schedulers read max_steps from their config object at every step, and the trainer's
+    # Optimizers holds those same objects.
+    for group in trainer.optimizers.config.values():
+        scheduler = group.get("scheduler") if isinstance(group, dict) else None
+        if scheduler is not None and hasattr(scheduler, "max_steps"):
+            scheduler.max_steps = int(total_steps)
+    model = getattr(trainer.pipeline.model, "module", trainer.pipeline.model)
+    if hasattr(model, "set_total_steps"):
+        model.set_total_steps(int(total_steps))
+
+
+class TrainingTimeBudget:
+    """Times ``trainer``'s iterations, sets T after the measuring steps, stops after step T - 1.
+
+    Args:
+        trainer: a set-up nerfstudio ``Trainer``; its ``train_iteration`` is wrapped (wrap it before
+            anything whose time should not count, e.g. a progress recorder that evaluates).
+        budget_s: training seconds.
+        max_iterations: the most T may be (the trainer's loop must run at least this long).
+        announce: called with one line when T is set.
+
+    ``listeners`` (callables of T) run when T is set, e.g. a progress recorder that spaces its
+    evaluations over T. ``total_steps`` is None until measured; ``seconds_per_step`` likewise.
+    """
+
+    def __init__(
+        self, trainer, budget_s: float, max_iterations: int, announce: Optional[Callable[[str], None]] = None
+    ) -> None:
+        self.trainer = trainer
+        self.budget_s = float(budget_s)
+        self.max_iterations = int(max_iterations)
+        self.announce = announce
+        self.listeners: List[Callable[[int], None]] = []
+        self.total_steps: Optional[int] = None
+        self.seconds_per_step: Optional[float] = None
+        self.train_seconds = 0.0
+        self.steps_done = 0
+        self._window_seconds = 0.0
+        self._start_step = int(getattr(trainer, "_start_step", 0))
+        self._wrapped = trainer.train_iteration
+        trainer.train_iteration = self._train_iteration
+
+    def _train_iteration(self, step: int):
+        start = time.perf_counter()
+        result = self._wrapped(step)
+        if torch.cuda.is_available():
+            torch.cuda.synchronize()
+        seconds = time.perf_counter() - start
+        self.train_seconds += seconds
+        measured = self.steps_done - MEASURE_FROM_STEP  # this step's place in the measuring window
+        self.steps_done += 1
+        if 0 <= measured < MEASURE_STEPS:
+            self._window_seconds += seconds
+        if self.total_steps is None and measured == MEASURE_STEPS - 1:
+            self.set_total_steps_from_measurement(self._window_seconds / MEASURE_STEPS)
+        if self.total_steps is not None and step >= self.total_steps - 1:
+            self.trainer.stop_training = True
+        return result
+
+    def resume(self, total_steps: int) -> None:
+        """A resumed run: T is the one measured before (no new measurement); apply it and stop there."""
+        self.total_steps = int(total_steps)
+        apply_total_steps(self.trainer, self.total_steps)
+
+    def set_total_steps_from_measurement(self, seconds_per_step: float) -> int:
+        """Set T from ``seconds_per_step`` and the time spent so far; apply it and tell the listeners."""
+        self.seconds_per_step = float(seconds_per_step)
+        steps_done = self._start_step + self.steps_done
+        self.total_steps = iterations_for_budget(
+            self.budget_s, self.train_seconds, steps_done, self.seconds_per_step, self.max_iterations
+        )
+        apply_total_steps(self.trainer, self.total_steps)
+        for listener in self.listeners:
+            listener(self.total_steps)
+        if self.announce is not None:
+            capped = " (capped by --max-num-iterations)" if self.total_steps >= self.max_iterations else ""
+            self.announce(
+                f"time budget {self.budget_s:g} s at {self.seconds_per_step:.3f} s per step: "
+                f"{self.total_steps} iterations{capped}"
+            )
+        return self.total_steps

@@ -1,0 +1,213 @@
+"""Time budgets: the arithmetic, the trainer glue (fake clock), the CPU defaults, one tiny real run."""
+
+from __future__ import annotations
+
+import math
+from types import SimpleNamespace
+
+import pytest
+import torch
+from nerfstudio.engine.schedulers import ExponentialDecaySchedulerConfig
+
+from sparsepose_method import training_budget
+from sparsepose_method.eval.progress import read_progress
+from sparsepose_method.model.schedules import low_frequency_phase
+from sparsepose_method.training_budget import (
+    MEASURE_FROM_STEP,
+    MEASURE_STEPS,
+    TrainingTimeBudget,
+    iterations_for_budget,
+    resolve_budget,
+)
+
+MEASURED = MEASURE_FROM_STEP + MEASURE_STEPS
+
+
+# ------------------------------------------------------------------------------------ resolve_budget
+
+
+def test_no_budget_is_a_fixed_count():
+    choice = resolve_budget(None, 5000, None, 5000)
+    assert choice.budget_s is None and choice.max_iterations == 5000
+
+
+def test_cpu_defaults_give_the_budget_with_the_default_cap():
+    choice = resolve_budget(540.0, 30_000, 540.0, 30_000)
+    assert choice.budget_s == 540.0 and choice.max_iterations == 30_000
+    assert "540 s" in choice.reason
+
+
+def test_explicit_iterations_win_over_the_default_budget():
+    choice = resolve_budget(540.0, 600, 540.0, 30_000)
+    assert choice.budget_s is None and choice.max_iterations == 600
+    assert "--max-num-iterations" in choice.reason
+
+
+def test_explicit_budget_and_iterations_cap_the_budget():
+    choice = resolve_budget(120.0, 600, 540.0, 30_000)
+    assert choice.budget_s == 120.0 and choice.max_iterations == 600
+    # A budget given where the machine has none (GPU defaults) is a budget too.
+    assert resolve_budget(60.0, 5000, None, 5000).budget_s == 60.0
+
+
+@pytest.mark.parametrize("bad", [0.0, -5.0, math.inf, math.nan])
+def test_a_budget_must_be_positive_and_finite(bad):
+    with pytest.raises(ValueError, match="time-budget-s"):
+        resolve_budget(bad, 5000, None, 5000)
+
+
+# ------------------------------------------------------------------------------------ arithmetic
+
+
+def test_iterations_fill_the_remaining_budget():
+    # 25 steps in 10 s, then 0.5 s per step: 290 s left -> 580 more steps.
+    assert iterations_for_budget(300.0, 10.0, 25, 0.5, 100_000) == 605
+    assert iterations_for_budget(300.0, 10.0, 25, 0.5, 400) == 400  # capped
+
+
+def test_a_spent_budget_gives_one_more_step_never_fewer_than_done():
+    assert iterations_for_budget(5.0, 9.0, 25, 0.5, 100_000) == 26
+    assert iterations_for_budget(5.0, 9.0, 25, 0.5, 10) == 26
+
+
+def test_step_time_must_be_positive():
+    with pytest.raises(ValueError):
+        iterations_for_budget(10.0, 0.0, 0, 0.0, 100)
+
+
+# ------------------------------------------------------------------------------------ trainer glue
+
+
+class _FakeClock:
+    def __init__(self):
+        self.now = 0.0
+
+    def __call__(self):
+        return self.now
+
+
+def _fake_trainer(clock, seconds_per_step, slow_first=0.0):
+    scheduler = ExponentialDecaySchedulerConfig(lr_final=1e-4, max_steps=30_000)
+    model = SimpleNamespace(total=None)
+    model.set_total_steps = lambda total: setattr(model, "total", total)
+    trainer = SimpleNamespace(
+        _start_step=0,
+        stop_training=False,
+        config=SimpleNamespace(max_num_iterations=30_000),
+        optimizers=SimpleNamespace(config={"fields": {"optimizer": None, "scheduler": scheduler}}),
+        pipeline=SimpleNamespace(model=model),
+    )
+
+    def train_iteration(step):
+        clock.now += seconds_per_step + (slow_first if step < MEASURE_FROM_STEP else 0.0)
+        return step
+
+    trainer.train_iteration = train_iteration
+    return trainer, scheduler, model
+
+
+def _run(trainer, steps):
+    for step in range(steps):
+        if trainer.stop_training:
+            return step
+        trainer.train_iteration(step)
+    return steps
+
+
+def test_budget_sets_every_schedule_and_stops_at_t(monkeypatch):
+    clock = _FakeClock()
+    monkeypatch.setattr(training_budget.time, "perf_counter", clock)
+    trainer, scheduler, model = _fake_trainer(clock, seconds_per_step=0.5, slow_first=1.0)
+    seen = []
+    budget = TrainingTimeBudget(trainer, budget_s=100.0, max_iterations=30_000)
+    budget.listeners.append(seen.append)
+    ran = _run(trainer, 30_000)
+    # The first 5 steps took 1.5 s (not timed), the window 0.5 s: 100 s - 7.5 s - 20 * 0.5 s = 82.5 s
+    # left after 25 steps -> 165 more, T = 190.
+    expected = MEASURED + int((100.0 - (MEASURE_FROM_STEP * 1.5 + MEASURE_STEPS * 0.5)) // 0.5)
+    assert budget.seconds_per_step == pytest.approx(0.5)
+    assert budget.total_steps == expected == 190
+    assert seen == [expected] and model.total == expected
+    assert scheduler.max_steps == expected and trainer.config.max_num_iterations == expected
+    assert ran == expected  # steps 0 .. T-1 trained, then the loop stops
+    assert clock.now == pytest.approx(100.0, abs=0.5)
+
+
+def test_budget_respects_the_cap(monkeypatch):
+    clock = _FakeClock()
+    monkeypatch.setattr(training_budget.time, "perf_counter", clock)
+    trainer, scheduler, _ = _fake_trainer(clock, seconds_per_step=0.01)
+    budget = TrainingTimeBudget(trainer, budget_s=100.0, max_iterations=60)
+    assert _run(trainer, 1000) == 60 and budget.total_steps == 60 and scheduler.max_steps == 60
+
+
+def test_resumed_budget_keeps_its_t(monkeypatch):
+    clock = _FakeClock()
+    monkeypatch.setattr(training_budget.time, "perf_counter", clock)
+    trainer, scheduler, model = _fake_trainer(clock, seconds_per_step=0.5)
+    budget = TrainingTimeBudget(trainer, budget_s=1.0, max_iterations=30_000)
+    budget.resume(120)
+    assert model.total == 120 and scheduler.max_steps == 120
+    assert _run(trainer, 1000) == 120 and budget.total_steps == 120  # no new measurement
+
+
+# ------------------------------------------------------------------------------------ CPU defaults
+
+
+def test_cpu_defaults_only_on_a_cpu_and_only_where_nothing_was_set():
+    import tyro
+
+    from sparsepose_method.method_configs import CPU_MAX_ITERATIONS, CPU_TIME_BUDGET_S, sparsepose_config
+
+    gpu = sparsepose_config(cuda=True)
+    assert gpu.pipeline.time_budget_s is None and gpu.max_num_iterations == 5000
+    assert gpu.pipeline.datamanager.train_num_rays_per_batch == 4096
+    cpu = sparsepose_config(cuda=False)
+    assert cpu.pipeline.time_budget_s == CPU_TIME_BUDGET_S and cpu.max_num_iterations == CPU_MAX_ITERATIONS
+    assert cpu.pipeline.datamanager.train_num_rays_per_batch == 1024
+
+    def chosen(args):
+        config = tyro.cli(type(cpu), default=sparsepose_config(cuda=False), args=args)
+        defaults = config.pipeline.machine_defaults
+        return config, resolve_budget(
+            config.pipeline.time_budget_s, config.max_num_iterations, defaults["time_budget_s"], defaults["max_num_iterations"]
+        )
+
+    _, nothing_set = chosen([])
+    assert nothing_set.budget_s == CPU_TIME_BUDGET_S
+    _, iterations_set = chosen(["--max-num-iterations", "600"])
+    assert iterations_set.budget_s is None and iterations_set.max_iterations == 600
+    config, budget_set = chosen(["--pipeline.time-budget-s", "300", "--pipeline.datamanager.train-num-rays-per-batch", "2048"])
+    assert budget_set.budget_s == 300.0 and config.pipeline.datamanager.train_num_rays_per_batch == 2048
+
+
+# ------------------------------------------------------------------------------------ one real run
+
+
+@pytest.mark.slow
+def test_tiny_budgeted_run_spans_its_schedules(tmp_path, fern_dir, capsys):
+    from conftest import tiny_trainer_config, train
+
+    config = tiny_trainer_config(fern_dir, tmp_path, steps=100_000)
+    config.pipeline.time_budget_s = 8.0
+    config.pipeline.progress_eval_points = 3
+    config.steps_per_save = 10**9
+    trainer = train(config)
+    budget = trainer.pipeline.time_budget
+    model = trainer.pipeline.model
+    total = budget.total_steps
+    assert total is not None and MEASURED < total < 100_000
+    # Steps 0 .. T-1 trained at the measured pace, and the schedules were laid over T.
+    assert int(model.schedule_total_steps) == total and int(model.train_step) == total - 1
+    assert budget.train_seconds == pytest.approx(8.0, rel=0.35)
+    assert model.confidence_loss_weight(total - 1) == pytest.approx(model.config.confidence_loss_max_mult, rel=0.02)
+    # The L_U half ends at T / 2 (whether the plan turned L_U on for this scene or not).
+    end = model.config.low_frequency_end_fraction
+    assert low_frequency_phase(total // 2 - 1, model.total_steps, end) and not low_frequency_phase(total // 2 + 2, model.total_steps, end)
+    assert torch.all(model.field.position_encoding.band_weights > 0.999)  # annealing finished
+    lr = trainer.optimizers.schedulers["fields"].get_last_lr()[0]
+    assert lr == pytest.approx(1e-4, rel=0.05)  # the decay ended at lr_final
+    rows = read_progress(config.get_base_dir() / "progress.csv")
+    assert rows[-1]["step"] == total - 1
+    out = capsys.readouterr().out
+    assert "training time budget 8 s" in out and f"{total} iterations" in out

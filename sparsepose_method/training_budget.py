@@ -1,7 +1,7 @@
 """Wall-time training budgets: how many iterations fit, measured on the run itself.
 
 A budget replaces a fixed iteration count: training runs a few steps, measures the time per step,
-and sets the total T that fills the budget. Everything scheduled over T then spans the budget: the
+and sets the total T that fills the budget (corrected once, early, from the steps run since). Everything scheduled over T then spans the budget: the
 learning-rate decays, and in sparsepose the frequency annealing, the L_U first half and the L_M ramp.
 
 - :func:`resolve_budget` decides between a budget and a fixed count from the options (pure);
@@ -27,6 +27,10 @@ MEASURE_FROM_STEP = 5
 """Steps before this one are not timed: the first ones build caches and kernels (measured ~2x slower)."""
 MEASURE_STEPS = 20
 """Steps averaged for the time per step."""
+CORRECT_AT_FRACTION = 0.2
+"""Once, at this fraction of T, T is set again from the mean step time since the window: the first
+steps were measured ~10% slower than the run's average on fern (a 300-s budget ended at 276 s). The
+schedules then jump by a fraction of a percent of their length."""
 
 
 @dataclass(frozen=True)
@@ -127,7 +131,8 @@ def apply_total_steps(trainer, total_steps: int) -> None:
 
 
 class TrainingTimeBudget:
-    """Times ``trainer``'s iterations, sets T after the measuring steps, stops after step T - 1.
+    """Times ``trainer``'s iterations, sets T after the measuring steps (and once more at
+    :data:`CORRECT_AT_FRACTION` of T), stops after step T - 1.
 
     Args:
         trainer: a set-up nerfstudio ``Trainer``; its ``train_iteration`` is wrapped (wrap it before
@@ -136,7 +141,7 @@ class TrainingTimeBudget:
         max_iterations: the most T may be (the trainer's loop must run at least this long).
         announce: called with one line when T is set.
 
-    ``listeners`` (callables of T) run when T is set, e.g. a progress recorder that spaces its
+    ``listeners`` (callables of T) run whenever T is set, e.g. a progress recorder that spaces its
     evaluations over T. ``total_steps`` is None until measured; ``seconds_per_step`` likewise.
     """
 
@@ -153,6 +158,9 @@ class TrainingTimeBudget:
         self.train_seconds = 0.0
         self.steps_done = 0
         self._window_seconds = 0.0
+        self._corrected = False
+        self._seconds_at_window_end = 0.0
+        self._steps_at_window_end = 0
         self._start_step = int(getattr(trainer, "_start_step", 0))
         self._wrapped = trainer.train_iteration
         trainer.train_iteration = self._train_iteration
@@ -169,7 +177,18 @@ class TrainingTimeBudget:
         if 0 <= measured < MEASURE_STEPS:
             self._window_seconds += seconds
         if self.total_steps is None and measured == MEASURE_STEPS - 1:
+            self._seconds_at_window_end, self._steps_at_window_end = self.train_seconds, self.steps_done
             self.set_total_steps_from_measurement(self._window_seconds / MEASURE_STEPS)
+        elif (
+            self.total_steps is not None
+            and not self._corrected
+            and self._steps_at_window_end > 0
+            and self._start_step + self.steps_done >= CORRECT_AT_FRACTION * self.total_steps
+            and self.steps_done > self._steps_at_window_end
+        ):
+            self._corrected = True
+            since = (self.train_seconds - self._seconds_at_window_end) / (self.steps_done - self._steps_at_window_end)
+            self.set_total_steps_from_measurement(since)
         if self.total_steps is not None and step >= self.total_steps - 1:
             self.trainer.stop_training = True
         return result
@@ -191,8 +210,9 @@ class TrainingTimeBudget:
             listener(self.total_steps)
         if self.announce is not None:
             capped = " (capped by --max-num-iterations)" if self.total_steps >= self.max_iterations else ""
+            again = " (set again from the steps since)" if self._corrected else ""
             self.announce(
                 f"time budget {self.budget_s:g} s at {self.seconds_per_step:.3f} s per step: "
-                f"{self.total_steps} iterations{capped}"
+                f"{self.total_steps} iterations{capped}{again}"
             )
         return self.total_steps

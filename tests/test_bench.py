@@ -86,8 +86,8 @@ def test_report_tables_from_benchmark_outputs(tmp_path: Path):
     poses.write_text("# command: python benchmarks/frontend_poses.py\n"  # provenance lines as frontend_poses.py writes them
                      "scene,method,registered,rra@5,rta@5\nfern,ours_classical,3/3,100%,100%\n")
     report = build_report([fern, dtu], poses, fern)
-    assert "| sparsepose | 20.00 | 0.600 | – | 18.00 | 0.700 | – | 19.00 | 0.650 | – |" in report
-    assert "| nerfacto | 15.00 | 0.400 | – | failed | failed | failed | – | – | – |" in report
+    assert "| sparsepose | 20.00 | 0.600 | n/a | 18.00 | 0.700 | n/a | 19.00 | 0.650 | – |" in report
+    assert "| nerfacto | 15.00 | 0.400 | n/a | failed | failed | failed | – | – | – |" in report
     assert "| nerfacto | 15.00 | -5.00 | 0.400 |" in report  # ablation row with its difference to the full model
     assert "| fern | ours_classical | 3/3 | 100% | 100% |" in report
     assert "Command: `sparsepose-bench x`" in report and "Machine: cpu" in report and "Date: 2026-12-12" in report
@@ -130,3 +130,23 @@ def test_a_seed_repeats_a_run_and_another_seed_changes_it(fern_dir: Path, tmp_pa
     first = final_psnr(0, "a")
     assert final_psnr(0, "b") == first
     assert final_psnr(1, "c") != first
+
+
+def test_a_time_budget_sets_every_methods_iterations_from_its_step_time(fern_dir: Path, tmp_path: Path):
+    """sparsepose through its pipeline option, the baseline through the same budget class: each trains
+    the T measured for it, its last evaluation is at T - 1 and the time spent is about the budget."""
+    prior = fern_plane_prior(fern_dir, tmp_path / "prior")
+    settings = bench.BenchSettings(
+        data=fern_dir, out=tmp_path / "bench", train_views=("3",), depth_prior=str(prior), max_image_side=32,
+        iterations=10**6, seconds=6.0, rays_per_batch=128, eval_points=3, model_overrides=TINY_MODEL,
+    )
+    result = bench.run_benchmark(settings, ["sparsepose", "depth-nerfacto"], command="pytest")
+    with open(result["paths"]["progress"]) as handle:
+        rows = list(csv.DictReader(handle))
+    for final in result["finals"]:
+        assert final["status"] == "ok", final
+        iterations, step_time = final["iterations"], final["seconds_per_step_measured"]
+        assert 25 < iterations < 10**6 and step_time > 0
+        assert final["train_seconds"] == pytest.approx(6.0, rel=0.4)
+        last = [int(r["step"]) for r in rows if r["method"] == final["method"]][-1]
+        assert last == iterations - 1

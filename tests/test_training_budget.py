@@ -86,7 +86,8 @@ class _FakeClock:
         return self.now
 
 
-def _fake_trainer(clock, seconds_per_step, slow_first=0.0):
+def _fake_trainer(clock, seconds_per_step, slow_first=0.0, later=None):
+    """``later``: (from_step, seconds) - the steps get cheaper or dearer from that step on."""
     scheduler = ExponentialDecaySchedulerConfig(lr_final=1e-4, max_steps=30_000)
     model = SimpleNamespace(total=None)
     model.set_total_steps = lambda total: setattr(model, "total", total)
@@ -99,7 +100,8 @@ def _fake_trainer(clock, seconds_per_step, slow_first=0.0):
     )
 
     def train_iteration(step):
-        clock.now += seconds_per_step + (slow_first if step < MEASURE_FROM_STEP else 0.0)
+        seconds = later[1] if later is not None and step >= later[0] else seconds_per_step
+        clock.now += seconds + (slow_first if step < MEASURE_FROM_STEP else 0.0)
         return step
 
     trainer.train_iteration = train_iteration
@@ -127,10 +129,24 @@ def test_budget_sets_every_schedule_and_stops_at_t(monkeypatch):
     expected = MEASURED + int((100.0 - (MEASURE_FROM_STEP * 1.5 + MEASURE_STEPS * 0.5)) // 0.5)
     assert budget.seconds_per_step == pytest.approx(0.5)
     assert budget.total_steps == expected == 190
-    assert seen == [expected] and model.total == expected
+    assert seen == [expected, expected] and model.total == expected  # the early correction agreed
     assert scheduler.max_steps == expected and trainer.config.max_num_iterations == expected
     assert ran == expected  # steps 0 .. T-1 trained, then the loop stops
     assert clock.now == pytest.approx(100.0, abs=0.5)
+
+
+def test_budget_is_corrected_once_when_the_steps_get_cheaper(monkeypatch):
+    clock = _FakeClock()
+    monkeypatch.setattr(training_budget.time, "perf_counter", clock)
+    trainer, scheduler, model = _fake_trainer(clock, seconds_per_step=0.5, later=(MEASURED, 0.4))
+    seen = []
+    budget = TrainingTimeBudget(trainer, budget_s=100.0, max_iterations=30_000)
+    budget.listeners.append(seen.append)
+    ran = _run(trainer, 30_000)
+    first = MEASURED + int((100.0 - MEASURED * 0.5) // 0.5)
+    assert seen[0] == first and len(seen) == 2 and seen[1] > first
+    assert ran == seen[1] == budget.total_steps == model.total == scheduler.max_steps
+    assert clock.now == pytest.approx(100.0, abs=0.5)  # uncorrected, the run would end at ~85 s
 
 
 def test_budget_respects_the_cap(monkeypatch):

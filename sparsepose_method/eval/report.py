@@ -72,9 +72,41 @@ def provenance(runs: Sequence[Dict]) -> List[str]:
     return lines
 
 
-def nvs_table(runs: Sequence[Dict], methods: Optional[Sequence[str]] = None) -> str:
-    """Table 3/4 style: for each scene PSNR/SSIM/LPIPS of every method, and the mean over scenes."""
-    scenes = [r["scene"] for r in runs]
+UNAVAILABLE = "n/a"
+"""A metric the run could not compute (LPIPS without its weights)."""
+NOT_RUN = "not run"
+
+
+def _metric_cell(final: Optional[Dict], metric: str) -> str:
+    if not final:
+        return NOT_RUN
+    if final.get("status") != "ok":
+        return "failed"
+    value = final.get(metric)
+    if value is None or (isinstance(value, float) and math.isnan(value)):
+        return UNAVAILABLE if metric.startswith("lpips") else "–"
+    return _fmt(value, 2 if metric.startswith("psnr") else 3)
+
+
+def nvs_table(
+    runs: Sequence[Dict],
+    methods: Optional[Sequence[str]] = None,
+    suffix: str = "",
+    scenes: Optional[Sequence[str]] = None,
+) -> str:
+    """Table 3/4 style: for each scene PSNR/SSIM/LPIPS of every method, and the mean over scenes.
+
+    Args:
+        runs: ``load_bench`` dicts, one per scene.
+        methods: rows, in order (default: every method found).
+        suffix: metric-name suffix, e.g. ``"_refined"`` for the metrics after test-time pose refinement.
+        scenes: columns, in order (default: the runs' scenes); a scene without a run is all "not run".
+
+    Convention:
+        "not run" where a method has no result for a scene, "failed" where it failed, "n/a" where LPIPS
+        was unavailable; a mean is given only when every scene has the value.
+    """
+    scenes = list(scenes or [r["scene"] for r in runs])
     by_scene = {r["scene"]: {f["method"]: f for f in r["finals"]} for r in runs}
     methods = list(methods or dict.fromkeys(f["method"] for r in runs for f in r["finals"]))
     header = "| method | " + " | ".join(f"{s} {label}" for s in scenes for _, label in METRICS) + " | " + " | ".join(
@@ -84,11 +116,10 @@ def nvs_table(runs: Sequence[Dict], methods: Optional[Sequence[str]] = None) -> 
     for method in methods:
         cells, sums = [], {m: [] for m, _ in METRICS}
         for scene in scenes:
-            final = by_scene[scene].get(method, {})
-            ok = final.get("status") == "ok"
+            final = by_scene.get(scene, {}).get(method)
             for metric, _ in METRICS:
-                value = final.get(metric) if ok else None
-                cells.append(_fmt(value, 3 if metric != "psnr" else 2) if ok else ("failed" if final else "–"))
+                cells.append(_metric_cell(final, metric + suffix))
+                value = final.get(metric + suffix) if final and final.get("status") == "ok" else None
                 if value is not None and not (isinstance(value, float) and math.isnan(value)):
                     sums[metric].append(value)
         means = [
@@ -161,6 +192,99 @@ def build_report(nvs: Sequence[Path] = (), poses: Optional[Path] = None, ablatio
             sections += [f"Each row is the mean over its seeds ({' or '.join(map(str, seeds))} per variant; per-seed values in "
                          f"{Path(ablation).with_suffix('.md').name}).", ""]
         sections += provenance([run]) + [""]
+    return "\n".join(sections)
+
+
+STANDARD_SCENES = ("fern", "horns", "lego", "dtu_scan24", "temple")
+RUN_ORDER = ("sparsepose 5 min", "sparsepose 20 min", "nerfacto 5 min", "depth-nerfacto 5 min")
+
+PUBLISHED = """These come from other papers, on their own scene sets (all 8 LLFF scenes, the 15 DTU test scans, the
+8 Blender scenes), resolutions, training lengths and hardware (GPUs); they are context, not a comparison
+under equal conditions, and none of them was measured here.
+
+| method | setting (as published) | PSNR ↑ | SSIM ↑ | LPIPS ↓ |
+|---|---|---|---|---|
+| SparsePose-NeRF (the paper, Table 7) | LLFF, 3 views, pose-free, 4.5 h on an RTX 4090 | 21.36 | – | – |
+| SparsePose-NeRF (the paper, Table 7) | Blender, 3 views, pose-free | 24.47 | 0.832 | 0.162 |
+| SparsePose-NeRF (the paper, Table 7) | DTU, 3 views, pose-free | 21.63 | – | – |
+| FreeNeRF | LLFF mean, 3 views, ground-truth poses | 19.63 | 0.612 | 0.308 |
+"""
+
+
+def load_protocol(root: Path, protocol: str) -> List[Dict]:
+    """``load_bench`` dicts of ``root/<protocol>/<scene>/`` (benchmarks/nvs.py's layout), scenes that ran."""
+    folder = Path(root) / protocol
+    return [load_bench(folder / scene) for scene in STANDARD_SCENES if (folder / scene / "final.json").exists()]
+
+
+def goals_table(posefree: Sequence[Dict]) -> str:
+    """Issue 14's goals, scene by scene: measured value, the goal, met or by how much it is missed."""
+    by_scene = {r["scene"]: {f["method"]: f for f in r["finals"] if f.get("status") == "ok"} for r in posefree}
+    lines = ["| goal | scene | measured | goal | status |", "|---|---|---|---|---|"]
+
+    def row(goal: str, scene: str, value: Optional[float], target: float, signed: bool) -> None:
+        if value is None:
+            lines.append(f"| {goal} | {scene} | {NOT_RUN} | ≥ {target:g} dB | {NOT_RUN} |")
+            return
+        status = "met" if value >= target else f"missed by {target - value:.2f} dB"
+        lines.append(f"| {goal} | {scene} | {value:{'+' if signed else ''}.2f} dB | ≥ {target:g} dB | {status} |")
+
+    for scene in ("fern", "horns"):
+        run = by_scene.get(scene, {}).get("sparsepose 20 min", {})
+        row("PSNR, pose-free, 20 min", scene, run.get("psnr"), 21.0, signed=False)
+        row("PSNR, pose-free, 20 min, after test-time pose refinement", scene, run.get("psnr_refined"), 21.0, signed=False)
+    for scene in STANDARD_SCENES:
+        runs = by_scene.get(scene, {})
+        ours = runs.get("sparsepose 5 min", {}).get("psnr")
+        for baseline, margin in (("nerfacto 5 min", 3.0), ("depth-nerfacto 5 min", 1.5)):
+            other = runs.get(baseline, {}).get("psnr")
+            gap = None if ours is None or other is None else ours - other
+            row(f"sparsepose 5 min minus {baseline}, pose-free", scene, gap, margin, signed=True)
+    return "\n".join(lines)
+
+
+def protocol_report(root: Path, poses: Optional[Path] = None, ablation: Optional[Path] = None) -> str:
+    """The report of benchmarks/nvs.py's results under ``root``: pose-free (as trained and after test-time
+    pose refinement) and ground-truth-pose tables on the five scenes, the goals, poses, ablations and the
+    published figures apart."""
+    posefree, gt = load_protocol(root, "posefree"), load_protocol(root, "gt")
+    sections = [
+        "# sparsepose results",
+        "",
+        "Novel-view synthesis on the shared scenes' standard 3-view splits, every held-out view at the standard",
+        "size (LLFF 504x378, Blender 400x400 on all 25 test views, DTU 384x384 and the temple 640x480 as shared);",
+        "each run trains for a wall-time budget (`--pipeline.time-budget-s`; the baselines' learning-rate",
+        "schedules span the same budget). Cells: \"not run\" = no result yet, \"n/a\" = LPIPS unavailable (its",
+        "AlexNet weights were not on this offline machine). Per-scene tables, progress CSVs and PSNR-vs-time",
+        "plots: `nvs/<protocol>/<scene>/`.",
+        "",
+        "## Pose-free (the paper's protocol), as trained",
+        "",
+        "Training poses from the front end; held-out cameras by Sim(3) alignment of the estimated training",
+        "cameras to ground truth.",
+        "",
+        nvs_table(posefree, RUN_ORDER, scenes=STANDARD_SCENES),
+        "",
+        "## Pose-free, after test-time pose refinement (100 steps per run, model frozen)",
+        "",
+        "Only sparsepose's datamanager has the refinement; the baselines' rows stay \"not run\".",
+        "",
+        nvs_table(posefree, RUN_ORDER, suffix="_refined", scenes=STANDARD_SCENES),
+        "",
+        "## Ground-truth poses",
+        "",
+        nvs_table(gt, RUN_ORDER, scenes=STANDARD_SCENES),
+        "",
+        "## Goals (issue 14), scene by scene",
+        "",
+        goals_table(posefree),
+        "",
+    ]
+    sections += provenance(posefree + gt) + [""]
+    if poses is not None or ablation is not None:
+        rest = build_report(poses=poses, ablation=ablation).split("\n", 2)[2]  # without its title
+        sections += [rest]
+    sections += ["## Published figures (not measured here)", "", PUBLISHED]
     return "\n".join(sections)
 
 

@@ -1,0 +1,32 @@
+"""Regenerate ``benchmarks/results/report.md`` from the committed benchmark results.
+
+    python benchmarks/report.py
+
+Reads ``benchmarks/results/nvs/{posefree,gt}/<scene>/final.json`` (``benchmarks/nvs.py``), the
+front-end pose table ``frontend_poses.csv`` (``benchmarks/frontend_poses.py``) and the fern ablation
+seed study ``seeds/ablation_fern.json`` (``benchmarks/seeds.py``); runs nothing.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from sparsepose_method.eval.report import protocol_report  # noqa: E402
+
+RESULTS = REPO / "benchmarks" / "results"
+
+
+def main() -> None:
+    poses = RESULTS / "frontend_poses.csv"
+    ablation = RESULTS / "seeds" / "ablation_fern.json"
+    report = protocol_report(RESULTS / "nvs", poses if poses.exists() else None, ablation if ablation.exists() else None)
+    (RESULTS / "report.md").write_text(report)
+    print(report)
+
+
+if __name__ == "__main__":
+    main()

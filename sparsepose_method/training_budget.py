@@ -114,6 +114,19 @@ def iterations_for_budget(
     return int(min(max(total, steps_done + 1), max(int(max_iterations), steps_done + 1)))
 
 
+def _same_on_every_rank(total_steps: int) -> int:
+    """Rank 0's T on every process of a distributed run (each measures its own pace, and replicas that
+    stopped at different steps would wait on each other for ever). Every rank calls this at the same step."""
+    import torch.distributed as dist
+
+    if not (dist.is_available() and dist.is_initialized()) or dist.get_world_size() < 2:
+        return int(total_steps)
+    device = torch.device("cuda", torch.cuda.current_device()) if dist.get_backend() == "nccl" else torch.device("cpu")
+    value = torch.tensor([int(total_steps)], dtype=torch.long, device=device)
+    dist.broadcast(value, src=0)
+    return int(value.item())
+
+
 def apply_total_steps(trainer, total_steps: int) -> None:
     """Schedule everything over ``total_steps``: the optimizers' schedulers (``max_steps``), the
     model's own schedules (``set_total_steps`` where it has one) and ``trainer.config.max_num_iterations``
@@ -202,9 +215,10 @@ class TrainingTimeBudget:
         """Set T from ``seconds_per_step`` and the time spent so far; apply it and tell the listeners."""
         self.seconds_per_step = float(seconds_per_step)
         steps_done = self._start_step + self.steps_done
-        self.total_steps = iterations_for_budget(
+        total_steps = iterations_for_budget(
             self.budget_s, self.train_seconds, steps_done, self.seconds_per_step, self.max_iterations
         )
+        self.total_steps = _same_on_every_rank(total_steps)
         apply_total_steps(self.trainer, self.total_steps)
         for listener in self.listeners:
             listener(self.total_steps)

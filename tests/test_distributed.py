@@ -25,7 +25,7 @@ def _free_port() -> int:
         return sock.getsockname()[1]
 
 
-def _worker(rank: int, port: int, data: str, out: str, results) -> None:
+def _worker(rank: int, port: int, data: str, out: str, results, budget_s=None) -> None:
     import sys
 
     sys.path.insert(0, str(Path(__file__).parent))
@@ -34,8 +34,9 @@ def _worker(rank: int, port: int, data: str, out: str, results) -> None:
     dist.init_process_group("gloo", init_method=f"tcp://127.0.0.1:{port}", world_size=2, rank=rank)
     from conftest import tiny_trainer_config
 
-    config = tiny_trainer_config(Path(data), Path(out), steps=8, depth_prior="none")
+    config = tiny_trainer_config(Path(data), Path(out), steps=8 if budget_s is None else 100_000, depth_prior="none")
     config.pipeline.progress_eval_points = 0
+    config.pipeline.time_budget_s = budget_s
     trainer = config.setup(local_rank=rank, world_size=2)
     trainer.setup()
     first_batch = trainer.pipeline.datamanager.next_train(0)[1]["indices"][:16].clone()
@@ -47,6 +48,7 @@ def _worker(rank: int, port: int, data: str, out: str, results) -> None:
         "first_indices": first_batch.tolist(),
         "band_weights": model.field.position_encoding.band_weights.tolist(),
         "train_step": int(model.train_step),
+        "total_steps": int(model.schedule_total_steps),
     }
     dist.barrier()
     dist.destroy_process_group()
@@ -60,3 +62,14 @@ def test_two_process_training_keeps_replicas_in_sync(fern_dir: Path, tmp_path: P
     assert a["checksum"] == pytest.approx(b["checksum"], rel=1e-6)  # DDP kept the weights identical
     assert a["first_indices"] != b["first_indices"]  # each rank samples its own rays
     assert a["band_weights"] == b["band_weights"] and a["train_step"] == b["train_step"] == 7
+
+
+def test_two_process_budget_stops_every_rank_at_rank_zeros_count(fern_dir: Path, tmp_path: Path):
+    """Each rank times its own steps; rank 0's iteration count is used by both, so neither waits for ever."""
+    manager = mp.Manager()
+    results = manager.dict()
+    mp.spawn(_worker, args=(_free_port(), str(fern_dir), str(tmp_path), results, 5.0), nprocs=2, join=True)
+    a, b = results[0], results[1]
+    assert a["total_steps"] == b["total_steps"] > 25
+    assert a["train_step"] == b["train_step"] == a["total_steps"] - 1
+    assert a["checksum"] == pytest.approx(b["checksum"], rel=1e-6)

@@ -1,7 +1,7 @@
 """Wall-time training budgets: how many iterations fit, measured on the run itself.
 
 A budget replaces a fixed iteration count: training runs a few steps, measures the time per step,
-and sets the total T that fills the budget (corrected once, early, from the steps run since). Everything scheduled over T then spans the budget: the
+and sets the total T that fills the budget (set again twice from the pace since). Everything scheduled over T then spans the budget: the
 learning-rate decays, and in sparsepose the frequency annealing, the L_U first half and the L_M ramp.
 
 - :func:`resolve_budget` decides between a budget and a fixed count from the options (pure);
@@ -27,10 +27,16 @@ MEASURE_FROM_STEP = 5
 """Steps before this one are not timed: the first ones build caches and kernels (measured ~2x slower)."""
 MEASURE_STEPS = 20
 """Steps averaged for the time per step."""
-CORRECT_AT_FRACTION = 0.2
-"""Once, at this fraction of T, T is set again from the mean step time since the window: the first
-steps were measured ~10% slower than the run's average on fern (a 300-s budget ended at 276 s). The
-schedules then jump by a fraction of a percent of their length."""
+MIN_MEASURE_STEPS = 3
+WINDOW_BUDGET_FRACTION = 0.05
+"""The window ends early (after at least MIN_MEASURE_STEPS) once it has used this share of the budget,
+so that slow steps do not spend a short budget on measuring (one process only: the ranks of a
+distributed run must end it at the same step)."""
+CORRECT_AT_FRACTIONS = (0.2, 0.75)
+"""At these fractions of T, T is set again from the mean step time since the last setting. Measured:
+the first steps ran ~10-25% slower than the run's average (300-s budgets ended at 276 s on fern and
+230 s on horns) and a 1200-s run on horns ran 6% over (its second half was slower). Each correction
+moves the schedules by a few percent of their length at most."""
 
 
 @dataclass(frozen=True)
@@ -144,8 +150,8 @@ def apply_total_steps(trainer, total_steps: int) -> None:
 
 
 class TrainingTimeBudget:
-    """Times ``trainer``'s iterations, sets T after the measuring steps (and once more at
-    :data:`CORRECT_AT_FRACTION` of T), stops after step T - 1.
+    """Times ``trainer``'s iterations, sets T after the measuring steps (and again at
+    :data:`CORRECT_AT_FRACTIONS` of T), stops after step T - 1.
 
     Args:
         trainer: a set-up nerfstudio ``Trainer``; its ``train_iteration`` is wrapped (wrap it before
@@ -171,9 +177,10 @@ class TrainingTimeBudget:
         self.train_seconds = 0.0
         self.steps_done = 0
         self._window_seconds = 0.0
-        self._corrected = False
-        self._seconds_at_window_end = 0.0
-        self._steps_at_window_end = 0
+        self._window_steps = 0
+        self._corrections_left = list(CORRECT_AT_FRACTIONS)
+        self._mark_seconds = 0.0
+        self._mark_steps = 0
         self._start_step = int(getattr(trainer, "_start_step", 0))
         self._wrapped = trainer.train_iteration
         trainer.train_iteration = self._train_iteration
@@ -185,30 +192,42 @@ class TrainingTimeBudget:
             torch.cuda.synchronize()
         seconds = time.perf_counter() - start
         self.train_seconds += seconds
-        measured = self.steps_done - MEASURE_FROM_STEP  # this step's place in the measuring window
+        timed = self.steps_done >= MEASURE_FROM_STEP
         self.steps_done += 1
-        if 0 <= measured < MEASURE_STEPS:
-            self._window_seconds += seconds
-        if self.total_steps is None and measured == MEASURE_STEPS - 1:
-            self._seconds_at_window_end, self._steps_at_window_end = self.train_seconds, self.steps_done
-            self.set_total_steps_from_measurement(self._window_seconds / MEASURE_STEPS)
-        elif (
-            self.total_steps is not None
-            and not self._corrected
-            and self._steps_at_window_end > 0
-            and self._start_step + self.steps_done >= CORRECT_AT_FRACTION * self.total_steps
-            and self.steps_done > self._steps_at_window_end
-        ):
-            self._corrected = True
-            since = (self.train_seconds - self._seconds_at_window_end) / (self.steps_done - self._steps_at_window_end)
-            self.set_total_steps_from_measurement(since)
+        if self.total_steps is None:
+            if timed:
+                self._window_seconds += seconds
+                self._window_steps += 1
+                if self._window_complete():
+                    self._set_from_pace(self._window_seconds / self._window_steps)
+        elif self._corrections_left and self._start_step + self.steps_done >= self._corrections_left[0] * self.total_steps:
+            self._corrections_left.pop(0)
+            self._set_from_pace((self.train_seconds - self._mark_seconds) / (self.steps_done - self._mark_steps))
         if self.total_steps is not None and step >= self.total_steps - 1:
             self.trainer.stop_training = True
         return result
 
+    def _window_complete(self) -> bool:
+        import torch.distributed as dist
+
+        if self._window_steps >= MEASURE_STEPS:
+            return True
+        distributed = dist.is_available() and dist.is_initialized() and dist.get_world_size() > 1
+        return (
+            not distributed
+            and self._window_steps >= MIN_MEASURE_STEPS
+            and self._window_seconds >= WINDOW_BUDGET_FRACTION * self.budget_s
+        )
+
+    def _set_from_pace(self, seconds_per_step: float) -> None:
+        self._mark_seconds, self._mark_steps = self.train_seconds, self.steps_done
+        self.set_total_steps_from_measurement(seconds_per_step)
+
     def resume(self, total_steps: int) -> None:
-        """A resumed run: T is the one measured before (no new measurement); apply it and stop there."""
+        """A resumed run: T is the one measured before (no new measurement or correction); apply it and
+        stop there."""
         self.total_steps = int(total_steps)
+        self._corrections_left = []
         apply_total_steps(self.trainer, self.total_steps)
 
     def set_total_steps_from_measurement(self, seconds_per_step: float) -> int:
@@ -224,7 +243,8 @@ class TrainingTimeBudget:
             listener(self.total_steps)
         if self.announce is not None:
             capped = " (capped by --max-num-iterations)" if self.total_steps >= self.max_iterations else ""
-            again = " (set again from the steps since)" if self._corrected else ""
+            settings_done = len(CORRECT_AT_FRACTIONS) - len(self._corrections_left)
+            again = f" (set again from the pace since, {settings_done} of {len(CORRECT_AT_FRACTIONS)})" if settings_done else ""
             self.announce(
                 f"time budget {self.budget_s:g} s at {self.seconds_per_step:.3f} s per step: "
                 f"{self.total_steps} iterations{capped}{again}"

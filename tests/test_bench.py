@@ -138,7 +138,7 @@ def test_a_time_budget_sets_every_methods_iterations_from_its_step_time(fern_dir
     prior = fern_plane_prior(fern_dir, tmp_path / "prior")
     settings = bench.BenchSettings(
         data=fern_dir, out=tmp_path / "bench", train_views=("3",), depth_prior=str(prior), max_image_side=32,
-        iterations=10**6, seconds=6.0, rays_per_batch=128, eval_points=3, model_overrides=TINY_MODEL,
+        iterations=10**6, seconds=20.0, rays_per_batch=128, eval_points=3, model_overrides=TINY_MODEL,
     )
     result = bench.run_benchmark(settings, ["sparsepose", "depth-nerfacto"], command="pytest")
     with open(result["paths"]["progress"]) as handle:
@@ -146,7 +146,7 @@ def test_a_time_budget_sets_every_methods_iterations_from_its_step_time(fern_dir
     for final in result["finals"]:
         assert final["status"] == "ok", final
         iterations, step_time = final["iterations"], final["seconds_per_step_measured"]
-        assert 25 < iterations < 10**6 and step_time > 0
-        assert final["train_seconds"] == pytest.approx(6.0, rel=0.4)
+        assert 8 < iterations < 10**6 and step_time > 0
+        assert final["train_seconds"] == pytest.approx(20.0, rel=0.25)
         last = [int(r["step"]) for r in rows if r["method"] == final["method"]][-1]
         assert last == iterations - 1

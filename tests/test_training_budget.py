@@ -124,12 +124,12 @@ def test_budget_sets_every_schedule_and_stops_at_t(monkeypatch):
     budget = TrainingTimeBudget(trainer, budget_s=100.0, max_iterations=30_000)
     budget.listeners.append(seen.append)
     ran = _run(trainer, 30_000)
-    # The first 5 steps took 1.5 s (not timed), the window 0.5 s: 100 s - 7.5 s - 20 * 0.5 s = 82.5 s
-    # left after 25 steps -> 165 more, T = 190.
+    # The first 5 steps took 1.5 s (not timed), then 0.5 s: whenever the window ends, 100 s - 7.5 s at
+    # 0.5 s per step is 185 more steps after the first 5, T = 190.
     expected = MEASURED + int((100.0 - (MEASURE_FROM_STEP * 1.5 + MEASURE_STEPS * 0.5)) // 0.5)
     assert budget.seconds_per_step == pytest.approx(0.5)
     assert budget.total_steps == expected == 190
-    assert seen == [expected, expected] and model.total == expected  # the early correction agreed
+    assert seen == [expected] * 3 and model.total == expected  # both corrections agreed
     assert scheduler.max_steps == expected and trainer.config.max_num_iterations == expected
     assert ran == expected  # steps 0 .. T-1 trained, then the loop stops
     assert clock.now == pytest.approx(100.0, abs=0.5)
@@ -139,14 +139,35 @@ def test_budget_is_corrected_once_when_the_steps_get_cheaper(monkeypatch):
     clock = _FakeClock()
     monkeypatch.setattr(training_budget.time, "perf_counter", clock)
     trainer, scheduler, model = _fake_trainer(clock, seconds_per_step=0.5, later=(MEASURED, 0.4))
+    # (the window ends after 10 steps, at 5% of the budget; the pace changes at step 25)
     seen = []
     budget = TrainingTimeBudget(trainer, budget_s=100.0, max_iterations=30_000)
     budget.listeners.append(seen.append)
     ran = _run(trainer, 30_000)
     first = MEASURED + int((100.0 - MEASURED * 0.5) // 0.5)
-    assert seen[0] == first and len(seen) == 2 and seen[1] > first
-    assert ran == seen[1] == budget.total_steps == model.total == scheduler.max_steps
+    assert seen[0] == first and len(seen) == 3 and seen[1] > first
+    assert ran == seen[-1] == budget.total_steps == model.total == scheduler.max_steps
     assert clock.now == pytest.approx(100.0, abs=0.5)  # uncorrected, the run would end at ~85 s
+
+
+def test_slow_steps_do_not_spend_a_short_budget_on_measuring(monkeypatch):
+    clock = _FakeClock()
+    monkeypatch.setattr(training_budget.time, "perf_counter", clock)
+    trainer, _, _ = _fake_trainer(clock, seconds_per_step=1.0)
+    budget = TrainingTimeBudget(trainer, budget_s=40.0, max_iterations=30_000)
+    ran = _run(trainer, 1000)
+    # 5 untimed steps, then the window ends after 3 (3 s >= 5% of 40 s): T = 8 + (40 - 8) / 1 = 40.
+    assert budget.total_steps == ran == 40 and clock.now == pytest.approx(40.0)
+
+
+def test_slower_second_half_is_caught_by_the_late_correction(monkeypatch):
+    clock = _FakeClock()
+    monkeypatch.setattr(training_budget.time, "perf_counter", clock)
+    trainer, _, _ = _fake_trainer(clock, seconds_per_step=0.5, later=(100, 0.6))
+    budget = TrainingTimeBudget(trainer, budget_s=100.0, max_iterations=30_000)
+    ran = _run(trainer, 30_000)
+    assert ran == budget.total_steps
+    assert clock.now == pytest.approx(100.0, rel=0.02)  # without the corrections: 107 s
 
 
 def test_budget_respects_the_cap(monkeypatch):

@@ -24,6 +24,12 @@ def main() -> None:
     poses = RESULTS / "frontend_poses.csv"
     ablation = RESULTS / "seeds" / "ablation_fern.json"
     report = protocol_report(RESULTS / "nvs", poses if poses.exists() else None, ablation if ablation.exists() else None)
+    # The seed study predates the standard protocol; say so where its table starts.
+    report = report.replace(
+        "## Ablations on fern (Tables 5-7 style)\n",
+        "## Ablations on fern (Tables 5-7 style)\n\nRun before the standard protocol: 600 iterations, ground-truth "
+        "poses, held-out views at 252x189 (`seeds/ablation_fern.md`).\n",
+    )
     (RESULTS / "report.md").write_text(report)
     print(report)
 

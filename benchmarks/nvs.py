@@ -13,7 +13,8 @@ no refinement). Evaluation: all test views at the standard size (``benchmarks/sc
 SSIM / LPIPS (LPIPS where its weights can be had).
 
 Every finished run is kept in ``benchmarks/results/nvs/<protocol>/<scene>/<method>_<budget>s/``
-(``final.json``, ``progress.csv``) and skipped when the command is run again (``--force`` reruns it), so
+(``final.json``, ``progress.csv``) and skipped when the command is run again unless it failed (``--force``
+reruns it), so
 a long benchmark resumes where it stopped; after each run the scene's combined tables and
 PSNR-vs-time plot (``<scene>/summary.md``, ``final.csv``, ``progress.csv``, ``psnr_vs_time.png``) are
 rewritten from all its finished runs. ``benchmarks/report.py`` builds the report from them.
@@ -44,6 +45,12 @@ DEFAULT_RUNS = "sparsepose@300,nerfacto@300,depth-nerfacto@300,sparsepose@1200"
 def _relative(path: Path) -> str:
     path = Path(path).resolve()
     return str(path.relative_to(REPO)) if path.is_relative_to(REPO) else path.name
+
+
+def _finished_ok(folder: Path) -> bool:
+    """A run to skip: its result exists and it did not fail (a failed run is tried again)."""
+    path = folder / "final.json"
+    return path.exists() and json.loads(path.read_text())["final"].get("status") == "ok"
 
 
 def parse_runs(text: str) -> List[Tuple[str, float]]:
@@ -156,7 +163,7 @@ def main() -> None:
             raise SystemExit(f"unknown scene {scene!r}; choose from {sorted(SCENES)}")
         for method, seconds in parse_runs(args.runs):
             folder = run_folder(args.protocol, scene, method, seconds)
-            if (folder / "final.json").exists() and not args.force:
+            if _finished_ok(folder) and not args.force:
                 print(f"[nvs] {args.protocol} {scene} {run_label(method, seconds)}: done before, skipped")
                 continue
             if folder.exists():

@@ -166,12 +166,10 @@ class SparsePosePipeline(VanillaPipeline):
                 last_step=start + trainer.config.max_num_iterations - 1,
             )
             if self.time_budget is not None:
-                def reschedule(total: int) -> None:
-                    self.progress.reschedule([s for s in log_spaced_steps(total, count) if s >= start], total - 1)
-
-                self.time_budget.listeners.append(reschedule)
+                progress = self.progress
+                self.time_budget.listeners.append(lambda total: progress.reschedule(total, count, first_step=start))
                 if self.time_budget.total_steps is not None:  # resumed
-                    reschedule(self.time_budget.total_steps)
+                    progress.reschedule(self.time_budget.total_steps, count, first_step=start)
         if trainer is not None and trainer.local_rank == 0 and self.time_budget is not None:
             self.time_budget.listeners.append(lambda total: trainer.config.save_config())  # config.yml records T
         return callbacks

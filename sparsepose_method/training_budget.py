@@ -120,12 +120,18 @@ def iterations_for_budget(
     return int(min(max(total, steps_done + 1), max(int(max_iterations), steps_done + 1)))
 
 
+def _distributed() -> bool:
+    import torch.distributed as dist
+
+    return dist.is_available() and dist.is_initialized() and dist.get_world_size() > 1
+
+
 def _same_on_every_rank(total_steps: int) -> int:
     """Rank 0's T on every process of a distributed run (each measures its own pace, and replicas that
     stopped at different steps would wait on each other for ever). Every rank calls this at the same step."""
     import torch.distributed as dist
 
-    if not (dist.is_available() and dist.is_initialized()) or dist.get_world_size() < 2:
+    if not _distributed():
         return int(total_steps)
     device = torch.device("cuda", torch.cuda.current_device()) if dist.get_backend() == "nccl" else torch.device("cpu")
     value = torch.tensor([int(total_steps)], dtype=torch.long, device=device)
@@ -208,13 +214,10 @@ class TrainingTimeBudget:
         return result
 
     def _window_complete(self) -> bool:
-        import torch.distributed as dist
-
         if self._window_steps >= MEASURE_STEPS:
             return True
-        distributed = dist.is_available() and dist.is_initialized() and dist.get_world_size() > 1
         return (
-            not distributed
+            not _distributed()
             and self._window_steps >= MIN_MEASURE_STEPS
             and self._window_seconds >= WINDOW_BUDGET_FRACTION * self.budget_s
         )

@@ -296,9 +296,7 @@ def run_method(method: str, settings: BenchSettings) -> Dict:
             final_full_eval=settings.final_full_eval,
         )
         if budget is not None:
-            budget.listeners.append(
-                lambda total: progress.reschedule(log_spaced_steps(total, settings.eval_points), total - 1)
-            )
+            budget.listeners.append(lambda total: progress.reschedule(total, settings.eval_points))
         trainer.train()
         final = dict(progress.rows[-1]) if progress.rows else {"method": method}
         log_focal_scale = getattr(trainer.pipeline.model, "log_focal_scale", None)

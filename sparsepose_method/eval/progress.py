@@ -185,11 +185,12 @@ class TrainingProgress:
             self.evaluate(step, {"loss_total": loss, **loss_dict}, full=full)
         return loss, loss_dict, metrics_dict
 
-    def reschedule(self, eval_steps: Sequence[int], last_step: int) -> None:
-        """Evaluate at ``eval_steps`` from now on and treat ``last_step`` as the final one (a time budget
-        sets the run's length after it started)."""
-        self.eval_steps = set(int(s) for s in eval_steps)
-        self.last_step = int(last_step)
+    def reschedule(self, total_steps: int, count: int, first_step: int = 0) -> None:
+        """Evaluate at ``count`` log-spaced steps of a run of ``total_steps`` (those from ``first_step``
+        on) and treat its last step as the final one (a time budget sets the run's length after it
+        started)."""
+        self.eval_steps = set(s for s in log_spaced_steps(total_steps, count) if s >= first_step)
+        self.last_step = int(total_steps) - 1
 
     def evaluate(self, step: int, losses: Dict[str, torch.Tensor], full: bool = True) -> Dict:
         """Evaluate now and append a row (not counted as training time)."""

@@ -65,6 +65,65 @@ def test_test_views_used_by_the_prior_are_refused(fern_dir, tmp_path):
         SparsePoseDataParserConfig(data=prior, test_poses_from=fern_dir, train_views=("all",)).setup().get_dataparser_outputs("test")
 
 
+def test_training_views_address_the_ground_truth_list(lego_dir, tmp_path):
+    """Pose-free with explicit indices (the benchmarks' standard splits): they address the ground-truth
+    dataset's list, as in the ground-truth-pose protocol, not the photo folder's sorted names
+    (``r_0, r_1, r_10, ...``)."""
+    from sparsepose_method.image_files import list_images
+
+    photos = list_images(lego_dir / "train")
+    gt = read_posed_views(lego_dir)
+    parser = SparsePoseDataParserConfig(
+        data=lego_dir / "train", scene_format="images", test_poses_from=lego_dir,
+        train_views=("26", "86", "2"), test_views=tuple(range(100, 125)),
+    ).setup()
+    assert parser._training_photos_of_ground_truth(photos, gt) == ["r_26.png", "r_86.png", "r_2.png"]
+    with pytest.raises(SparsePoseInputError, match="into transforms_train.json"):
+        SparsePoseDataParserConfig(
+            data=lego_dir / "train", scene_format="images", test_poses_from=lego_dir, train_views=("26", "110", "2")
+        ).setup()._training_photos_of_ground_truth(photos, gt)
+
+
+def test_training_views_missing_from_the_photos_are_named(fern_dir, tmp_path):
+    from sparsepose_method.image_files import list_images
+
+    gt = read_posed_views(fern_dir)
+    for name in TRAIN[:2]:
+        (tmp_path / name).write_bytes((fern_dir / "images_8" / name).read_bytes())
+    parser = SparsePoseDataParserConfig(
+        data=tmp_path, scene_format="images", test_poses_from=fern_dir, train_views=("1", "10", "19")
+    ).setup()
+    with pytest.raises(SparsePoseInputError, match="image019.png .* are not among the photos"):
+        parser._training_photos_of_ground_truth(list_images(tmp_path), gt)
+
+
+def test_ground_truth_matching_by_file_then_unique_name(lego_dir, tmp_path):
+    from sparsepose_method.data.dataparser import match_to_ground_truth
+
+    gt = read_posed_views(lego_dir)
+    assert gt.names.index("test/r_0.png") > 0  # Blender's train and test folders share file names
+    copy = tmp_path / "r_0.png"
+    copy.write_bytes((lego_dir / "train" / "r_0.png").read_bytes())
+    unique = tmp_path / "r_26.png"
+    unique.write_bytes((lego_dir / "train" / "r_26.png").read_bytes())
+    matched = match_to_ground_truth([lego_dir / "train" / "r_0.png", lego_dir / "test" / "r_0.png", copy, unique], gt)
+    assert matched == [gt.names.index("train/r_0.png"), gt.names.index("test/r_0.png"), None, gt.names.index("train/r_26.png")]
+
+
+def test_a_training_view_sharing_a_test_views_name_is_not_refused(lego_dir, tmp_path):
+    """train/r_0.png in the prior is not the held-out test/r_0.png."""
+    views = read_posed_views(lego_dir)
+    sub = views.subset([views.names.index(n) for n in ("train/r_0.png", "train/r_26.png", "train/r_86.png")])
+    prior = plane_prior(sub, tmp_path / "p", [0.0, 0.0, 0.0], [0.0, 0.0, 1.0])
+    parser = SparsePoseDataParserConfig(
+        data=prior, test_poses_from=lego_dir, train_views=("all",), test_views=tuple(range(100, 125))
+    ).setup()
+    test = parser.get_dataparser_outputs("test")
+    assert len(test.image_filenames) == 25 and all(p.parent.name == "test" for p in test.image_filenames)
+    assert [p.parent.name + "/" + p.name for p in parser.get_dataparser_outputs("train").image_filenames] == [
+        "train/r_0.png", "train/r_26.png", "train/r_86.png"]
+
+
 @pytest.mark.slow
 def test_refinement_recovers_a_perturbed_test_pose(fern_dir, tmp_path):
     """Train a small model on GT poses, knock one test camera off by 2 degrees and a small shift, and

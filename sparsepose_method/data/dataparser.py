@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Dict, List, Literal, Optional, Tuple, Type
+from typing import Dict, List, Literal, Optional, Sequence, Tuple, Type
 
 import numpy as np
 import torch
@@ -90,6 +90,9 @@ class _SceneInputs:
     views: PosedViews
     prior: Optional[ScenePrior]
     scene_format: SceneFormat
+    train_chosen: bool = False
+    """The views' ``train`` split is already the requested training views (the front end ran on just
+    those photos), so ``--train-views`` is not applied to it a second time."""
 
 
 class SparsePoseDataParser(DataParser):
@@ -119,10 +122,12 @@ class SparsePoseDataParser(DataParser):
         scene_format = detect_scene_format(data) if self.config.scene_format == "auto" else self.config.scene_format
         gt = read_posed_views(Path(self.config.test_poses_from)) if self.config.test_poses_from is not None else None
         prior: Optional[ScenePrior] = None
+        train_chosen = False
         if scene_format == "images":
             prior = self._prior_from_photos(data, gt)
             scene_format = "prior"
             views = prior.as_posed_views()
+            train_chosen = gt is not None
         elif scene_format == "prior":
             prior = load_prior(data)
             views = prior.as_posed_views()
@@ -150,7 +155,7 @@ class SparsePoseDataParser(DataParser):
             from sparsepose_method.frontend.reliability import describe
 
             CONSOLE.print(describe(prior.quality), highlight=False, markup=False)
-        self._inputs = _SceneInputs(views=views, prior=prior, scene_format=scene_format)
+        self._inputs = _SceneInputs(views=views, prior=prior, scene_format=scene_format, train_chosen=train_chosen)
         return self._inputs
 
     def _train_spec(self, scene_format: str) -> Tuple[str, ...]:
@@ -158,10 +163,10 @@ class SparsePoseDataParser(DataParser):
             return tuple(self.config.train_views)
         return ("all",) if scene_format in ("images", "prior") else ("3",)
 
-    def _splits(self, views: PosedViews, scene_format: str) -> Dict[str, List[int]]:
+    def _splits(self, views: PosedViews, scene_format: str, train_chosen: bool = False) -> Dict[str, List[int]]:
         return split_views(
             views.names,
-            self._train_spec(scene_format),
+            ("all",) if train_chosen else self._train_spec(scene_format),
             test_every=self.config.test_every,
             test_indices=() if self.config.test_poses_from is not None else self.config.test_views,
             predefined=views.splits,
@@ -187,21 +192,34 @@ class SparsePoseDataParser(DataParser):
         from sparsepose_method.image_files import list_images
         from sparsepose_method.frontend.api import get_or_compute_prior
 
-        photos_dir = data if list_images(data) else data / "images"
-        names = [p.name for p in list_images(photos_dir)]
-        held_out: List[int] = []
-        if gt is not None:
-            gt_test = split_views(gt.names, ("all",), self.config.test_every, self.config.test_views, gt.splits)["test"]
-            test_names = {Path(gt.names[i]).name for i in gt_test}
-            held_out = [i for i, n in enumerate(names) if n in test_names]
-        # Held-out views (ground truth given) are never shown to the front end.
-        train = split_views(names, self._train_spec("images"), test_every=0, test_indices=held_out)["train"]
-        CONSOLE.print(f"sparsepose: estimating the scene prior from {len(train)} photos in {photos_dir}")
-        prior, prior_dir = get_or_compute_prior(
-            photos_dir, [names[i] for i in train], self._frontend_settings(), progress=CONSOLE.print
-        )
+        photos = list_images(data) or list_images(data / "images")
+        photos_dir = photos[0].parent if photos else data / "images"
+        names = [p.name for p in photos]
+        if gt is None:
+            train_names = [names[i] for i in split_views(names, self._train_spec("images"), test_every=0)["train"]]
+        else:
+            train_names = self._training_photos_of_ground_truth(photos, gt)
+        CONSOLE.print(f"sparsepose: estimating the scene prior from {len(train_names)} photos in {photos_dir}")
+        prior, prior_dir = get_or_compute_prior(photos_dir, train_names, self._frontend_settings(), progress=CONSOLE.print)
         self.prior_dir = prior_dir
         return prior
+
+    def _training_photos_of_ground_truth(self, photos: List[Path], gt: PosedViews) -> List[str]:
+        """Pose-free protocol: ``--train-views`` and the held-out views address the ground-truth dataset's
+        image list (as in the ground-truth-pose protocol, so both train on the same views); returns the
+        file names of those training views among ``photos``. Held-out views are never shown to the front end."""
+        gt_split = split_views(gt.names, self._train_spec("images"), self.config.test_every, self.config.test_views, gt.splits)
+        matched = match_to_ground_truth(photos, gt)
+        photo_of_gt = {j: i for i, j in enumerate(matched) if j is not None}
+        missing = [gt.names[j] for j in gt_split["train"] if j not in photo_of_gt]
+        if missing:
+            raise SparsePoseInputError(
+                f"The training view(s) {', '.join(missing[:4])} of --test-poses-from ({gt.source_format}) are not "
+                f"among the photos in {photos[0].parent if photos else self.config.data}.",
+                "Pass the dataset's own image folder as --data (the photos are matched to the ground truth by "
+                "file), or choose training views that are in it with --train-views.",
+            )
+        return [photos[photo_of_gt[j]].name for j in gt_split["train"]]
 
     def _prior_on_dataset_poses(self, data: Path, views: PosedViews, scene_format: str) -> Optional[ScenePrior]:
         """Dense depth for the training views of a posed dataset, on its own poses (given backend)."""
@@ -250,7 +268,7 @@ class SparsePoseDataParser(DataParser):
     def _generate_dataparser_outputs(self, split: str = "train", **kwargs) -> DataparserOutputs:
         inputs = self._read_inputs()
         views = inputs.views
-        splits = self._splits(views, inputs.scene_format)
+        splits = self._splits(views, inputs.scene_format, inputs.train_chosen)
         if split not in splits:
             raise ValueError(f"unknown split {split!r}; expected one of {sorted(splits)}")
         train_idx, split_idx = splits["train"], splits[split]
@@ -371,6 +389,28 @@ class SparsePoseDataParser(DataParser):
         return np.stack([0.01 * far, far], axis=1)
 
 
+def match_to_ground_truth(image_paths: Sequence[Path], gt: PosedViews) -> List[Optional[int]]:
+    """For each image, the index of the same image in ``gt`` or None.
+
+    Convention: an image is the ground truth's when both paths resolve to the same file; otherwise
+    when its file name is the name of exactly one ground-truth image (a copy of the photos elsewhere).
+    A name that several ground-truth images share (Blender's ``train/r_0.png`` and ``test/r_0.png``)
+    matches only by path.
+    """
+    by_path = {Path(p).resolve(): j for j, p in enumerate(gt.image_paths)}
+    by_name: Dict[str, List[int]] = {}
+    for j, p in enumerate(gt.image_paths):
+        by_name.setdefault(Path(p).name, []).append(j)
+    matched: List[Optional[int]] = []
+    for path in image_paths:
+        j = by_path.get(Path(path).resolve())
+        if j is None:
+            candidates = by_name.get(Path(path).name, [])
+            j = candidates[0] if len(candidates) == 1 else None
+        matched.append(j)
+    return matched
+
+
 def views_with_aligned_test_poses(
     prior_views: PosedViews, gt: PosedViews, test_every: int, test_views: Tuple[int, ...]
 ) -> Tuple[PosedViews, Dict[str, float]]:
@@ -383,22 +423,22 @@ def views_with_aligned_test_poses(
     """
     from sparsepose_method.eval.alignment import DegenerateAlignmentError, umeyama_sim3
 
-    gt_index = {Path(n).name: i for i, n in enumerate(gt.names)}
-    missing = [n for n in prior_views.names if Path(n).name not in gt_index]
+    matched = match_to_ground_truth(prior_views.image_paths, gt)
+    missing = [n for n, j in zip(prior_views.names, matched) if j is None]
     if missing:
         raise SparsePoseInputError(
             f"--test-poses-from ({gt.source_format}) has no ground truth for the prior's view(s) {', '.join(missing)}.",
-            "Use the dataset the prior's images come from (views are matched by file name).",
+            "Use the dataset the prior's images come from (views are matched by file, else by a unique file name).",
         )
     gt_test = split_views(gt.names, ("all",), test_every=test_every, test_indices=test_views, predefined=gt.splits)["test"]
-    used = sorted({Path(n).name for n in prior_views.names} & {Path(gt.names[i]).name for i in gt_test})
+    test_set = set(gt_test)
+    used = sorted(prior_views.names[k] for k, j in enumerate(matched) if j in test_set)
     if used:
         raise SparsePoseInputError(
             f"The held-out view(s) {', '.join(used)} were used to compute the prior, so they cannot be test views.",
             "Compute the prior from training views only (sparsepose-estimate --views ...), or choose other "
             "test views with --test-views.",
         )
-    matched = [gt_index[Path(n).name] for n in prior_views.names]
     source = prior_views.cam_to_world[:, :3, 3]
     target = gt.cam_to_world[matched, :3, 3]
     try:

@@ -415,7 +415,7 @@ def main() -> int:
                 "features_seconds": seconds.get("features") if method == "ours_classical" else None,
                 "sfm_seconds": seconds.get("sfm") if method == "ours_classical" else None,
                 "reliability_seconds": seconds.get("reliability") if method == "ours_classical" else None,
-                "dense_seconds": seconds.get("dense"),
+                "dense_seconds": seconds.get("dense", 0.0) + seconds.get("full_decode", 0.0),
                 "focal_error": focal_error_of(prior, gt) if method == "ours_classical" else None,
                 "reliable": prior.quality.get("reliable") if method == "ours_classical" and prior is not None else None,
                 "reasons": "; ".join(prior.quality.get("reasons", [])) if method == "ours_classical" and prior is not None else None,
@@ -467,7 +467,7 @@ def main() -> int:
          "matching + SfM (pycolmap's: extraction + exhaustive matching + incremental mapping), plus the " \
          "object-centric fallback where it ran (fallback_seconds: that part alone; it runs only when feature " \
          "matching places at most one pair of views and every view shows one object on a clean background); " \
-         "dense_seconds = plane " \
+         "dense_seconds = full-size decode of photos read smaller for the poses + plane " \
          "sweep + consistency + completion (fusion not included). Times are wall clock on a shared 2-core machine; " \
          "compare them with the pycolmap row of the same run. pycolmap's own RANSAC is not seeded, so its fern " \
          "result varies between 2/3 and 3/3 registered across runs; ours is seeded and repeatable.\n"

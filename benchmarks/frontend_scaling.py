@@ -104,7 +104,7 @@ def row_for(part, gt, method, est, reg, seconds, focal=None, prior=None, baselin
         row["time_vs_pycolmap"] = row["pose_seconds"] / baseline
     if prior is not None:
         row.update({"features_seconds": seconds.get("features"), "sfm_seconds": seconds.get("sfm"),
-                    "reliability_seconds": seconds.get("reliability"), "dense_seconds": seconds.get("dense"),
+                    "reliability_seconds": seconds.get("reliability"), "dense_seconds": seconds.get("dense", 0.0) + seconds.get("full_decode", 0.0),
                     "reliable": prior.quality.get("reliable"), "reasons": "; ".join(prior.quality.get("reasons", []))})
     if reference is not None and reg.all():
         from sparsepose_method.frontend.reliability import relative_rotation_change_deg
@@ -239,8 +239,10 @@ def main() -> int:
 
 
 NOTES = """pose_seconds = image loading and checks + features + pair choice and matching + SfM + the reliability
-verdict (ours), extraction + exhaustive matching + incremental mapping (pycolmap); dense_seconds is
-the plane sweep, reported separately. focal_error = estimated / true focal - 1 (median over views).
+verdict (ours; JPEG photos larger than the pose working size are decoded at a reduced size there),
+extraction + exhaustive matching + incremental mapping (pycolmap); dense_seconds is the full-size decode
+of those photos and the plane sweep, reported separately. The focal starts of the sparse-view builder
+run in one forked process per CPU (2 here). focal_error = estimated / true focal - 1 (median over views).
 rotation_vs_1008_deg: largest difference of a relative rotation from the 1008-px run of the same views.
 The views part uses the photos as stored (horns' PNGs carry an EXIF focal, which ours uses and holds);
 the sizes part drops EXIF, so ours self-calibrates there. ![plot](frontend_scaling.png)"""

@@ -10,7 +10,9 @@ budget mechanism for their learning-rate schedules). Protocols: ``gt`` trains on
 cameras by Sim(3) alignment of the estimated training cameras to ground truth, reported as trained and
 after ``--refine-steps`` of test-time pose refinement (sparsepose only: the baselines' datamanager has
 no refinement). Evaluation: all test views at the standard size (``benchmarks/scenes.py``), PSNR /
-SSIM / LPIPS (LPIPS where its weights can be had).
+SSIM / LPIPS (LPIPS where its weights can be had); with ``--final-eval sampled`` only PSNR on the same
+``--sampled-pixels`` held-out pixels every run draws (``psnr_sampled``), which the report uses for the
+equal-time goals where a full evaluation is missing.
 
 Every finished run is kept in ``benchmarks/results/nvs/<protocol>/<scene>/<method>_<budget>s/``
 (``final.json``, ``progress.csv``) and skipped when the command is run again unless it failed (``--force``
@@ -88,6 +90,7 @@ def settings_for(scene_name: str, protocol: str, seconds: float, args, out: Path
         rays_per_batch=args.rays,
         eval_points=args.eval_points,
         sampled_pixels=args.sampled_pixels,
+        final_full_eval=args.final_eval == "full",
         refine_test_steps=args.refine_steps if posefree else 0,
         seed=args.seed,
     )
@@ -99,7 +102,8 @@ def run_one(scene: str, protocol: str, method: str, seconds: float, args, comman
     settings = settings_for(scene, protocol, seconds, args, folder)
     final = bench.run_method(method, settings)
     label = run_label(method, seconds)
-    final.update(label=label, scene=scene, protocol=protocol, budget_seconds=seconds)
+    final.update(label=label, scene=scene, protocol=protocol, budget_seconds=seconds, final_eval=args.final_eval,
+                 sampled_pixels=args.sampled_pixels)
     run_dir = final.get("run_dir")
     rows = read_progress(Path(run_dir) / "progress.csv") if run_dir and (Path(run_dir) / "progress.csv").exists() else []
     with open(folder / "progress.csv", "w", newline="") as handle:
@@ -151,6 +155,10 @@ def main() -> None:
     parser.add_argument("--sampled-pixels", type=int, default=8192,
                         help="intermediate evaluations: PSNR on this many held-out pixels (the last one is full)")
     parser.add_argument("--refine-steps", type=int, default=100, help="posefree: test-time pose refinement steps")
+    parser.add_argument("--final-eval", choices=["full", "sampled"], default="full",
+                        help="sampled: the run's last evaluation is PSNR on the --sampled-pixels held-out pixels "
+                             "only (psnr_sampled; no SSIM/LPIPS), for methods whose full evaluation would take "
+                             "hours on a CPU (nerfacto renders ~350 rays/s here)")
     parser.add_argument("--max-iterations", type=int, default=10**6, help="cap of the budget's iteration count")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--force", action="store_true", help="rerun runs that already have results")

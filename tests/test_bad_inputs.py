@@ -217,3 +217,34 @@ def test_mixed_size_photos_are_registered_with_per_view_intrinsics(fern_photos: 
     focal = prior.intrinsics[:, 0, 0]
     assert focal[2] == pytest.approx(focal[0] * 378 / 504, rel=1e-6)
     assert [d.shape for d in prior.depths] == [(378, 504), (378, 504), (284, 378)]
+
+
+def test_large_jpegs_decode_reduced_for_the_poses_and_in_full_for_the_dense_stage(fern_photos: Path, tmp_path: Path):
+    """A photo larger than the pose working size is decoded by DCT scaling to a size whose longer side
+    is still at least the requested one (EXIF rotation applied); ``sizes`` are the photos' own; PNGs
+    decode in full; :func:`full_size_images` gives every photo at its own size, reusing full decodes."""
+    from sparsepose_method.frontend.images import check_input_images, full_size_images
+
+    paths = []
+    for k, name in enumerate(FERN_TRAIN):
+        image = Image.open(fern_photos / name).convert("RGB").resize((2520, 1890), Image.BICUBIC)
+        path = tmp_path / (Path(name).stem + (".png" if k == 2 else ".jpg"))
+        if k == 1:  # stored landscape, shown portrait: EXIF orientation 6 (rotate 90 degrees clockwise)
+            exif = Image.Exif()
+            exif[0x0112] = 6
+            image.save(path, quality=95, exif=exif)
+        else:
+            image.save(path, quality=95)
+        paths.append(path)
+    checked = check_input_images(paths, decode_side=1000)
+    assert checked["sizes"].tolist() == [[2520, 1890], [1890, 2520], [2520, 1890]]
+    assert [img.shape for img in checked["images"]] == [(945, 1260, 3), (1260, 945, 3), (1890, 2520, 3)]
+    full = full_size_images(paths, checked["images"], checked["sizes"])
+    assert [img.shape[:2] for img in full] == [(1890, 2520), (2520, 1890), (1890, 2520)]
+    assert full[2] is checked["images"][2]
+    np.testing.assert_array_equal(full[1], load_rgb(paths[1]))
+    # The reduced decode is the photo, smaller: within JPEG noise of the full decode shrunk the same way.
+    shrunk = np.asarray(Image.fromarray(full[0]).resize((1260, 945), Image.BOX), dtype=np.float64)
+    assert np.abs(shrunk - checked["images"][0]).mean() < 3.0
+    # Without a decode size (other backends) every photo is decoded in full.
+    assert [img.shape[:2] for img in check_input_images(paths)["images"]] == [(1890, 2520), (2520, 1890), (1890, 2520)]

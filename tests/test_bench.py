@@ -150,3 +150,24 @@ def test_a_time_budget_sets_every_methods_iterations_from_its_step_time(fern_dir
         assert final["train_seconds"] == pytest.approx(20.0, rel=0.25)
         last = [int(r["step"]) for r in rows if r["method"] == final["method"]][-1]
         assert last == iterations - 1
+
+
+def test_goals_compare_full_evaluations_else_the_same_sampled_pixels():
+    """The equal-time goal uses full-image PSNR where both runs have it, else PSNR on the same sampled
+    held-out pixels (said in the cell), else "not run"."""
+    from sparsepose_method.eval.report import goals_table
+
+    def run(label, psnr=None, sampled=None):
+        return {"method": label, "status": "ok", "psnr": psnr, "psnr_sampled": sampled, "sampled_pixels": 8192}
+
+    posefree = [
+        {"scene": "fern", "finals": [run("sparsepose 5 min", 17.0, 16.5), run("nerfacto 5 min", 13.5, 13.9)]},
+        {"scene": "horns", "finals": [run("sparsepose 5 min", 15.2, 15.0), run("nerfacto 5 min", None, 11.0),
+                                      run("depth-nerfacto 5 min", None, None)]},
+    ]
+    table = goals_table(posefree)
+    assert "| sparsepose 5 min minus nerfacto 5 min, pose-free | fern | +3.50 dB | ≥ 3 dB | met |" in table
+    assert ("| sparsepose 5 min minus nerfacto 5 min, pose-free | horns | +4.00 dB (on 8192 sampled held-out pixels) "
+            "| ≥ 3 dB | met |") in table
+    assert "| sparsepose 5 min minus depth-nerfacto 5 min, pose-free | horns | not run | ≥ 1.5 dB | not run |" in table
+    assert "| PSNR, pose-free, 20 min | fern | not run |" in table

@@ -243,3 +243,24 @@ def test_partial_prior_is_reused_from_the_cache(tmp_path, fern_split, temple_dir
     monkeypatch.setattr(api, "estimate_prior", lambda *a, **k: pytest.fail("cached prior not reused"))
     again, where_again = get_or_compute_prior(folder, settings=settings, progress=None)
     assert where_again == where and again.unregistered == ["templeSR0001.png"]
+
+
+def test_focal_starts_in_forked_processes_give_the_same_model(fern_split):
+    """The focal starts are independent reconstructions: run side by side in two forked processes they
+    give exactly the model one process gives (same poses, focal, points)."""
+    import dataclasses
+
+    from sparsepose_method.frontend.features import extract_sift, match_pairs
+    from sparsepose_method.frontend.images import load_rgb, to_gray
+    from sparsepose_method.frontend.sfm import SfmSettings, reconstruct_sparse
+
+    grays = [to_gray(load_rgb(p)) for p in fern_split.image_paths]
+    sizes = np.array([(g.shape[1], g.shape[0]) for g in grays])
+    features = extract_sift(grays)
+    matches = match_pairs(features, [(0, 1), (0, 2), (1, 2)])
+    serial = reconstruct_sparse(features, matches, sizes, dataclasses.replace(SfmSettings(), start_workers=1))
+    forked = reconstruct_sparse(features, matches, sizes, dataclasses.replace(SfmSettings(), start_workers=2))
+    assert serial.num_registered == 3
+    np.testing.assert_array_equal(forked.cam_to_world, serial.cam_to_world)
+    np.testing.assert_array_equal(forked.points, serial.points)
+    assert forked.focal_relative == serial.focal_relative

@@ -217,17 +217,29 @@ def load_protocol(root: Path, protocol: str) -> List[Dict]:
     return [load_bench(folder / scene) for scene in STANDARD_SCENES if (folder / scene / "final.json").exists()]
 
 
+def equal_time_gap(ours: Dict, other: Dict) -> tuple:
+    """``(PSNR of ours minus other, how it was measured)``: on every held-out pixel where both runs
+    were evaluated in full, else on the same sampled held-out pixels (``psnr_sampled``; the benchmark's
+    ``--final-eval sampled`` for baselines whose full evaluation takes hours on a CPU), else ``(None, "")``."""
+    if ours.get("psnr") is not None and other.get("psnr") is not None:
+        return ours["psnr"] - other["psnr"], ""
+    if ours.get("psnr_sampled") is not None and other.get("psnr_sampled") is not None:
+        pixels = other.get("sampled_pixels") or ours.get("sampled_pixels")
+        return ours["psnr_sampled"] - other["psnr_sampled"], f" (on {pixels or 'the same'} sampled held-out pixels)"
+    return None, ""
+
+
 def goals_table(posefree: Sequence[Dict]) -> str:
     """Issue 14's goals, scene by scene: measured value, the goal, met or by how much it is missed."""
     by_scene = {r["scene"]: {f["method"]: f for f in r["finals"] if f.get("status") == "ok"} for r in posefree}
     lines = ["| goal | scene | measured | goal | status |", "|---|---|---|---|---|"]
 
-    def row(goal: str, scene: str, value: Optional[float], target: float, signed: bool) -> None:
+    def row(goal: str, scene: str, value: Optional[float], target: float, signed: bool, basis: str = "") -> None:
         if value is None:
             lines.append(f"| {goal} | {scene} | {NOT_RUN} | ≥ {target:g} dB | {NOT_RUN} |")
             return
         status = "met" if value >= target else f"missed by {target - value:.2f} dB"
-        lines.append(f"| {goal} | {scene} | {value:{'+' if signed else ''}.2f} dB | ≥ {target:g} dB | {status} |")
+        lines.append(f"| {goal} | {scene} | {value:{'+' if signed else ''}.2f} dB{basis} | ≥ {target:g} dB | {status} |")
 
     for scene in ("fern", "horns"):
         run = by_scene.get(scene, {}).get("sparsepose 20 min", {})
@@ -235,11 +247,10 @@ def goals_table(posefree: Sequence[Dict]) -> str:
         row("PSNR, pose-free, 20 min, after test-time pose refinement", scene, run.get("psnr_refined"), 21.0, signed=False)
     for scene in STANDARD_SCENES:
         runs = by_scene.get(scene, {})
-        ours = runs.get("sparsepose 5 min", {}).get("psnr")
+        ours = runs.get("sparsepose 5 min", {})
         for baseline, margin in (("nerfacto 5 min", 3.0), ("depth-nerfacto 5 min", 1.5)):
-            other = runs.get(baseline, {}).get("psnr")
-            gap = None if ours is None or other is None else ours - other
-            row(f"sparsepose 5 min minus {baseline}, pose-free", scene, gap, margin, signed=True)
+            gap, basis = equal_time_gap(ours, runs.get(baseline, {}))
+            row(f"sparsepose 5 min minus {baseline}, pose-free", scene, gap, margin, signed=True, basis=basis)
     return "\n".join(lines)
 
 

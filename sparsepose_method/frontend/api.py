@@ -95,15 +95,18 @@ def _estimate_prior(image_paths, settings, progress) -> ScenePrior:
         raise SparsePoseInputError(f"pose_image_side must be at least 64 pixels, got {settings.pose_image_side}.",
                                    "Use about 1000 (the default); smaller sizes lose the detail features need.")
     paths = [Path(p) for p in image_paths]
-    t0 = time.perf_counter()
-    checked = check_input_images(paths)
-    checked["seconds"] = {"load": time.perf_counter() - t0}
     backend = resolve_backend(settings, progress)
+    t0 = time.perf_counter()
+    # The classical backend's poses need the photos at the pose working size only; the dense stage
+    # decodes them in full where that was smaller.
+    checked = check_input_images(paths, decode_side=settings.pose_image_side if backend == "classical" else None)
+    checked["seconds"] = {"load": time.perf_counter() - t0}
     say(progress, f"front end: {backend} on {len(paths)} images from {paths[0].parent}")
     if backend == "classical":
         from sparsepose_method.frontend.classical import run_classical
 
-        return run_classical(paths, checked["images"], checked["sha256"], settings, progress, checked["seconds"])
+        return run_classical(paths, checked["images"], checked["sizes"], checked["sha256"], settings, progress,
+                             checked["seconds"])
     if backend == "given":
         from sparsepose_method.frontend.given_poses import run_given
 

@@ -18,7 +18,7 @@ import numpy as np
 from sparsepose_method.errors import SparsePoseInputError
 from sparsepose_method.frontend.assembly import assemble_prior
 from sparsepose_method.frontend.features import extract_sift, match_pairs, retrieval_pairs
-from sparsepose_method.frontend.images import resize_rgb, scale_intrinsics, to_gray, working_size
+from sparsepose_method.frontend.images import full_size_images, resize_rgb, scale_intrinsics, to_gray, working_size
 from sparsepose_method.frontend.object_centric import register_object_centric
 from sparsepose_method.frontend.reliability import assess_feature_model, silhouette_verdict
 from sparsepose_method.frontend.scene_prior import ScenePrior
@@ -26,11 +26,12 @@ from sparsepose_method.frontend.settings import FrontendSettings, say
 from sparsepose_method.frontend.sfm import SfmSettings, observations_explained, reconstruct_sparse
 
 
-def working_images(images, max_side: int) -> Tuple[List[np.ndarray], np.ndarray, np.ndarray]:
-    """The photos at the pose working size: ``(images, working sizes (N, 2), own sizes (N, 2))``."""
-    own = np.array([(img.shape[1], img.shape[0]) for img in images], dtype=np.int64)
-    work = [resize_rgb(img, working_size(w, h, max_side)) for img, (w, h) in zip(images, own)]
-    return work, np.array([(img.shape[1], img.shape[0]) for img in work], dtype=np.int64), own
+def working_images(images, own_sizes: np.ndarray, max_side: int) -> Tuple[List[np.ndarray], np.ndarray]:
+    """The photos at the pose working size, from ``images`` decoded at that size or larger (any size
+    between it and the photos' own ``(N, 2)`` sizes): ``(images, working sizes (N, 2))``. The working
+    size follows from the own size alone, so it does not depend on how the photos were decoded."""
+    work = [resize_rgb(img, working_size(w, h, max_side)) for img, (w, h) in zip(images, np.asarray(own_sizes))]
+    return work, np.array([(img.shape[1], img.shape[0]) for img in work], dtype=np.int64)
 
 
 def features_and_matches(images, settings: FrontendSettings, seconds: Dict[str, float], progress):
@@ -116,9 +117,22 @@ def _check_exif_focal(model, focal_source: str, features, matches, sizes, settin
     return free, f"self-calibrated ({focal_source} explained {share:.0%} as many observations)"
 
 
-def run_classical(paths, images, hashes, settings: FrontendSettings, progress, seconds: Dict[str, float]) -> ScenePrior:
+def _full_size(paths, images, own_sizes: np.ndarray, seconds: Dict[str, float]) -> List[np.ndarray]:
+    """The photos at their own size for the dense stage (``seconds["full_decode"]``: decoding again
+    those read at a reduced size for the poses; counted with the dense stage, not the poses)."""
+    t0 = time.perf_counter()
+    full = full_size_images(paths, images, own_sizes)
+    seconds["full_decode"] = time.perf_counter() - t0
+    return full
+
+
+def run_classical(paths, images, own_sizes: np.ndarray, hashes, settings: FrontendSettings, progress,
+                  seconds: Dict[str, float]) -> ScenePrior:
+    """Poses from ``images`` (decoded at the pose working size or larger; ``own_sizes`` ``(N, 2)`` are the
+    photos' own), then the dense prior on the photos at their own size."""
     t_start = time.perf_counter() - seconds.get("load", 0.0)
-    work, work_sizes, own_sizes = working_images(images, settings.pose_image_side)
+    own_sizes = np.asarray(own_sizes, dtype=np.int64)
+    work, work_sizes = working_images(images, own_sizes, settings.pose_image_side)
     if (work_sizes != own_sizes).any():
         say(progress, f"front end: poses at {work_sizes[0][0]}x{work_sizes[0][1]} (photos {own_sizes[0][0]}x{own_sizes[0][1]}; "
             f"--pose-image-side {settings.pose_image_side})")
@@ -144,7 +158,8 @@ def run_classical(paths, images, hashes, settings: FrontendSettings, progress, s
         say(progress, f"front end: {message}")
         if found is not None:
             quality = {"pose_method": "silhouettes", "focal_source": focal_source, **silhouette_verdict(focal_source)}
-            return assemble_prior(paths, images, hashes, scale_intrinsics(found.intrinsics, work_sizes, own_sizes),
+            return assemble_prior(paths, _full_size(paths, images, own_sizes, seconds), hashes,
+                                  scale_intrinsics(found.intrinsics, work_sizes, own_sizes),
                                   found.cam_to_world, found.points, settings, "classical", seconds, (), progress,
                                   quality=quality)
     failed = [n for n, r in zip(names, model.registered) if not r]
@@ -178,6 +193,7 @@ def run_classical(paths, images, hashes, settings: FrontendSettings, progress, s
     quality = {"pose_method": "features", "reprojection_error_px": float(model.reprojection_error_px),
                "pose_image_size": [int(x) for x in work_sizes[0]], "focal_source": focal_source, **verdict}
     return assemble_prior(
-        [paths[i] for i in keep], [images[i] for i in keep], [hashes[i] for i in keep], intrinsics[keep],
+        [paths[i] for i in keep], _full_size([paths[i] for i in keep], [images[i] for i in keep], own_sizes[keep], seconds),
+        [hashes[i] for i in keep], intrinsics[keep],
         model.cam_to_world[keep], points, settings, "classical", seconds, failed, progress, quality=quality,
     )

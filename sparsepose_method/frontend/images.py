@@ -9,19 +9,22 @@ import numpy as np
 
 from sparsepose_method.errors import SparsePoseInputError
 from sparsepose_method.frontend.scene_prior import sha256_of_file
-from sparsepose_method.image_files import load_image_uint8
+from sparsepose_method.image_files import image_size, load_image_uint8
 
 MIN_VIEWS = 3
+TEXTURE_SIDE = 1000
+"""The texture check runs on the photos at most this long (cheap at any photo size)."""
 
 
-def load_rgb(path: Path) -> np.ndarray:
+def load_rgb(path: Path, min_side: Optional[int] = None) -> np.ndarray:
     """``(H, W, 3)`` uint8 RGB of an image file, decoded by :func:`~sparsepose_method.image_files.load_image_uint8`
-    (EXIF orientation, grey/palette/16-bit handling, clear errors).
+    (EXIF orientation, grey/palette/16-bit handling, clear errors), at a reduced size whose longer side
+    is at least ``min_side`` where the format allows it (JPEG).
 
     Convention: an alpha channel (e.g. NeRF-synthetic renders) is composited onto white, the
     background NeRF methods train these scenes with.
     """
-    image = load_image_uint8(Path(path), keep_alpha=True)
+    image = load_image_uint8(Path(path), keep_alpha=True, min_side=min_side)
     if image.shape[-1] == 4:
         alpha = image[..., 3:].astype(np.float32) / 255.0
         image = np.round(image[..., :3] * alpha + 255.0 * (1.0 - alpha)).astype(np.uint8)
@@ -116,14 +119,17 @@ def resolve_views(images_dir: Path, views: Optional[Sequence[Union[str, int]]] =
 
 
 def check_input_images(
-    image_paths: Sequence[Path], min_texture: float = 0.004, hashes: Optional[List[str]] = None
+    image_paths: Sequence[Path], min_texture: float = 0.004, hashes: Optional[List[str]] = None,
+    decode_side: Optional[int] = None,
 ) -> Dict[str, object]:
     """Reject inputs the front end cannot work with, naming the failing images.
 
     Checks: at least 3 images; no two files with identical bytes; every image readable and with
     some texture (99th-percentile gradient magnitude ``>= min_texture``, intensities in [0, 1]).
 
-    Returns ``{"sha256": [...], "images": [(H, W, 3) uint8, ...]}`` so files are read once.
+    Returns ``{"sha256": [...], "images": [(H, W, 3) uint8, ...], "sizes": (N, 2)}`` so files are
+    read once: the images decoded at a reduced size with a longer side of at least ``decode_side``
+    where the format allows (:func:`load_rgb`; None: in full), ``sizes`` the photos' own (width, height).
     """
     paths = [Path(p) for p in image_paths]
     if len(paths) < MIN_VIEWS:
@@ -141,13 +147,21 @@ def check_input_images(
                 "Each view must be a different photo; remove the duplicate or pick other --views.",
             )
         seen[digest] = path
-    images = [load_rgb(p) for p in paths]
+    images = [load_rgb(p, min_side=None if decode_side is None else max(decode_side, TEXTURE_SIDE)) for p in paths]
+    sizes = np.array([image_size(p) for p in paths], dtype=np.int64)
     # Measured at most 1000 px wide, where it costs little at any photo size; smaller photos are as they are.
     flat = [p.name for p, img in zip(paths, images)
-            if texture_score(to_gray(resize_rgb(img, working_size(img.shape[1], img.shape[0], 1000)))) < min_texture]
+            if texture_score(to_gray(resize_rgb(img, working_size(img.shape[1], img.shape[0], TEXTURE_SIDE)))) < min_texture]
     if flat:
         raise SparsePoseInputError(
             f"These images have no texture to match (nearly uniform): {', '.join(flat)}.",
             "Replace them with photos showing the scene's detail, or leave them out with --views.",
         )
-    return {"sha256": digests, "images": images}
+    return {"sha256": digests, "images": images, "sizes": sizes}
+
+
+def full_size_images(image_paths: Sequence[Path], images: Sequence[np.ndarray], sizes: np.ndarray) -> List[np.ndarray]:
+    """The photos at their own ``sizes`` ``(N, 2)``: those of ``images`` already at that size are kept, the
+    others (decoded at a reduced size for the poses) are decoded again in full."""
+    return [img if (img.shape[1], img.shape[0]) == tuple(size) else load_rgb(path)
+            for path, img, size in zip(image_paths, images, np.asarray(sizes))]

@@ -1,7 +1,7 @@
 """Front-end time and accuracy against the number of views and against the photos' size.
 
     python benchmarks/frontend_scaling.py [--data ../shared/data] [--views 3 6 12 24] [--sides 504 1008 2016 4032]
-                                          [--part views|sizes|all]
+                                          [--part views|sizes|all] [--repeats 3]
 
 Views: 3, 6, 12, 24 training views of ``horns_llff`` (62 views; LLFF split, every 8th image held out,
 training views spread evenly over the rest), our classical backend end to end beside plain pycolmap
@@ -43,7 +43,7 @@ from sparsepose_method.eval.splits import llff_train_views  # noqa: E402
 
 COLUMNS = ["part", "views", "image_side", "method", "registered", "rra@5", "rta@5", "ate_percent", "focal_error",
            "reliable", "pose_seconds", "seconds_per_view", "time_vs_pycolmap", "features_seconds", "sfm_seconds",
-           "reliability_seconds", "dense_seconds", "rotation_vs_1008_deg", "reasons"]
+           "reliability_seconds", "dense_seconds", "rotation_vs_1008_deg", "pose_seconds_range", "reasons"]
 
 
 def horns_views(data: Path, count: int) -> PosedViews:
@@ -180,6 +180,8 @@ def main() -> int:
     parser.add_argument("--views", nargs="+", type=int, default=[3, 6, 12, 24])
     parser.add_argument("--sides", nargs="+", type=int, default=[504, 1008, 2016, 4032])
     parser.add_argument("--part", choices=["views", "sizes", "mappers", "all"], default="all")
+    parser.add_argument("--repeats", type=int, default=3,
+                        help="sizes part: runs of ours per size; the row is the median run by pose time")
     parser.add_argument("--mapper-views", nargs="+", type=int, default=[3, 6, 12])
     parser.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "frontend_scaling")
     args = parser.parse_args()
@@ -196,9 +198,16 @@ def main() -> int:
             print("  " + ", ".join(f"{k}={fmt(v)}" for k, v in rows[-1].items()), flush=True)
     if args.part in ("sizes", "all"):
         base = horns_views(args.data, 3)
+        spread = {}
         with tempfile.TemporaryDirectory() as tmp:
             sets = {side: resampled(base, side, Path(tmp) / str(side)) for side in args.sides}
-            results = {side: run_ours(sets[side], "ignore") for side in args.sides}
+            results = {}
+            for side in args.sides:
+                # Median run by pose time (a shared VM's timings vary by ~30% between runs); the spread is reported.
+                repeats = sorted((run_ours(sets[side], "ignore") for _ in range(args.repeats)),
+                                 key=lambda r: r[2].seconds["poses"])
+                results[side] = repeats[len(repeats) // 2]
+                spread[side] = f"{repeats[0][2].seconds['poses']:.2f}-{repeats[-1][2].seconds['poses']:.2f}"
             reference = results.get(1008, results[args.sides[0]])[0]
             for side in args.sides:
                 gt = sets[side]
@@ -208,6 +217,7 @@ def main() -> int:
                 est, reg, prior, focal = results[side]
                 rows.append(row_for("sizes", gt, "ours_classical", est, reg, prior.seconds, focal, prior, baseline=secs,
                                     reference=reference))
+                rows[-1]["pose_seconds_range"] = spread[side]
                 print("  " + ", ".join(f"{k}={fmt(v)}" for k, v in rows[-1].items()), flush=True)
     mapper_rows = compare_mappers(args.data, args.mapper_views) if args.part in ("mappers", "all") else []
     command = "python " + " ".join(shlex.quote(a) for a in sys.argv)
@@ -225,7 +235,7 @@ def main() -> int:
         writer.writeheader()
         writer.writerows(rows)
         writer.writerows({**r, "part": "mappers", "method": r["mapper"]} for r in mapper_rows)
-    table = markdown_table(rows, COLUMNS, {"rra@5", "rta@5"}, text=("reasons", "registered", "part", "method")) if rows else ""
+    table = markdown_table(rows, COLUMNS, {"rra@5", "rta@5"}, text=("reasons", "registered", "part", "method", "pose_seconds_range")) if rows else ""
     if mapper_rows:
         table += ("\n\n## Mappers on the same keypoints and matches (EXIF ignored: both self-calibrate)\n\n"
                   + markdown_table(mapper_rows, list(mapper_rows[0]), {"rra@5", "rta@5"}, text=("views", "mapper", "registered")))
@@ -244,6 +254,8 @@ extraction + exhaustive matching + incremental mapping (pycolmap); dense_seconds
 of those photos and the plane sweep, reported separately. The focal starts of the sparse-view builder
 run in one forked process per CPU (2 here). focal_error = estimated / true focal - 1 (median over views).
 rotation_vs_1008_deg: largest difference of a relative rotation from the 1008-px run of the same views.
+Sizes part: ours ran --repeats times per size; its row is the median run by pose time and
+pose_seconds_range the fastest-slowest of those runs (timings on this shared VM vary by up to ~30%).
 The views part uses the photos as stored (horns' PNGs carry an EXIF focal, which ours uses and holds);
 the sizes part drops EXIF, so ours self-calibrates there. ![plot](frontend_scaling.png)"""
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import warnings
 from dataclasses import dataclass
 from itertools import combinations
-from typing import Dict, List, Sequence, Tuple
+from typing import Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
@@ -50,37 +50,50 @@ def extract_sift(
     peak_threshold: float = 0.004,
     affine_shape: bool = False,
     domain_size_pooling: bool = False,
+    workers: Optional[int] = None,
 ) -> List[ImageFeatures]:
     """SIFT keypoints + descriptors with pycolmap (CPU) for ``(H, W)`` float32 images in [0, 1].
 
     ``peak_threshold`` below COLMAP's default (0.0067) keeps more features on low-contrast objects;
     ``affine_shape``/``domain_size_pooling`` trade time for invariance to strong viewpoint change.
-    The first octave follows :func:`sift_first_octave`.
+    The first octave follows :func:`sift_first_octave`. The photos are independent: ``workers`` forked
+    processes take one each (:func:`~sparsepose_method.frontend.parallel.map_forked`; None: one per
+    usable CPU), with the same features as one process.
     """
+    from sparsepose_method.frontend.parallel import map_forked
+
+    options = (int(max_features), float(peak_threshold), bool(affine_shape), bool(domain_size_pooling))
+    return map_forked(lambda gray: _sift_of_image(gray, *options), list(gray_images), workers)
+
+
+_SIFT_EXTRACTORS: Dict[tuple, object] = {}
+"""pycolmap extractors of this process by (process id, options): a forked worker builds its own."""
+
+
+def _sift_of_image(gray: np.ndarray, max_features: int, peak_threshold: float, affine_shape: bool,
+                   domain_size_pooling: bool) -> ImageFeatures:
+    import os
+
     import pycolmap
 
     quiet_pycolmap()
-    extractors = {}
-    out = []
-    for gray in gray_images:
-        octave = sift_first_octave(gray.shape[1], gray.shape[0])
-        if octave not in extractors:
-            options = pycolmap.FeatureExtractionOptions()
-            options.num_threads = -1
-            options.sift.max_num_features = int(max_features)
-            options.sift.peak_threshold = float(peak_threshold)
-            options.sift.estimate_affine_shape = bool(affine_shape)
-            options.sift.domain_size_pooling = bool(domain_size_pooling)
-            options.sift.first_octave = octave
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore", DeprecationWarning)
-                extractors[octave] = pycolmap.Sift(options, device=pycolmap.Device.cpu)
-        sift = extractors[octave]
-        kp, desc = sift.extract(np.ascontiguousarray(gray, dtype=np.float32))
-        desc = np.asarray(desc, dtype=np.float32)
-        desc /= np.maximum(np.linalg.norm(desc, axis=1, keepdims=True), 1e-12)
-        out.append(ImageFeatures(keypoints=np.asarray(kp[:, :2], dtype=np.float64), descriptors=desc))
-    return out
+    octave = sift_first_octave(gray.shape[1], gray.shape[0])
+    key = (os.getpid(), octave, max_features, peak_threshold, affine_shape, domain_size_pooling)
+    if key not in _SIFT_EXTRACTORS:
+        options = pycolmap.FeatureExtractionOptions()
+        options.num_threads = -1
+        options.sift.max_num_features = max_features
+        options.sift.peak_threshold = peak_threshold
+        options.sift.estimate_affine_shape = affine_shape
+        options.sift.domain_size_pooling = domain_size_pooling
+        options.sift.first_octave = octave
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", DeprecationWarning)
+            _SIFT_EXTRACTORS[key] = pycolmap.Sift(options, device=pycolmap.Device.cpu)
+    kp, desc = _SIFT_EXTRACTORS[key].extract(np.ascontiguousarray(gray, dtype=np.float32))
+    desc = np.asarray(desc, dtype=np.float32)
+    desc /= np.maximum(np.linalg.norm(desc, axis=1, keepdims=True), 1e-12)
+    return ImageFeatures(keypoints=np.asarray(kp[:, :2], dtype=np.float64), descriptors=desc)
 
 
 def mutual_nn_ratio_matches(desc1: np.ndarray, desc2: np.ndarray, ratio: float = 0.85) -> np.ndarray:

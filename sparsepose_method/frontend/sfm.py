@@ -24,6 +24,7 @@ from typing import Dict, List, Optional, Sequence, Tuple
 import numpy as np
 
 from sparsepose_method.frontend.features import ImageFeatures, quiet_pycolmap
+from sparsepose_method.frontend.parallel import map_forked
 
 
 @dataclass
@@ -804,21 +805,19 @@ def _reconstruct_sparse(features, matches, image_sizes, settings) -> SparseModel
     # With two views the focal is not observable: keep the guess rather than pick among starts.
     starts = [focal_rel] if known or first.registered.sum() < 3 else list(settings.focal_starts)
     best, best_key = None, None
-    for model in _models_from_starts(starts, (features, matches, guided, sizes, settings, int(first.registered.sum()))):
+    # The starts are independent: side by side in forked processes, the same models as one after another.
+    inputs = (features, matches, guided, sizes, settings, int(first.registered.sum()))
+    for model in map_forked(lambda start: _model_from_start(start, inputs), starts, settings.start_workers):
         key = (model.num_registered, observations_explained(model, settings.focal_select_px))
         if best_key is None or key > best_key:
             best, best_key = model, key
     return best
 
 
-_START_INPUTS: Optional[tuple] = None
-"""What the forked workers of :func:`_models_from_starts` read (inherited, not pickled)."""
-
-
-def _model_from_start(start: float, inputs: Optional[tuple] = None) -> SparseModel:
+def _model_from_start(start: float, inputs: tuple) -> SparseModel:
     """One focal start's polished reconstruction (with the guided matches; with the putative ones where
     those register fewer views than the first pass did)."""
-    features, matches, guided, sizes, settings, first_registered = inputs or _START_INPUTS
+    features, matches, guided, sizes, settings, first_registered = inputs
     builder = _Builder(features, guided, sizes, settings, start)
     builder.run()
     if builder.registered.sum() < first_registered:
@@ -827,42 +826,6 @@ def _model_from_start(start: float, inputs: Optional[tuple] = None) -> SparseMod
     if builder.registered.sum() >= 3:
         builder.polish(refine_focal=not settings.fix_focal)
     return builder.model()
-
-
-def usable_cpus() -> int:
-    """CPUs this process may run on (its affinity mask where the OS has one, e.g. under ``taskset``)."""
-    import os
-
-    try:
-        return len(os.sched_getaffinity(0))
-    except AttributeError:  # not on Linux
-        return os.cpu_count() or 1
-
-
-def _models_from_starts(starts: Sequence[float], inputs: tuple) -> List[SparseModel]:
-    """:func:`_model_from_start` for every start, in order; in forked processes when several CPUs are
-    free to this process (``SfmSettings.start_workers``). The starts are independent, so the result
-    is the same either way; measured on 3 horns views at 1008 px with 2 CPUs: ``benchmarks/frontend_scaling.py``.
-
-    Convention: where fork is unavailable (not Linux/macOS) or a worker dies, the starts run here.
-    """
-    import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor
-    from concurrent.futures.process import BrokenProcessPool
-
-    global _START_INPUTS
-    settings = inputs[4]
-    workers = min(len(starts), settings.start_workers or usable_cpus())
-    if workers > 1 and "fork" in multiprocessing.get_all_start_methods():
-        _START_INPUTS = inputs
-        try:
-            with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("fork")) as pool:
-                return list(pool.map(_model_from_start, starts))
-        except (BrokenProcessPool, OSError):
-            pass
-        finally:
-            _START_INPUTS = None
-    return [_model_from_start(start, inputs) for start in starts]
 
 
 def triangulate_with_poses(

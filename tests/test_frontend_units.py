@@ -217,3 +217,45 @@ def test_polish_readmits_dropped_observations_within_its_threshold():
     proj, _ = project_batch(builder.points, builder.w2c, builder.k_all())
     err = np.linalg.norm(proj - builder.uv, axis=-1)[mask]
     assert err.max() <= builder.settings.polish_max_error * sizes.max() + 1e-6
+
+
+def test_map_forked_keeps_order_runs_closures_and_falls_back_in_process():
+    import os
+
+    from sparsepose_method.frontend.parallel import map_forked
+
+    offset = 10  # a closure: the workers inherit it by fork
+
+    def job(x):
+        return x + offset, os.getpid()
+
+    forked = map_forked(job, list(range(7)), workers=2)
+    assert [value for value, _ in forked] == list(range(10, 17))
+    assert os.getpid() not in {pid for _, pid in forked}
+    assert {pid for _, pid in map_forked(job, [1, 2, 3], workers=1)} == {os.getpid()}
+    assert map_forked(job, [], workers=2) == []
+    # Inside a worker a further call runs there, in order, rather than forking again.
+    nested = map_forked(lambda x: [pid for _, pid in map_forked(job, [x, x])], [1, 2], workers=2)
+    assert all(len(set(pids)) == 1 for pids in nested)
+
+
+def test_map_forked_reraises_a_failing_job():
+    from sparsepose_method.frontend.parallel import map_forked
+
+    def job(x):
+        if x == 2:
+            raise ValueError("bad item 2")
+        return x
+
+    with pytest.raises(ValueError, match="bad item 2"):
+        map_forked(job, [1, 2, 3], workers=2)
+
+
+def test_sift_in_forked_processes_equals_one_process():
+    rng = np.random.default_rng(3)
+    grays = [np.clip(rng.random((120, 160)) * 0.5 + np.linspace(0, 0.5, 160)[None], 0, 1).astype(np.float32) for _ in range(3)]
+    serial, forked = extract_sift(grays, workers=1), extract_sift(grays, workers=2)
+    assert all(len(f.keypoints) > 20 for f in serial)
+    for a, b in zip(serial, forked):
+        np.testing.assert_array_equal(a.keypoints, b.keypoints)
+        np.testing.assert_array_equal(a.descriptors, b.descriptors)

@@ -141,9 +141,14 @@ def _same_on_every_rank(total_steps: int) -> int:
 
 def apply_total_steps(trainer, total_steps: int) -> None:
     """Schedule everything over ``total_steps``: the optimizers' schedulers (``max_steps``), the
-    model's own schedules (``set_total_steps`` where it has one) and ``trainer.config.max_num_iterations``
-    (what config.yml records)."""
+    model's own schedules (``set_total_steps`` where it has one), ``trainer.config.max_num_iterations``
+    (what config.yml records) and the console's "% Done" and ETA (nerfstudio's writer reads its
+    ``GLOBAL_BUFFER["max_iter"]``, set once from the iteration cap at start-up)."""
+    from nerfstudio.utils import writer
+
     trainer.config.max_num_iterations = int(total_steps)
+    if "max_iter" in writer.GLOBAL_BUFFER:
+        writer.GLOBAL_BUFFER["max_iter"] = int(total_steps)
     # nerfstudio's schedulers read max_steps from their config object at every step, and the trainer's
     # Optimizers holds those same objects.
     for group in trainer.optimizers.config.values():

@@ -135,6 +135,20 @@ def test_budget_sets_every_schedule_and_stops_at_t(monkeypatch):
     assert clock.now == pytest.approx(100.0, abs=0.5)
 
 
+def test_the_console_progress_follows_t(monkeypatch):
+    """nerfstudio's "% Done" and ETA divide by the iteration count the writer was set up with (the cap);
+    once T is set they divide by T."""
+    from nerfstudio.utils import writer
+
+    monkeypatch.setitem(writer.GLOBAL_BUFFER, "max_iter", 30_000)
+    clock = _FakeClock()
+    monkeypatch.setattr(training_budget.time, "perf_counter", clock)
+    trainer, _, _ = _fake_trainer(clock, seconds_per_step=0.5, slow_first=1.0)
+    budget = TrainingTimeBudget(trainer, budget_s=100.0, max_iterations=30_000)
+    _run(trainer, 30_000)
+    assert writer.GLOBAL_BUFFER["max_iter"] == budget.total_steps == 190
+
+
 def test_budget_is_corrected_once_when_the_steps_get_cheaper(monkeypatch):
     clock = _FakeClock()
     monkeypatch.setattr(training_budget.time, "perf_counter", clock)

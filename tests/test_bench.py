@@ -171,3 +171,14 @@ def test_goals_compare_full_evaluations_else_the_same_sampled_pixels():
             "| ≥ 3 dB | met |") in table
     assert "| sparsepose 5 min minus depth-nerfacto 5 min, pose-free | horns | not run | ≥ 1.5 dB | not run |" in table
     assert "| PSNR, pose-free, 20 min | fern | not run |" in table
+
+
+def test_sampled_psnr_table_includes_runs_evaluated_on_sampled_pixels_only():
+    from sparsepose_method.eval.report import sampled_psnr_table
+
+    runs = [{"scene": "horns", "finals": [{"method": "sparsepose 5 min", "status": "ok", "psnr": 15.2, "psnr_sampled": 15.01},
+                                           {"method": "nerfacto 5 min", "status": "ok", "psnr_sampled": 11.5}]},
+            {"scene": "lego", "finals": [{"method": "nerfacto 5 min", "status": "failed: x"}]}]
+    table = sampled_psnr_table(runs, ["sparsepose 5 min", "nerfacto 5 min"], ["horns", "lego", "temple"])
+    assert "| sparsepose 5 min | 15.01 | not run | not run |" in table
+    assert "| nerfacto 5 min | 11.50 | failed | not run |" in table

@@ -211,6 +211,20 @@ under equal conditions, and none of them was measured here.
 """
 
 
+def sampled_psnr_table(runs: Sequence[Dict], methods: Sequence[str], scenes: Sequence[str]) -> str:
+    """PSNR of every run on the same sampled held-out pixels (``psnr_sampled``, the last evaluation of
+    each run), method by scene: the comparison that includes runs evaluated on those pixels only.
+
+    Convention: "not run" / "failed" as in :func:`nvs_table`; "–" where a run has no sampled PSNR.
+    """
+    by_scene = {r["scene"]: {f["method"]: f for f in r["finals"]} for r in runs}
+    lines = ["| method | " + " | ".join(scenes) + " |", "|" + "---|" * (1 + len(scenes))]
+    for method in methods:
+        cells = [_metric_cell(by_scene.get(scene, {}).get(method), "psnr_sampled") for scene in scenes]
+        lines.append(f"| {method} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
 def load_protocol(root: Path, protocol: str) -> List[Dict]:
     """``load_bench`` dicts of ``root/<protocol>/<scene>/`` (benchmarks/nvs.py's layout), scenes that ran."""
     folder = Path(root) / protocol
@@ -281,6 +295,15 @@ def protocol_report(root: Path, poses: Optional[Path] = None, ablation: Optional
         "Only sparsepose's datamanager has the refinement; the baselines' rows stay \"not run\".",
         "",
         nvs_table(posefree, RUN_ORDER, suffix="_refined", scenes=STANDARD_SCENES),
+        "",
+        "## Pose-free, PSNR on the same sampled held-out pixels",
+        "",
+        "Each run's last evaluation on the same 8192 held-out pixels (drawn with one seed over the test views).",
+        "The baselines' full-image evaluation takes hours on this CPU (nerfacto renders about 350 rays/s), so",
+        "where it was not run (`benchmarks/nvs.py --final-eval sampled`) this is the equal-time comparison the",
+        "goals below use; it has no SSIM or LPIPS.",
+        "",
+        sampled_psnr_table(posefree, RUN_ORDER, STANDARD_SCENES),
         "",
         "## Ground-truth poses",
         "",

@@ -378,6 +378,12 @@ def fmt(x, pct=False):
     return f"{100 * x:.0f}%" if pct else (f"{x:.3g}" if isinstance(x, float) else str(x))
 
 
+def dense_seconds(seconds: dict):
+    """A prior's dense-stage time: the full-size decode of photos read smaller for the poses + the sweep
+    (None for a method without a dense stage)."""
+    return seconds["dense"] + seconds.get("full_decode", 0.0) if "dense" in seconds else None
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--data", type=Path, default=ROOT.parent / "shared" / "data")
@@ -415,7 +421,7 @@ def main() -> int:
                 "features_seconds": seconds.get("features") if method == "ours_classical" else None,
                 "sfm_seconds": seconds.get("sfm") if method == "ours_classical" else None,
                 "reliability_seconds": seconds.get("reliability") if method == "ours_classical" else None,
-                "dense_seconds": seconds.get("dense", 0.0) + seconds.get("full_decode", 0.0),
+                "dense_seconds": dense_seconds(seconds),
                 "focal_error": focal_error_of(prior, gt) if method == "ours_classical" else None,
                 "reliable": prior.quality.get("reliable") if method == "ours_classical" and prior is not None else None,
                 "reasons": "; ".join(prior.quality.get("reasons", [])) if method == "ours_classical" and prior is not None else None,

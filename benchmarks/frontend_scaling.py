@@ -34,7 +34,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
-from frontend_poses import cpu_model, fmt, markdown_table, run_pycolmap_defaults  # noqa: E402
+from frontend_poses import cpu_model, dense_seconds, fmt, markdown_table, run_pycolmap_defaults  # noqa: E402
 
 from sparsepose_method.cameras import PosedViews  # noqa: E402
 from sparsepose_method.data.scene_readers import read_posed_views  # noqa: E402
@@ -104,7 +104,7 @@ def row_for(part, gt, method, est, reg, seconds, focal=None, prior=None, baselin
         row["time_vs_pycolmap"] = row["pose_seconds"] / baseline
     if prior is not None:
         row.update({"features_seconds": seconds.get("features"), "sfm_seconds": seconds.get("sfm"),
-                    "reliability_seconds": seconds.get("reliability"), "dense_seconds": seconds.get("dense", 0.0) + seconds.get("full_decode", 0.0),
+                    "reliability_seconds": seconds.get("reliability"), "dense_seconds": dense_seconds(seconds),
                     "reliable": prior.quality.get("reliable"), "reasons": "; ".join(prior.quality.get("reasons", []))})
     if reference is not None and reg.all():
         from sparsepose_method.frontend.reliability import relative_rotation_change_deg

@@ -43,11 +43,10 @@ def realigned_psnr(config: Path) -> dict:
     sim = umeyama_sim3(before_centres, after_centres)
     psnr_before = sampled_psnr(pipeline, 8192)
     cameras = pipeline.datamanager.eval_dataset.cameras
-    rotation = torch.from_numpy(sim.rotation).float()
-    c2w = cameras.camera_to_worlds.clone()
-    c2w[:, :3, :3] = rotation @ c2w[:, :3, :3]
-    c2w[:, :3, 3] = sim.scale * c2w[:, :3, 3] @ rotation.T + torch.from_numpy(sim.translation).float()
-    cameras.camera_to_worlds = c2w
+    c2w = np.tile(np.eye(4), (len(cameras), 1, 1))
+    c2w[:, :3, :4] = cameras.camera_to_worlds.cpu().double().numpy()
+    moved = torch.from_numpy(sim.apply_to_poses(c2w)[:, :3, :4]).to(cameras.camera_to_worlds)
+    cameras.camera_to_worlds = moved
     angle = float(np.degrees(np.arccos(np.clip((np.trace(sim.rotation) - 1) / 2, -1, 1))))
     return {"camera_optimizer": model.config.camera_optimizer.mode, "rig_rotation_deg": angle, "rig_scale": sim.scale,
             "psnr_sampled": psnr_before, "psnr_sampled_realigned": sampled_psnr(pipeline, 8192)}

@@ -783,13 +783,7 @@ def _reconstruct_sparse(features, matches, image_sizes, settings) -> SparseModel
     known = settings.focal is not None
     focal_rel = settings.focal / longer if known else settings.focal_guess
 
-    def build(match_set, f_rel) -> _Builder:
-        # A build holds its focal; a free focal is left to the final polish.
-        builder = _Builder(features, match_set, sizes, settings, f_rel)
-        builder.run()
-        return builder
-
-    first = build(matches, focal_rel)
+    first = _built(features, matches, sizes, settings, focal_rel)
     if first.registered.sum() < 2:
         return first.model()
     # Guided matching along the first model's epipolar lines: its fundamental matrices fit the data
@@ -814,15 +808,21 @@ def _reconstruct_sparse(features, matches, image_sizes, settings) -> SparseModel
     return best
 
 
+def _built(features, matches, sizes, settings: SfmSettings, focal_rel: float) -> _Builder:
+    """An incremental reconstruction run at ``focal_rel``: a build holds its focal; a free focal is
+    left to the final polish."""
+    builder = _Builder(features, matches, sizes, settings, focal_rel)
+    builder.run()
+    return builder
+
+
 def _model_from_start(start: float, inputs: tuple) -> SparseModel:
     """One focal start's polished reconstruction (with the guided matches; with the putative ones where
     those register fewer views than the first pass did)."""
     features, matches, guided, sizes, settings, first_registered = inputs
-    builder = _Builder(features, guided, sizes, settings, start)
-    builder.run()
+    builder = _built(features, guided, sizes, settings, start)
     if builder.registered.sum() < first_registered:
-        builder = _Builder(features, matches, sizes, settings, start)
-        builder.run()
+        builder = _built(features, matches, sizes, settings, start)
     if builder.registered.sum() >= 3:
         builder.polish(refine_focal=not settings.fix_focal)
     return builder.model()

@@ -1,14 +1,18 @@
-"""L_U (patch Pearson) and L_M (confidence-weighted) depth losses."""
+"""L_U (patch Pearson), L_M (confidence-weighted) and free-space depth losses."""
 
 from __future__ import annotations
+
+from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 
+from conftest import fern_plane_prior, tiny_trainer_config
 from sparsepose_method.model.losses import (
     PearsonDepthLoss,
     confidence_depth_loss,
+    free_space_loss,
     pearson_depth_loss,
     ray_distance_to_z_depth,
     z_depth_to_ray_distance,
@@ -109,3 +113,58 @@ def test_depth_conversions_roundtrip():
     torch.testing.assert_close(ray_distance_to_z_depth(distance, norms), z, equal_nan=True)
     with pytest.raises(ValueError, match="same shape"):
         z_depth_to_ray_distance(torch.zeros(3, 1), torch.zeros(3))
+
+
+def _two_rays():
+    # Ray 0: samples ending at 1, 2, 3, 4 with weights 0.1, 0.2, 0.3, 0.4; ray 1: all weight on the last sample.
+    ends = torch.tensor([[1.0, 2.0, 3.0, 4.0], [1.0, 2.0, 3.0, 4.0]])[..., None]
+    weights = torch.tensor([[0.1, 0.2, 0.3, 0.4], [0.0, 0.0, 0.0, 1.0]])[..., None]
+    return weights, ends
+
+
+def test_free_space_loss_counts_opacity_in_front_of_the_prior():
+    weights, ends = _two_rays()
+    prior = torch.tensor([[4.0], [4.0]])
+    # margin 0.2: the stretch ends at 3.2, so ray 0's first three samples (0.6) and nothing of ray 1.
+    conf = torch.tensor([[1.0], [1.0]])
+    assert free_space_loss(weights, ends, prior, conf, margin=0.2).item() == pytest.approx(0.6 / 2)
+    # Confidence weights the rays; a larger margin shortens the stretch (ends at 2.0 exclusive -> 0.1).
+    conf = torch.tensor([[0.5], [1.5]])
+    assert free_space_loss(weights, ends, prior, conf, margin=0.2).item() == pytest.approx(0.5 * 0.6 / 2.0)
+    assert free_space_loss(weights, ends, prior, torch.ones(2, 1), margin=0.5).item() == pytest.approx(0.1 / 2)
+
+
+def test_free_space_loss_ignores_unusable_priors_and_has_finite_gradients():
+    weights, ends = _two_rays()
+    weights = weights.clone().requires_grad_(True)
+    prior = torch.tensor([[float("nan")], [0.0]])
+    loss = free_space_loss(weights, ends, prior, torch.ones(2, 1))
+    loss.backward()
+    assert loss.item() == 0.0 and torch.count_nonzero(weights.grad) == 0
+    empty = free_space_loss(torch.zeros(0, 4, 1), torch.zeros(0, 4, 1), torch.zeros(0, 1), torch.zeros(0, 1))
+    assert empty.item() == 0.0
+    half = free_space_loss(weights.detach().half(), ends.half(), torch.full((2, 1), 4.0).half(), torch.ones(2, 1).half())
+    assert half.dtype == torch.float32 and half.item() == pytest.approx(0.3, abs=1e-3)
+
+
+def test_free_space_loss_shape_and_margin_errors_say_what_is_expected():
+    weights, ends = _two_rays()
+    with pytest.raises(ValueError, match=r"\(R, K, 1\)"):
+        free_space_loss(weights[..., 0], ends[..., 0], torch.ones(2, 1), torch.ones(2, 1))
+    with pytest.raises(ValueError, match=r"\(R, 1\)"):
+        free_space_loss(weights, ends, torch.ones(2), torch.ones(2, 1))
+    with pytest.raises(ValueError, match="margin"):
+        free_space_loss(weights, ends, torch.ones(2, 1), torch.ones(2, 1), margin=1.0)
+
+
+def test_free_space_loss_is_logged_always_and_trained_only_when_weighted(fern_dir: Path, tmp_path: Path):
+    prior_dir = fern_plane_prior(fern_dir, tmp_path / "prior")
+    config = tiny_trainer_config(prior_dir, tmp_path / "out", steps=10, max_image_side=64)
+    pipeline = config.pipeline.setup(device="cpu", test_mode="val")
+    pipeline.train()
+    _, losses, metrics = pipeline.get_train_loss_dict(0)
+    assert "free_space_loss" not in losses and 0.0 <= metrics["free_space_opacity"].item() <= 1.0
+    pipeline.model.config.free_space_loss_mult = 0.05
+    _, losses, metrics = pipeline.get_train_loss_dict(1)
+    torch.testing.assert_close(losses["free_space_loss"], 0.05 * metrics["free_space_opacity"])
+    assert losses["free_space_loss"].requires_grad

@@ -153,6 +153,7 @@ METHODS: Dict[str, Callable] = {
     "sparsepose-no-lowfreq": _sparsepose(low_frequency_regularization=False),
     "sparsepose-lowfreq-on": _sparsepose(low_frequency_regularization=True),
     "sparsepose-no-lm": _sparsepose(confidence_depth_loss=False),
+    "sparsepose-free-space": _sparsepose(free_space_loss_mult=0.05),
     # Depth patches only where the prior's depth came from matching, not from hole filling (L_U kept on
     # even where the plan would leave it out for lack of such patches).
     "sparsepose-confident-patches": _sparsepose({"depth_patch_min_confidence": 0.3}, low_frequency_regularization=True),

@@ -1,4 +1,5 @@
-"""Depth losses of SparsePose-NeRF: patch Pearson loss L_U and confidence-weighted loss L_M."""
+"""Depth losses of SparsePose-NeRF: patch Pearson loss L_U, confidence-weighted loss L_M, and the
+prior-bounded free-space (occlusion) loss."""
 
 from __future__ import annotations
 
@@ -150,6 +151,66 @@ def confidence_depth_loss(
         error = torch.where(usable, pred - torch.where(usable, prior, torch.zeros_like(prior)), torch.zeros_like(pred))
         penalty = error.abs() if kind == "l1" else error * error
         return (weight * penalty).sum() / weight.sum().clamp(min=torch.finfo(torch.float32).tiny) + 0.0 * pred.sum()
+
+
+def free_space_loss(
+    weights: torch.Tensor,
+    sample_ends: torch.Tensor,
+    prior_depth: torch.Tensor,
+    confidence: torch.Tensor,
+    margin: float = 0.2,
+) -> torch.Tensor:
+    r"""Opacity a ray renders well in front of the prior's surface, confidence-weighted.
+
+    FreeNeRF's occlusion regularization penalizes density in a fixed stretch of every ray next to
+    the camera, which works with loose near bounds; near bounds taken from the prior's cloud are
+    tight, so here the stretch ends, per ray, a ``margin`` short of the prior's depth:
+
+    .. math::
+        L_F = \frac{\sum_r c_r \sum_k w_{rk}\,[t^{end}_{rk} < (1 - m)\,\hat d_r]}{\sum_r c_r}
+
+    (the weights of the samples that end before :math:`(1-m)\hat d_r`). :math:`L_F \in [0, 1]`. Unlike
+    L_M, which sees only the expected depth, it catches a floater whose mass, averaged with a far
+    surface behind it, still gives the prior's depth.
+
+    Args:
+        weights: ``(R, K, 1)`` rendering weights of the radiance field's samples.
+        sample_ends: ``(R, K, 1)`` ray distance at which each sample ends.
+        prior_depth: ``(R, 1)`` prior depth as ray distance (same units as ``sample_ends``); non-finite
+            or non-positive entries get weight 0.
+        confidence: ``(R, 1)`` prior confidence :math:`c_r \in [0, 1]` (non-finite or negative -> 0).
+        margin: :math:`m \in [0, 1)`, the relative depth error of the prior the loss tolerates.
+
+    Returns:
+        0-d float32 tensor, computed in float32.
+
+    Convention:
+        All-zero confidence (or no usable prior) gives an exact 0 that depends on ``weights`` (zero
+        gradient, never NaN); ``R = 0`` gives 0.
+    """
+    if weights.ndim != 3 or weights.shape[-1] != 1 or sample_ends.shape != weights.shape:
+        raise ValueError(
+            "weights and sample_ends must both have shape (R, K, 1), got "
+            f"{tuple(weights.shape)} and {tuple(sample_ends.shape)}"
+        )
+    expected = (weights.shape[0], 1)
+    if tuple(prior_depth.shape) != expected or tuple(confidence.shape) != expected:
+        raise ValueError(
+            f"prior_depth and confidence must have shape (R, 1) = {expected}, got "
+            f"{tuple(prior_depth.shape)} and {tuple(confidence.shape)}"
+        )
+    if not 0.0 <= margin < 1.0:
+        raise ValueError(f"margin must be in [0, 1), got {margin}")
+    with torch.autocast(device_type=weights.device.type, enabled=False):
+        prior = prior_depth.float()
+        conf = confidence.float()
+        usable = torch.isfinite(prior) & (prior > 0) & torch.isfinite(conf) & (conf > 0)
+        ray_weight = torch.where(usable, conf, torch.zeros_like(conf))
+        limit = torch.where(usable, (1.0 - margin) * prior, torch.zeros_like(prior))
+        in_front = sample_ends.float() < limit[:, None, :]
+        opacity_in_front = torch.where(in_front, weights.float(), torch.zeros_like(weights, dtype=torch.float32)).sum(dim=(1, 2))
+        total = (ray_weight[:, 0] * opacity_in_front).sum()
+        return total / ray_weight.sum().clamp(min=torch.finfo(torch.float32).tiny) + 0.0 * weights.sum()
 
 
 class PearsonDepthLoss(nn.Module):

@@ -32,7 +32,12 @@ from torch.nn import Parameter
 from sparsepose_method.eval.image_metrics import LazyLPIPS, psnr, ssim
 from sparsepose_method.model.field import ProposalDensityField, SparsePoseField
 from sparsepose_method.model.focal_refinement import scale_ray_focal
-from sparsepose_method.model.losses import confidence_depth_loss, pearson_depth_loss, z_depth_to_ray_distance
+from sparsepose_method.model.losses import (
+    confidence_depth_loss,
+    free_space_loss,
+    pearson_depth_loss,
+    z_depth_to_ray_distance,
+)
 from sparsepose_method.model.schedules import (
     annealing_progress,
     confidence_loss_weight,
@@ -162,6 +167,12 @@ class SparsePoseModelConfig(ModelConfig):
     """Weight of L_M at the end of training (paper: 0.1)."""
     confidence_loss_kind: Literal["l1", "l2"] = "l1"
     """Penalty of L_M on the depth error."""
+    free_space_loss_mult: float = 0.0
+    """Weight of the free-space loss (opacity in front of the prior's surface, FreeNeRF's occlusion
+    regularization bounded by the prior; see ``losses.free_space_loss``) over the whole run; 0 = off
+    (it is still logged as the metric ``free_space_opacity``)."""
+    free_space_margin: float = 0.2
+    """Relative depth short of the prior's surface where the free-space loss's stretch ends."""
     schedule_steps: Optional[int] = None
     """Training length T for the schedules (default: the trainer's max-num-iterations)."""
     camera_refinement: Optional[bool] = None
@@ -389,6 +400,15 @@ class SparsePoseModel(Model):
             metrics["distortion"] = distortion_loss(outputs["weights_list"], outputs["ray_samples_list"])
             metrics["annealing_bands"] = self.field.position_encoding.band_weights.sum()
             metrics["confidence_loss_weight"] = torch.tensor(self.confidence_loss_weight())
+            prior_distance = self._prior_ray_distance(outputs, batch)
+            if prior_distance is not None and "confidence" in batch:
+                metrics["free_space_opacity"] = free_space_loss(
+                    outputs["weights_list"][-1],
+                    outputs["ray_samples_list"][-1].frustums.ends,
+                    prior_distance,
+                    batch["confidence"].to(self.device).reshape(-1, 1),
+                    self.config.free_space_margin,
+                )
         self.camera_optimizer.get_metrics_dict(metrics)
         if self.log_focal_scale is not None:
             metrics["focal_scale"] = self.log_focal_scale.detach().exp()
@@ -437,6 +457,8 @@ class SparsePoseModel(Model):
             losses["confidence_depth_loss"] = weight * confidence_depth_loss(
                 pred_depth, prior_distance, confidence, self.config.confidence_loss_kind
             )
+        if self.config.free_space_loss_mult > 0 and "free_space_opacity" in metrics_dict:
+            losses["free_space_loss"] = self.config.free_space_loss_mult * metrics_dict["free_space_opacity"]
         self.camera_optimizer.get_loss_dict(losses)
         return losses
 

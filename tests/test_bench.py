@@ -115,6 +115,43 @@ def test_report_ablation_from_a_seed_study(tmp_path: Path):
     assert "1 or 2 per variant" in report and "Command: `python benchmarks/seeds.py --scenes fern`" in report
 
 
+def test_a_remedy_is_kept_only_when_better_on_every_seed_of_two_scenes(tmp_path: Path):
+    """Issue 14 item 5's rule from a seeds.py JSON: better on a scene = higher on every paired seed (>= 2)."""
+    import json
+
+    from sparsepose_method.eval.report import remedy_table, remedy_verdicts
+
+    def row(scene, seed, method, psnr, status="ok"):
+        return {"scene": scene, "seed": seed, "method": method, "status": status, "psnr": psnr, "ssim": 0.5,
+                "train_seconds": 100.0, "iterations": 600}
+
+    base = {"fern": (20.0, 21.0, 20.5), "dtu": (9.0, 9.5, 9.2), "lego": (14.0, 14.0, 14.0)}
+    rows = []
+    for scene, values in base.items():
+        for seed, value in enumerate(values):
+            rows.append(row(scene, seed, "sparsepose", value))
+    # "a": higher on every seed of fern and dtu, lower on lego -> kept; "b": one lower seed on dtu -> fern only.
+    rows += [row("fern", s, "a", base["fern"][s] + 0.3) for s in range(3)]
+    rows += [row("dtu", s, "a", base["dtu"][s] + 0.1) for s in range(3)]
+    rows += [row("lego", s, "a", 13.0) for s in range(3)]
+    rows += [row("fern", s, "b", base["fern"][s] + 1.0) for s in range(3)]
+    rows += [row("dtu", 0, "b", 9.5), row("dtu", 1, "b", 9.4), row("dtu", 2, "b", 9.9)]
+    # A failed seed is left out of the pairs: lego has one paired seed, never enough to be better.
+    rows += [row("lego", 0, "b", 15.0), row("lego", 1, "b", None, status="failed: x")]
+    verdicts = {v["method"]: v for v in remedy_verdicts(rows)}
+    assert verdicts["a"]["better_on"] == ["fern", "dtu"] and verdicts["a"]["kept"]
+    assert verdicts["a"]["scenes"]["fern"]["delta"] == pytest.approx(0.3)
+    assert verdicts["b"]["better_on"] == ["fern"] and not verdicts["b"]["kept"]
+    assert verdicts["b"]["scenes"]["dtu"]["wins"] == 2 and verdicts["b"]["scenes"]["lego"]["seeds"] == 1
+    study = tmp_path / "study.json"
+    study.write_text(json.dumps(rows))
+    (tmp_path / "study.md").write_text("# x\n\nCommand: `python benchmarks/seeds.py --scenes fern`\nMachine: cpu\n")
+    text = remedy_table(study)
+    assert "| a | fern | 3 | 20.50 | 20.80 | +0.30 | 3/3 | better |" in text
+    assert "| b | dtu | 3 | 9.23 | 9.60 | +0.37 | 2/3 | not better |" in text
+    assert "**not kept**" in text and "**kept**" in text and "Command: `python benchmarks/seeds.py --scenes fern`" in text
+
+
 def test_a_seed_repeats_a_run_and_another_seed_changes_it(fern_dir: Path, tmp_path: Path):
     prior = fern_plane_prior(fern_dir, tmp_path / "prior")
 

@@ -154,6 +154,8 @@ METHODS: Dict[str, Callable] = {
     "sparsepose-lowfreq-on": _sparsepose(low_frequency_regularization=True),
     "sparsepose-no-lm": _sparsepose(confidence_depth_loss=False),
     "sparsepose-free-space": _sparsepose(free_space_loss_mult=0.05),
+    # The same with the stretch ending at half the prior's depth: only floaters well in front of it.
+    "sparsepose-free-space-near": _sparsepose(free_space_loss_mult=0.05, free_space_margin=0.5),
     # Depth patches only where the prior's depth came from matching, not from hole filling (L_U kept on
     # even where the plan would leave it out for lack of such patches).
     "sparsepose-confident-patches": _sparsepose({"depth_patch_min_confidence": 0.3}, low_frequency_regularization=True),

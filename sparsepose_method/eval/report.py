@@ -195,6 +195,64 @@ def build_report(nvs: Sequence[Path] = (), poses: Optional[Path] = None, ablatio
     return "\n".join(sections)
 
 
+def remedy_verdicts(rows: Sequence[Dict], reference: str = "sparsepose") -> List[Dict]:
+    """Issue 14's rule for a quality change, from ``benchmarks/seeds.py`` rows: a variant is better on a
+    scene when it beats ``reference`` on every seed both ran (at least two), and is kept when it is
+    better on at least two scenes.
+
+    Returns:
+        One dict per variant: ``method``, ``scenes`` (per scene: ``seeds`` paired, ``reference`` and
+        ``variant`` mean PSNR, ``delta`` mean paired difference, ``wins`` seeds higher, ``better``),
+        ``better_on`` (scene names) and ``kept``.
+
+    Convention:
+        Failed runs (``status`` other than ``ok``) and seeds only one side ran are left out; a scene with
+        fewer than two paired seeds is never "better".
+    """
+    psnr = {(r["scene"], r["method"], r["seed"]): r["psnr"] for r in rows if r.get("status") == "ok" and r.get("psnr") is not None}
+    scenes = list(dict.fromkeys(r["scene"] for r in rows))
+    verdicts = []
+    for method in dict.fromkeys(r["method"] for r in rows if r["method"] != reference):
+        per_scene = {}
+        for scene in scenes:
+            seeds = sorted(se for (sc, m, se) in psnr if sc == scene and m == method and (scene, reference, se) in psnr)
+            deltas = [psnr[scene, method, se] - psnr[scene, reference, se] for se in seeds]
+            wins = sum(d > 0 for d in deltas)
+            per_scene[scene] = {
+                "seeds": len(seeds),
+                "reference": sum(psnr[scene, reference, se] for se in seeds) / len(seeds) if seeds else None,
+                "variant": sum(psnr[scene, method, se] for se in seeds) / len(seeds) if seeds else None,
+                "delta": sum(deltas) / len(deltas) if deltas else None,
+                "wins": wins,
+                "better": len(seeds) >= 2 and wins == len(seeds),
+            }
+        better_on = [scene for scene, v in per_scene.items() if v["better"]]
+        verdicts.append({"method": method, "scenes": per_scene, "better_on": better_on, "kept": len(better_on) >= 2})
+    return verdicts
+
+
+def remedy_table(path: Path, reference: str = "sparsepose") -> str:
+    """Each variant of a ``benchmarks/seeds.py`` study against ``reference``, scene by scene, with the
+    verdict of :func:`remedy_verdicts` and the study's command and machine."""
+    rows = json.loads(Path(path).read_text())
+    lines = [
+        f"| variant | scene | seeds | {reference} PSNR | variant PSNR | Δ (paired mean) | seeds higher | verdict |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for verdict in remedy_verdicts(rows, reference):
+        for scene, v in verdict["scenes"].items():
+            delta = "–" if v["delta"] is None else f"{v['delta']:+.2f}"
+            lines.append(
+                f"| {verdict['method']} | {scene} | {v['seeds']} | {_fmt(v['reference'])} | {_fmt(v['variant'])} | "
+                f"{delta} | {v['wins']}/{v['seeds']} | {'better' if v['better'] else 'not better'} |"
+            )
+        kept = "kept" if verdict["kept"] else "not kept"
+        lines.append(f"| **{verdict['method']}** | **better on {len(verdict['better_on'])} scene(s)** | | | | | | **{kept}** |")
+    study = load_seed_study(path)
+    lines += ["", f"Per-seed values: {Path(path).with_suffix('.md').name}.", *provenance([study])]
+    return "\n".join(lines)
+
+
 STANDARD_SCENES = ("fern", "horns", "lego", "dtu_scan24", "temple")
 RUN_ORDER = ("sparsepose 5 min", "sparsepose 20 min", "nerfacto 5 min", "depth-nerfacto 5 min")
 
@@ -268,9 +326,12 @@ def goals_table(posefree: Sequence[Dict]) -> str:
     return "\n".join(lines)
 
 
-def protocol_report(root: Path, poses: Optional[Path] = None, ablation: Optional[Path] = None) -> str:
+def protocol_report(
+    root: Path, poses: Optional[Path] = None, ablation: Optional[Path] = None, remedies: Sequence[Path] = ()
+) -> str:
     """The report of benchmarks/nvs.py's results under ``root``: pose-free (as trained and after test-time
-    pose refinement) and ground-truth-pose tables on the five scenes, the goals, poses, ablations and the
+    pose refinement) and ground-truth-pose tables on the five scenes, the goals, poses, ablations, the
+    quality changes tried (``remedies``: ``benchmarks/seeds.py`` JSONs, one section each, in order) and the
     published figures apart."""
     posefree, gt = load_protocol(root, "posefree"), load_protocol(root, "gt")
     sections = [
@@ -319,6 +380,12 @@ def protocol_report(root: Path, poses: Optional[Path] = None, ablation: Optional
     if poses is not None or ablation is not None:
         rest = build_report(poses=poses, ablation=ablation).split("\n", 2)[2]  # without its title
         sections += [rest]
+    for study in remedies:
+        sections += [
+            f"## Quality change tried: {Path(study).stem} (issue 14 item 5)", "",
+            "Kept only when better on at least two scenes over repeated seeds (better on a scene: higher on every",
+            "seed both variants ran).", "", remedy_table(study), "",
+        ]
     sections += ["## Published figures (not measured here)", "", PUBLISHED]
     return "\n".join(sections)
 

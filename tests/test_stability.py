@@ -23,6 +23,7 @@ from sparsepose_method.frontend.bounds import near_far_from_points
 from sparsepose_method.model.encodings import HashGrid
 from sparsepose_method.model.losses import (
     confidence_depth_loss,
+    free_space_loss,
     pearson_depth_loss,
     ray_distance_to_z_depth,
     z_depth_to_ray_distance,
@@ -127,6 +128,32 @@ def test_confidence_loss_inf_prior_and_half_precision():
     loss = confidence_depth_loss(pred, prior, torch.ones(4, 1, dtype=torch.bfloat16))
     loss.backward()
     assert loss.dtype == torch.float32 and loss.item() == pytest.approx(0.75) and finite(pred.grad)
+
+
+# ------------------------------------------------------------------------------------- free space
+
+
+@FAST
+@given(scale=st.sampled_from(SCALES), seed=st.integers(0, 10_000), holes=st.floats(0.0, 1.0))
+def test_free_space_loss_in_range_at_any_scale_with_holes(scale, seed, holes):
+    rng = np.random.default_rng(seed)
+    ends = torch.tensor(np.sort(rng.uniform(0.1, 3.0, size=(40, 16, 1)), axis=1) * scale)
+    weights = torch.tensor(rng.dirichlet(np.ones(16), size=40)[..., None], requires_grad=True)
+    prior = rng.uniform(0.5, 2.5, size=(40, 1)) * scale
+    prior[rng.uniform(size=(40, 1)) < holes] = np.nan
+    loss = free_space_loss(weights, ends, torch.tensor(prior), torch.tensor(rng.uniform(0, 1, size=(40, 1))))
+    loss.backward()
+    assert finite(loss) and 0.0 <= loss.item() <= 1.0 + 1e-6 and finite(weights.grad)
+
+
+def test_free_space_loss_inf_prior_and_unusable_confidence_are_inert():
+    weights = torch.full((3, 4, 1), 0.25, requires_grad=True)
+    ends = torch.arange(1.0, 5.0).expand(3, 4)[..., None]
+    prior = torch.tensor([[float("inf")], [-2.0], [4.0]])
+    conf = torch.tensor([[1.0], [1.0], [float("nan")]])
+    loss = free_space_loss(weights, ends, prior, conf)
+    loss.backward()
+    assert loss.item() == 0.0 and torch.count_nonzero(weights.grad) == 0
 
 
 def test_depth_conversion_extremes():

@@ -7,7 +7,10 @@ first method paired by seed (same rays, same initialisation where the variants a
 
     python benchmarks/seeds.py --scenes fern,dtu_scan24 --seeds 0,1,2 \\
         --methods sparsepose,sparsepose-no-lowfreq [--first-seed-only nerfacto] [--iterations 600] [--jobs 2] \\
-        [--out benchmarks/results/seeds] [--name seeds]
+        [--out benchmarks/results/seeds] [--name seeds] [--table-only]
+
+``--table-only`` launches nothing: the table, plot and JSON hold the runs already finished under
+``--out`` and say "not run" for the others (a study cut short, or a variant dropped on some scene).
 """
 
 from __future__ import annotations
@@ -128,6 +131,7 @@ def main() -> None:
     parser.add_argument("--name", default="seeds", help="the table, plot and JSON are written as NAME.md, NAME.png, NAME.json")
     parser.add_argument("--jobs", type=int, default=2, help="runs at a time")
     parser.add_argument("--out", type=Path, default=REPO / "benchmarks" / "results" / "seeds")
+    parser.add_argument("--table-only", action="store_true", help="launch nothing; tabulate the runs already finished")
     args = parser.parse_args()
     scenes = args.scenes.split(",")
     seeds = [int(s) for s in args.seeds.split(",")]
@@ -141,6 +145,10 @@ def main() -> None:
     # Runs share the cores: each gets its share of threads unless the caller set OMP_NUM_THREADS.
     env = dict(os.environ)
     env.setdefault("OMP_NUM_THREADS", str(max(1, (os.cpu_count() or 1) // args.jobs)))
+    if args.table_only:
+        jobs = [job for job in jobs if (run_dir(args.out, *job) / "final.json").exists()]
+        if not jobs:
+            parser.error(f"--table-only: no finished run under {args.out / 'runs'}")
     with ThreadPoolExecutor(max_workers=args.jobs) as pool:
         results = list(pool.map(lambda job: launch(args.out, *job, args.iterations, args.rays, env), jobs))
     finals = dict(zip(jobs, results))

@@ -37,6 +37,9 @@ def _worker(rank: int, port: int, data: str, out: str, results, budget_s=None) -
     config = tiny_trainer_config(Path(data), Path(out), steps=8 if budget_s is None else 100_000, depth_prior="none")
     config.pipeline.progress_eval_points = 0
     config.pipeline.time_budget_s = budget_s
+    # ns-train writes config.yml into the run folder before it starts the ranks; without that, every
+    # rank's nerfstudio trainer races to create the folder for dataparser_transforms.json.
+    config.get_base_dir().mkdir(parents=True, exist_ok=True)
     trainer = config.setup(local_rank=rank, world_size=2)
     trainer.setup()
     first_batch = trainer.pipeline.datamanager.next_train(0)[1]["indices"][:16].clone()

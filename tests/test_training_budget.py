@@ -251,7 +251,10 @@ def test_tiny_budgeted_run_spans_its_schedules(tmp_path, fern_dir, capsys):
     # Steps 0 .. T-1 trained at the measured pace, and the schedules were laid over T.
     assert int(model.schedule_total_steps) == total and int(model.train_step) == total - 1
     assert budget.train_seconds == pytest.approx(8.0, rel=0.35)
-    assert model.confidence_loss_weight(total - 1) == pytest.approx(model.config.confidence_loss_max_mult, rel=0.02)
+    # The L_M ramp spans the second half of T exactly: one step short of its end value at T - 1.
+    ramp_steps = total - total * model.config.low_frequency_end_fraction
+    expected = model.config.confidence_loss_max_mult * (1.0 - 1.0 / ramp_steps)
+    assert model.confidence_loss_weight(total - 1) == pytest.approx(expected, rel=1e-6)
     # The L_U half ends at T / 2 (whether the plan turned L_U on for this scene or not).
     end = model.config.low_frequency_end_fraction
     assert low_frequency_phase(total // 2 - 1, model.total_steps, end) and not low_frequency_phase(total // 2 + 2, model.total_steps, end)

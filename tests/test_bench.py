@@ -149,6 +149,7 @@ def test_a_remedy_is_kept_only_when_better_on_every_seed_of_two_scenes(tmp_path:
     text = remedy_table(study)
     assert "| a | fern | 3 | 20.50 | 20.80 | +0.30 | 3/3 | better |" in text
     assert "| b | dtu | 3 | 9.23 | 9.60 | +0.37 | 2/3 | not better |" in text
+    assert "| b | lego | 1 | 14.00 | 15.00 | +1.00 | 1/1 | one seed: too few |" in text
     assert "**not kept**" in text and "**kept**" in text and "Command: `python benchmarks/seeds.py --scenes fern`" in text
 
 

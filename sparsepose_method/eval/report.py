@@ -231,6 +231,14 @@ def remedy_verdicts(rows: Sequence[Dict], reference: str = "sparsepose") -> List
     return verdicts
 
 
+def _scene_verdict(scene: Dict) -> str:
+    if scene["seeds"] == 0:
+        return NOT_RUN
+    if scene["seeds"] == 1:
+        return "one seed: too few"
+    return "better" if scene["better"] else "not better"
+
+
 def remedy_table(path: Path, reference: str = "sparsepose") -> str:
     """Each variant of a ``benchmarks/seeds.py`` study against ``reference``, scene by scene, with the
     verdict of :func:`remedy_verdicts` and the study's command and machine."""
@@ -244,7 +252,7 @@ def remedy_table(path: Path, reference: str = "sparsepose") -> str:
             delta = "–" if v["delta"] is None else f"{v['delta']:+.2f}"
             lines.append(
                 f"| {verdict['method']} | {scene} | {v['seeds']} | {_fmt(v['reference'])} | {_fmt(v['variant'])} | "
-                f"{delta} | {v['wins']}/{v['seeds']} | {'better' if v['better'] else 'not better'} |"
+                f"{delta} | {v['wins']}/{v['seeds']} | {_scene_verdict(v)} |"
             )
         kept = "kept" if verdict["kept"] else "not kept"
         lines.append(f"| **{verdict['method']}** | **better on {len(verdict['better_on'])} scene(s)** | | | | | | **{kept}** |")

@@ -161,8 +161,8 @@ def main() -> None:
         "(benchmarks/scenes.py). Each run is its own process; `--jobs` ran at a time.", "",
         table(finals, scenes, seeds, methods),
         f"Command: `{command}`",
-        ("Tabulated with --table-only from runs that earlier `benchmarks/seeds.py` commands made under the same "
-         "--out (the study's notes name them, with how many ran at a time)." if args.table_only else
+        (f"Machine: {machine_description()}; tabulated with --table-only from runs that earlier `benchmarks/seeds.py` "
+         "commands made under the same --out (the study's notes name them, with how many ran at a time)" if args.table_only else
          f"Machine: {machine_description()}; each run process with OMP_NUM_THREADS={env['OMP_NUM_THREADS']}, {args.jobs} runs at a time"),
         "",
     ])

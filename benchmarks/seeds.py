@@ -32,6 +32,7 @@ sys.path.insert(0, str(REPO / "benchmarks"))
 
 from scenes import SCENES  # noqa: E402
 from sparsepose_method.eval.bench import machine_description  # noqa: E402
+from sparsepose_method.eval.report import paired_differences  # noqa: E402
 
 
 def run_dir(out: Path, scene: str, seed: int, method: str) -> Path:
@@ -57,10 +58,9 @@ def launch(out: Path, scene: str, seed: int, method: str, iterations: int, rays:
     return json.loads(result.read_text())["finals"][0]
 
 
-def paired_delta(psnr: Dict[int, Optional[float]], reference: Dict[int, Optional[float]]) -> Optional[float]:
-    """Mean over seeds where both ran of ``psnr - reference`` (None if no seed has both)."""
-    pairs = [psnr[s] - reference[s] for s in psnr if psnr.get(s) is not None and reference.get(s) is not None]
-    return statistics.fmean(pairs) if pairs else None
+def _mean(values) -> Optional[float]:
+    values = list(values)
+    return statistics.fmean(values) if values else None
 
 
 def _number(value: Optional[float], digits: int = 2, sign: bool = False) -> str:
@@ -87,10 +87,10 @@ def table(finals: Dict, scenes: List[str], seeds: List[int], methods: List[str])
             ssim = [finals[scene, s, method]["ssim"] for s in psnr if psnr[s] is not None and finals[scene, s, method].get("ssim") is not None]
             cells = ["not run" if s not in psnr else "failed" if psnr[s] is None else f"{psnr[s]:.2f}" for s in seeds]
             cells += [
-                _number(statistics.fmean(values) if values else None),
+                _number(_mean(values)),
                 _number(statistics.stdev(values) if len(values) > 1 else None),
-                "–" if method == methods[0] else _number(paired_delta(psnr, reference), sign=True),
-                _number(statistics.fmean(ssim) if ssim else None, 3),
+                "–" if method == methods[0] else _number(_mean(paired_differences(psnr, reference).values()), sign=True),
+                _number(_mean(ssim), 3),
             ]
             lines.append(f"| {method} | " + " | ".join(cells) + " |")
         lines.append("")
@@ -161,9 +161,10 @@ def main() -> None:
         "(benchmarks/scenes.py). Each run is its own process; `--jobs` ran at a time.", "",
         table(finals, scenes, seeds, methods),
         f"Command: `{command}`",
-        (f"Machine: {machine_description()}; tabulated with --table-only from runs that earlier `benchmarks/seeds.py` "
-         "commands made under the same --out (the study's notes name them, with how many ran at a time)" if args.table_only else
-         f"Machine: {machine_description()}; each run process with OMP_NUM_THREADS={env['OMP_NUM_THREADS']}, {args.jobs} runs at a time"),
+        f"Machine: {machine_description()}; " + (
+            "tabulated with --table-only from runs that earlier `benchmarks/seeds.py` commands made under the same "
+            "--out (the study's notes name them, with how many ran at a time)" if args.table_only
+            else f"each run process with OMP_NUM_THREADS={env['OMP_NUM_THREADS']}, {args.jobs} runs at a time"),
         "",
     ])
     (args.out / f"{args.name}.md").write_text(text)

@@ -195,6 +195,11 @@ def build_report(nvs: Sequence[Path] = (), poses: Optional[Path] = None, ablatio
     return "\n".join(sections)
 
 
+def paired_differences(values: Dict[int, Optional[float]], reference: Dict[int, Optional[float]]) -> Dict[int, float]:
+    """``values[s] - reference[s]`` per seed ``s`` that both ran (None = a failed run), in seed order."""
+    return {s: values[s] - reference[s] for s in sorted(values) if values[s] is not None and reference.get(s) is not None}
+
+
 def remedy_verdicts(rows: Sequence[Dict], reference: str = "sparsepose") -> List[Dict]:
     """Issue 14's rule for a quality change, from ``benchmarks/seeds.py`` rows: a variant is better on a
     scene when it beats ``reference`` on every seed both ran (at least two), and is kept when it is
@@ -209,22 +214,26 @@ def remedy_verdicts(rows: Sequence[Dict], reference: str = "sparsepose") -> List
         Failed runs (``status`` other than ``ok``) and seeds only one side ran are left out; a scene with
         fewer than two paired seeds is never "better".
     """
-    psnr = {(r["scene"], r["method"], r["seed"]): r["psnr"] for r in rows if r.get("status") == "ok" and r.get("psnr") is not None}
+    def psnr_by_seed(scene: str, method: str) -> Dict[int, Optional[float]]:
+        return {r["seed"]: r.get("psnr") if r.get("status") == "ok" else None
+                for r in rows if r["scene"] == scene and r["method"] == method}
+
     scenes = list(dict.fromkeys(r["scene"] for r in rows))
     verdicts = []
     for method in dict.fromkeys(r["method"] for r in rows if r["method"] != reference):
         per_scene = {}
         for scene in scenes:
-            seeds = sorted(se for (sc, m, se) in psnr if sc == scene and m == method and (scene, reference, se) in psnr)
-            deltas = [psnr[scene, method, se] - psnr[scene, reference, se] for se in seeds]
-            wins = sum(d > 0 for d in deltas)
+            ours, theirs = psnr_by_seed(scene, method), psnr_by_seed(scene, reference)
+            deltas = paired_differences(ours, theirs)
+            n = len(deltas)
+            wins = sum(d > 0 for d in deltas.values())
             per_scene[scene] = {
-                "seeds": len(seeds),
-                "reference": sum(psnr[scene, reference, se] for se in seeds) / len(seeds) if seeds else None,
-                "variant": sum(psnr[scene, method, se] for se in seeds) / len(seeds) if seeds else None,
-                "delta": sum(deltas) / len(deltas) if deltas else None,
+                "seeds": n,
+                "reference": sum(theirs[s] for s in deltas) / n if n else None,
+                "variant": sum(ours[s] for s in deltas) / n if n else None,
+                "delta": sum(deltas.values()) / n if n else None,
                 "wins": wins,
-                "better": len(seeds) >= 2 and wins == len(seeds),
+                "better": n >= 2 and wins == n,
             }
         better_on = [scene for scene, v in per_scene.items() if v["better"]]
         verdicts.append({"method": method, "scenes": per_scene, "better_on": better_on, "kept": len(better_on) >= 2})

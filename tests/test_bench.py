@@ -138,6 +138,8 @@ def test_a_remedy_is_kept_only_when_better_on_every_seed_of_two_scenes(tmp_path:
     rows += [row("dtu", 0, "b", 9.5), row("dtu", 1, "b", 9.4), row("dtu", 2, "b", 9.9)]
     # A failed seed is left out of the pairs: lego has one paired seed, never enough to be better.
     rows += [row("lego", 0, "b", 15.0), row("lego", 1, "b", None, status="failed: x")]
+    # "c" ran one seed, lower: not better already (better needs every seed higher).
+    rows += [row("lego", 0, "c", 13.5)]
     verdicts = {v["method"]: v for v in remedy_verdicts(rows)}
     assert verdicts["a"]["better_on"] == ["fern", "dtu"] and verdicts["a"]["kept"]
     assert verdicts["a"]["scenes"]["fern"]["delta"] == pytest.approx(0.3)
@@ -150,6 +152,7 @@ def test_a_remedy_is_kept_only_when_better_on_every_seed_of_two_scenes(tmp_path:
     assert "| a | fern | 3 | 20.50 | 20.80 | +0.30 | 3/3 | better |" in text
     assert "| b | dtu | 3 | 9.23 | 9.60 | +0.37 | 2/3 | not better |" in text
     assert "| b | lego | 1 | 14.00 | 15.00 | +1.00 | 1/1 | one seed: too few |" in text
+    assert "| c | lego | 1 | 14.00 | 13.50 | -0.50 | 0/1 | not better |" in text
     assert "**not kept**" in text and "**kept**" in text and "Command: `python benchmarks/seeds.py --scenes fern`" in text
 
 

@@ -212,7 +212,7 @@ def remedy_verdicts(rows: Sequence[Dict], reference: str = "sparsepose") -> List
 
     Convention:
         Failed runs (``status`` other than ``ok``) and seeds only one side ran are left out; a scene with
-        fewer than two paired seeds is never "better".
+        fewer than two paired seeds is never "better" (and is "not better" once one paired seed is lower).
     """
     def psnr_by_seed(scene: str, method: str) -> Dict[int, Optional[float]]:
         return {r["seed"]: r.get("psnr") if r.get("status") == "ok" else None
@@ -243,9 +243,9 @@ def remedy_verdicts(rows: Sequence[Dict], reference: str = "sparsepose") -> List
 def _scene_verdict(scene: Dict) -> str:
     if scene["seeds"] == 0:
         return NOT_RUN
-    if scene["seeds"] == 1:
-        return "one seed: too few"
-    return "better" if scene["better"] else "not better"
+    if scene["wins"] < scene["seeds"]:  # one lower seed decides it, however many more would run
+        return "not better"
+    return "better" if scene["better"] else "one seed: too few"
 
 
 def remedy_table(path: Path, reference: str = "sparsepose") -> str:

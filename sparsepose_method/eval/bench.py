@@ -156,6 +156,8 @@ METHODS: Dict[str, Callable] = {
     "sparsepose-free-space": _sparsepose(free_space_loss_mult=0.05),
     # The same with the stretch ending at half the prior's depth: only floaters well in front of it.
     "sparsepose-free-space-near": _sparsepose(free_space_loss_mult=0.05, free_space_margin=0.5),
+    # L_M ramping to a third of the paper's weight: less pull toward the prior where it is wrong.
+    "sparsepose-weak-lm": _sparsepose(confidence_loss_max_mult=0.03),
     # Depth patches only where the prior's depth came from matching, not from hole filling (L_U kept on
     # even where the plan would leave it out for lack of such patches).
     "sparsepose-confident-patches": _sparsepose({"depth_patch_min_confidence": 0.3}, low_frequency_regularization=True),

@@ -207,7 +207,8 @@ def remedy_verdicts(rows: Sequence[Dict], reference: str = "sparsepose") -> List
 
     Returns:
         One dict per variant: ``method``, ``scenes`` (per scene: ``seeds`` paired, ``reference`` and
-        ``variant`` mean PSNR, ``delta`` mean paired difference, ``wins`` seeds higher, ``better``),
+        ``variant`` mean PSNR, ``delta`` mean paired difference, ``wins`` seeds higher, ``better`` and
+        ``verdict``, the table's words for it),
         ``better_on`` (scene names) and ``kept``.
 
     Convention:
@@ -227,25 +228,20 @@ def remedy_verdicts(rows: Sequence[Dict], reference: str = "sparsepose") -> List
             deltas = paired_differences(ours, theirs)
             n = len(deltas)
             wins = sum(d > 0 for d in deltas.values())
+            better = n >= 2 and wins == n
             per_scene[scene] = {
                 "seeds": n,
                 "reference": sum(theirs[s] for s in deltas) / n if n else None,
                 "variant": sum(ours[s] for s in deltas) / n if n else None,
                 "delta": sum(deltas.values()) / n if n else None,
                 "wins": wins,
-                "better": n >= 2 and wins == n,
+                "better": better,
+                # One lower seed decides "not better", however many more would run.
+                "verdict": NOT_RUN if n == 0 else "better" if better else "not better" if wins < n else "one seed: too few",
             }
         better_on = [scene for scene, v in per_scene.items() if v["better"]]
         verdicts.append({"method": method, "scenes": per_scene, "better_on": better_on, "kept": len(better_on) >= 2})
     return verdicts
-
-
-def _scene_verdict(scene: Dict) -> str:
-    if scene["seeds"] == 0:
-        return NOT_RUN
-    if scene["wins"] < scene["seeds"]:  # one lower seed decides it, however many more would run
-        return "not better"
-    return "better" if scene["better"] else "one seed: too few"
 
 
 def remedy_table(path: Path, reference: str = "sparsepose") -> str:
@@ -261,7 +257,7 @@ def remedy_table(path: Path, reference: str = "sparsepose") -> str:
             delta = "–" if v["delta"] is None else f"{v['delta']:+.2f}"
             lines.append(
                 f"| {verdict['method']} | {scene} | {v['seeds']} | {_fmt(v['reference'])} | {_fmt(v['variant'])} | "
-                f"{delta} | {v['wins']}/{v['seeds']} | {_scene_verdict(v)} |"
+                f"{delta} | {v['wins']}/{v['seeds']} | {v['verdict']} |"
             )
         kept = "kept" if verdict["kept"] else "not kept"
         lines.append(f"| **{verdict['method']}** | **better on {len(verdict['better_on'])} scene(s)** | | | | | | **{kept}** |")

@@ -14,6 +14,7 @@ from sparsepose_method.eval.pose_metrics import focal_error, pose_metrics
 from sparsepose_method.eval.splits import standard_split
 from sparsepose_method.frontend.classical import features_and_matches, sparse_model
 from sparsepose_method.frontend.features import ImageFeatures, retrieval_pairs
+from sparsepose_method.frontend.sfm import SparseModel
 from sparsepose_method.frontend.images import load_rgb, scale_intrinsics, working_size
 from sparsepose_method.frontend.reliability import (
     assess_feature_model,
@@ -132,11 +133,44 @@ def _verdict(scene, crop=1.0):
 
 
 def test_clear_case_is_reliable():
-    """fern's standard views, self-calibrated (focal 2% off): pinned focal, consistent pairs."""
-    gt, verdict = _verdict("fern")
-    assert verdict["reliable"], verdict["reasons"]
-    assert verdict["evidence"]["focal_interval_half_width"] <= 0.05
+    """horns' standard views through the front end as users get it: the photos' EXIF focal (28 mm), held
+    fixed after its fit check; consistent pairs, focal within 5%."""
+    from sparsepose_method.frontend.api import estimate_prior
+    from sparsepose_method.frontend.dense import DenseSettings
+
+    gt = standard_split("horns", SHARED_DATA)
+    prior = estimate_prior(gt.image_paths, FrontendSettings(backend="classical", dense=DenseSettings(max_side=48, num_depths=8)))
+    assert prior.quality["reliable"], prior.quality["reasons"]
+    assert "EXIF" in prior.quality["focal_source"]
+    assert abs(prior.intrinsics[0, 0, 0] / gt.intrinsics[0, 0, 0] - 1) < 0.05
+
+
+@pytest.mark.parametrize("scene", ["fern", "horns"])
+def test_a_rival_focal_that_fits_as_well_is_reported_and_the_camera_prior_picks(scene):
+    """Self-calibrated from 3 views, the focal starts end in two basins that explain observations within
+    a few percent of each other: fern 0.82 / 0.95 x the longer side (about 1% apart; which one explains
+    more has flipped between machines), horns 0.85 / 0.97. Neither pick is reported reliable; the 28 mm
+    camera prior chooses between the basins, and here it chooses the right one."""
+    gt, verdict = _verdict(scene)
+    assert not verdict["reliable"] and not verdict["focal_reliable"]
+    assert any("fit the matches about equally" in r for r in verdict["reasons"]), verdict["reasons"]
+    assert any("give the focal length" in r for r in verdict["remedies"])
+    assert verdict["evidence"]["rival_focals_relative"]
     assert abs(verdict["model"].intrinsics[0, 0, 0] / gt.intrinsics[0, 0, 0] - 1) < 0.05
+
+
+def test_rival_focal_models_rule():
+    from sparsepose_method.frontend.reliability import rival_focal_models
+
+    def model(focal, registered=3):
+        return SparseModel(np.zeros((3, 3, 3)), np.tile(np.eye(4), (3, 1, 1)), np.arange(3) < registered, np.zeros((0, 3)),
+                           np.zeros(0, int), np.zeros(0, int), np.zeros((0, 2)), focal_relative=focal)
+
+    best, near, far, weak, partial = model(0.95), model(0.90), model(0.82), model(1.6), model(0.7, registered=2)
+    best.focal_starts = [(1259, best), (1250, near), (1243, far), (1000, weak), (1300, partial)]
+    # near is within 10% of the focal, weak explains < 97%, partial registers fewer views: only far is a rival.
+    assert [m for _, m in rival_focal_models(best, 1.1, 0.97)] == [far]
+    assert rival_focal_models(model(0.9), 1.1, 0.97) == []  # no starts recorded (a given focal)
 
 
 @pytest.mark.parametrize("scene, crop, reason", [
@@ -186,7 +220,8 @@ def test_same_views_at_two_sizes_give_the_same_poses(tmp_path):
     assert big_prior.quality["pose_image_size"] == [1000, 750]
     save_prior(big_prior, tmp_path / "prior")
     quality = json.loads((tmp_path / "prior" / "manifest.json").read_text())["quality"]
-    assert quality["reliable"] is True and quality["reasons"] == []
+    # The verdict is recorded as it was given (a bool, with its reasons).
+    assert quality["reliable"] is big_prior.quality["reliable"] and quality["reasons"] == big_prior.quality["reasons"]
 
 
 def test_many_views_register_with_chosen_pairs():

@@ -172,3 +172,38 @@ def test_refinement_recovers_a_perturbed_test_pose(fern_dir, tmp_path):
     refine_test_poses(pipeline, steps=60, learning_rate=4e-3, num_rays=512)
     error1 = pixel_error(cameras.camera_to_worlds[0])
     assert error0 > 1.0 and error1 < 0.5 * error0, (error0, error1)
+
+
+def test_held_out_views_get_the_estimated_focal_and_the_orientation_alignment(fern_dir):
+    """The model is fitted with the prior's calibration: a held-out photo of the same camera is rendered
+    with the prior's focal (its ratio to the truth, in units of the image size), unless the dataset's
+    intrinsics are asked for. Centres off a near-line leave the Umeyama rotation loose; the cameras'
+    orientations (exact here) place the held-out views exactly."""
+    from sparsepose_method.data.dataparser import views_with_aligned_test_poses
+
+    gt = read_posed_views(fern_dir)
+    prior = estimated_frame_views(gt)
+    prior.intrinsics[:, 0, 0] *= 1.2
+    prior.intrinsics[:, 1, 1] *= 1.2
+    prior.cam_to_world[:, :3, 3] += np.random.default_rng(0).normal(scale=0.02 * SIM_SCALE, size=(3, 3))
+    test_gt = [gt.names.index(n) for n in ("image000.png", "image008.png", "image016.png")]
+
+    def held_out(**options):
+        merged, alignment = views_with_aligned_test_poses(prior, gt, 8, (), **options)
+        return merged.subset(merged.splits["test"]), alignment
+
+    estimated, alignment = held_out()
+    assert alignment["alignment"] == "cameras" and alignment["focal_ratio_x"] == pytest.approx(1.2)
+    np.testing.assert_allclose(estimated.intrinsics[:, 0, 0], 1.2 * gt.intrinsics[test_gt, 0, 0])
+    np.testing.assert_allclose(estimated.intrinsics[:, :2, 2], gt.intrinsics[test_gt, :2, 2])
+    assert alignment["orientation_rms_deg"] < 1e-6
+    # Relative to a training camera, each held-out camera turns exactly as in the ground truth.
+    relative = np.swapaxes(prior.cam_to_world[0, :3, :3], -1, -2) @ estimated.cam_to_world[:, :3, :3]
+    truth = np.swapaxes(gt.cam_to_world[1, :3, :3], -1, -2) @ gt.cam_to_world[test_gt, :3, :3]
+    np.testing.assert_allclose(relative, truth, atol=1e-9)
+
+    dataset, centres = held_out(alignment="centres", focal="dataset")
+    np.testing.assert_allclose(dataset.intrinsics, gt.intrinsics[test_gt])
+    assert centres["alignment"] == "centres" and centres["orientation_rms_deg"] > 0.1
+    with pytest.raises(ValueError, match="alignment must be"):
+        held_out(alignment="rotations")

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from sparsepose_method.eval.alignment import DegenerateAlignmentError, Sim3, umeyama_sim3
+from sparsepose_method.eval.alignment import DegenerateAlignmentError, Sim3, camera_sim3, umeyama_sim3
 from sparsepose_method.eval.depth_metrics import depth_accuracy, sample_depth
 from sparsepose_method.eval.pose_metrics import (
     absolute_trajectory_error,
@@ -189,3 +189,64 @@ def test_depth_accuracy_hand_computed():
     assert np.isnan(sample_depth(depth, np.array([[0.5, 0.5]])))[0]
     assert depth_accuracy(depth, uv, ref, scale=2.0)["within"] == pytest.approx(0.0)
     assert depth_accuracy(depth, np.zeros((0, 2)), np.zeros(0))["num_points"] == 0
+
+
+def _cameras(centres, rng):
+    c2w = np.tile(np.eye(4), (len(centres), 1, 1))
+    c2w[:, :3, :3] = Rotation.random(len(centres), random_state=rng).as_matrix()
+    c2w[:, :3, 3] = centres
+    return c2w
+
+
+def test_camera_sim3_recovers_a_known_similarity():
+    rng = np.random.default_rng(7)
+    source = _cameras(rng.normal(size=(4, 3)), 7)
+    truth = Sim3(2.5, Rotation.from_euler("xyz", [40, -15, 100], degrees=True).as_matrix(), np.array([1.0, -3.0, 0.5]))
+    sim = camera_sim3(source, truth.apply_to_poses(source))
+    assert sim.scale == pytest.approx(2.5, rel=1e-9)
+    np.testing.assert_allclose(sim.rotation, truth.rotation, atol=1e-9)
+    np.testing.assert_allclose(sim.translation, truth.translation, atol=1e-9)
+    # (N, 3, 4) works alike; two cameras are enough.
+    pair = camera_sim3(source[:2, :3], truth.apply_to_poses(source[:2])[:, :3])
+    np.testing.assert_allclose(pair.rotation, truth.rotation, atol=1e-9)
+
+
+def test_camera_sim3_is_well_posed_where_three_centres_nearly_lie_on_a_line():
+    """Three neighbouring views of a sweep: centres 1% off a line, each estimated 1% of the rig off.
+    Umeyama on the centres turns the rig about the line by the noise over the small cross-line spread;
+    the orientations (exact here) fix the rotation."""
+    rng = np.random.default_rng(11)
+    centres = np.array([[0.0, 0.0, 0.0], [1.0, 0.01, 0.0], [2.0, 0.0, 0.0]])
+    truth = _cameras(centres, 11)
+    estimated = truth.copy()
+    estimated[:, :3, 3] += rng.normal(scale=0.02, size=(3, 3))
+    by_centres = umeyama_sim3(estimated[:, :3, 3], truth[:, :3, 3])
+    by_cameras = camera_sim3(estimated, truth)
+    assert rotation_angle_deg(by_cameras.rotation) < 1e-6
+    assert rotation_angle_deg(by_centres.rotation) > 10.0
+    assert by_cameras.scale == pytest.approx(1.0, abs=0.05)
+
+
+@pytest.mark.parametrize(
+    "case, words",
+    [("one", "at least 2"), ("coincident", "coincident"), ("mirrored", "positive scale"), ("nan", "non-finite")],
+)
+def test_camera_sim3_degenerate_rigs_raise_a_clear_error(case, words):
+    rng = np.random.default_rng(5)
+    source = _cameras(rng.normal(size=(3, 3)), 5)
+    target = source.copy()
+    if case == "one":
+        source, target = source[:1], target[:1]
+    elif case == "coincident":
+        source[:, :3, 3] = 1.0
+    elif case == "mirrored":  # same orientations, centres reflected through their mean
+        target[:, :3, 3] = 2 * target[:, :3, 3].mean(axis=0) - target[:, :3, 3]
+    else:
+        target[0, 0, 3] = np.nan
+    with pytest.raises(DegenerateAlignmentError, match=words):
+        camera_sim3(source, target)
+
+
+def test_camera_sim3_rejects_wrong_shapes():
+    with pytest.raises(ValueError, match="must both be"):
+        camera_sim3(np.tile(np.eye(4), (3, 1, 1)), np.tile(np.eye(4), (2, 1, 1)))

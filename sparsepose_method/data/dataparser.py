@@ -77,6 +77,14 @@ class SparsePoseDataParserConfig(DataParserConfig):
     The prior's training cameras are aligned to their ground truth by Sim(3) (matched by file name), and
     the dataset's held-out views (--test-every / --test-views, or its test split) are mapped into the
     prior's frame; they are never used for training or for the prior."""
+    test_alignment: Literal["cameras", "centres"] = "cameras"
+    """Pose-free protocol: fit the Sim(3) to the training cameras' orientations and centres (rotation from
+    the orientations, well posed however few the cameras are and however they lie), or to their centres
+    alone (Umeyama; the rotation about a near-line of three centres is then poorly determined)."""
+    test_focal: Literal["estimated", "dataset"] = "estimated"
+    """Pose-free protocol: held-out views get the dataset's intrinsics with the focal length the prior
+    estimated for the training views (the same camera, so the model's calibration; their median ratio to
+    the dataset's focal, per axis), or the dataset's own intrinsics."""
     alpha_color: Literal["white", "black"] = "white"
     """Colour that transparent pixels of RGBA images are composited onto."""
     orient_up: bool = True
@@ -134,7 +142,7 @@ class SparsePoseDataParser(DataParser):
         else:
             kwargs = {"images_subdir": self.config.images_subdir} if scene_format == "llff" else {}
             views = read_posed_views(data, scene_format, **kwargs)
-        self.test_alignment: Optional[Dict[str, float]] = None
+        self.test_alignment: Optional[Dict[str, object]] = None
         if gt is not None:
             if scene_format != "prior":
                 raise SparsePoseInputError(
@@ -143,7 +151,8 @@ class SparsePoseDataParser(DataParser):
                     "own poses.",
                 )
             views, self.test_alignment = views_with_aligned_test_poses(
-                views, gt, self.config.test_every, self.config.test_views
+                views, gt, self.config.test_every, self.config.test_views,
+                alignment=self.config.test_alignment, focal=self.config.test_focal,
             )
         if self.config.depth_prior == "none":
             prior = None
@@ -412,16 +421,27 @@ def match_to_ground_truth(image_paths: Sequence[Path], gt: PosedViews) -> List[O
 
 
 def views_with_aligned_test_poses(
-    prior_views: PosedViews, gt: PosedViews, test_every: int, test_views: Tuple[int, ...]
-) -> Tuple[PosedViews, Dict[str, float]]:
+    prior_views: PosedViews,
+    gt: PosedViews,
+    test_every: int,
+    test_views: Tuple[int, ...],
+    alignment: str = "cameras",
+    focal: str = "estimated",
+) -> Tuple[PosedViews, Dict[str, object]]:
     """The prior's views followed by ground-truth held-out views mapped into the prior's frame.
 
-    The Sim(3) from the prior's camera centres to their ground truth (Umeyama) is inverted and
-    applied to the held-out ground-truth cameras; intrinsics and images are the dataset's. Returns the
-    merged views (splits ``train`` = the prior's views, ``test`` = the held-out ones) and the alignment
-    residual: RMS centre error in ground-truth units and as a percentage of the rig's extent.
+    The Sim(3) from the prior's training cameras to their ground truth (``alignment``: ``cameras`` =
+    :func:`camera_sim3`, rotation from the orientations; ``centres`` = Umeyama on the centres) is
+    inverted and applied to the held-out ground-truth cameras. Images and intrinsics are the dataset's,
+    except that with ``focal="estimated"`` the focal lengths are scaled by the median ratio (per axis,
+    in units of the image width / height) of the prior's training focals to their ground truth: the
+    model was fitted with the prior's calibration, and a held-out photo of the same camera is rendered
+    with it. Returns the merged views (splits ``train`` = the prior's views, ``test`` = the held-out
+    ones) and the alignment: scale, RMS centre error in ground-truth units and as a percentage of the
+    rig's extent, RMS orientation error in degrees, and the focal ratio applied.
     """
-    from sparsepose_method.eval.alignment import DegenerateAlignmentError, umeyama_sim3
+    from sparsepose_method.eval.alignment import DegenerateAlignmentError, camera_sim3, umeyama_sim3
+    from sparsepose_method.eval.pose_metrics import rotation_angle_deg
 
     matched = match_to_ground_truth(prior_views.image_paths, gt)
     missing = [n for n, j in zip(prior_views.names, matched) if j is None]
@@ -439,26 +459,51 @@ def views_with_aligned_test_poses(
             "Compute the prior from training views only (sparsepose-estimate --views ...), or choose other "
             "test views with --test-views.",
         )
+    if alignment not in ("cameras", "centres"):
+        raise ValueError(f"alignment must be 'cameras' or 'centres', got {alignment!r}")
+    if focal not in ("estimated", "dataset"):
+        raise ValueError(f"focal must be 'estimated' or 'dataset', got {focal!r}")
     source = prior_views.cam_to_world[:, :3, 3]
     target = gt.cam_to_world[matched, :3, 3]
     try:
-        sim = umeyama_sim3(source, target)
+        if alignment == "cameras":
+            sim = camera_sim3(prior_views.cam_to_world, gt.cam_to_world[matched])
+        else:
+            sim = umeyama_sim3(source, target)
     except DegenerateAlignmentError as exc:
         raise SparsePoseInputError(
             f"The prior's training cameras cannot be aligned to their ground truth: {exc}.",
-            "The pose-free protocol needs at least 3 training cameras that are not all on one line.",
+            "The pose-free protocol needs at least 3 training cameras that are not all on one line."
+            if alignment == "centres"
+            else "The pose-free protocol needs at least 2 training cameras at distinct places whose estimated "
+            "poses agree with their ground truth up to a similarity.",
         ) from exc
     residual = float(np.sqrt(np.mean(np.sum((sim.apply(source) - target) ** 2, axis=1))))
     extent = float(np.max(np.linalg.norm(target[:, None] - target[None], axis=-1)))
+    aligned_rotations = sim.rotation @ prior_views.cam_to_world[:, :3, :3]
+    orientation_errors = rotation_angle_deg(np.swapaxes(aligned_rotations, -1, -2) @ gt.cam_to_world[matched, :3, :3])
     inverse_rotation = sim.rotation.T
     test_c2w = gt.cam_to_world[gt_test].copy()
     test_c2w[:, :3, :3] = inverse_rotation @ test_c2w[:, :3, :3]
     test_c2w[:, :3, 3] = (test_c2w[:, :3, 3] - sim.translation) @ inverse_rotation.T / sim.scale
+    test_intrinsics = gt.intrinsics[gt_test].copy()
+    focal_ratio = np.ones(2)
+    if focal == "estimated":
+        est_sizes = prior_views.image_sizes.astype(np.float64)
+        gt_sizes = gt.image_sizes[matched].astype(np.float64)
+        per_view = np.stack(
+            [prior_views.intrinsics[:, 0, 0] / est_sizes[:, 0] / (gt.intrinsics[matched, 0, 0] / gt_sizes[:, 0]),
+             prior_views.intrinsics[:, 1, 1] / est_sizes[:, 1] / (gt.intrinsics[matched, 1, 1] / gt_sizes[:, 1])],
+            axis=1,
+        )
+        focal_ratio = np.median(per_view, axis=0)
+        test_intrinsics[:, 0, 0] *= focal_ratio[0]
+        test_intrinsics[:, 1, 1] *= focal_ratio[1]
     num_train = len(prior_views)
     merged = PosedViews(
         names=list(prior_views.names) + [gt.names[i] for i in gt_test],
         image_paths=list(prior_views.image_paths) + [gt.image_paths[i] for i in gt_test],
-        intrinsics=np.concatenate([prior_views.intrinsics, gt.intrinsics[gt_test]]),
+        intrinsics=np.concatenate([prior_views.intrinsics, test_intrinsics]),
         cam_to_world=np.concatenate([prior_views.cam_to_world, test_c2w]),
         image_sizes=np.concatenate([prior_views.image_sizes, gt.image_sizes[gt_test]]),
         source_format="prior",
@@ -468,6 +513,10 @@ def views_with_aligned_test_poses(
         "scale": float(sim.scale),
         "residual": residual,
         "residual_percent_of_extent": 100.0 * residual / extent if extent > 0 else float("nan"),
+        "orientation_rms_deg": float(np.sqrt(np.mean(orientation_errors**2))),
+        "alignment": alignment,
+        "focal_ratio_x": float(focal_ratio[0]),
+        "focal_ratio_y": float(focal_ratio[1]),
         "num_test_views": len(gt_test),
     }
     return merged, alignment

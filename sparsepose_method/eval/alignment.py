@@ -97,3 +97,56 @@ def umeyama_sim3(source: np.ndarray, target: np.ndarray, rank_tolerance: float =
     scale = float(np.trace(np.diag(d) @ sign) / var_s)
     translation = mu_t - scale * rotation @ mu_s
     return Sim3(scale=scale, rotation=rotation, translation=translation)
+
+
+def camera_sim3(source_c2w: np.ndarray, target_c2w: np.ndarray) -> Sim3:
+    r"""Similarity that maps the ``source`` cameras onto the ``target`` cameras, rotation from their orientations.
+
+    The rotation is the chordal mean :math:`R = \arg\min_R \sum_i \| R^t_i - R R^s_i \|_F^2` (the polar
+    factor of :math:`\sum_i R^t_i {R^s_i}^T`); scale and translation then fit the centres in least squares:
+    :math:`s = \sum_i (t_i - \bar t)^T R (x_i - \bar x) / \sum_i \| x_i - \bar x \|^2`,
+    :math:`\tau = \bar t - s R \bar x`. Why not :func:`umeyama_sim3` on the centres alone: a sparse rig's
+    three or so centres are often nearly collinear (a forward-facing sweep, three neighbouring views on
+    an arc), and the rotation about their line is then set by the small spread across it; each camera's
+    orientation fixes the rotation however the centres lie, and orientation errors are what move a
+    rendered view most.
+
+    Args:
+        source_c2w: ``(N, 4, 4)`` (or ``(N, 3, 4)``) camera-to-world, e.g. the estimated training cameras.
+        target_c2w: ``(N, 4, 4)`` (or ``(N, 3, 4)``) the same cameras' ground truth, same axis convention.
+
+    Returns:
+        :class:`Sim3` with ``target ≈ result.apply_to_poses(source)``.
+
+    Convention:
+        Never returns NaN: fewer than 2 cameras, non-finite values, coincident centres (no scale) in
+        either set, or centres whose best scale under the orientations' rotation is not positive (the
+        orientations and the centres disagree about the rig, e.g. a mirrored set) raise
+        :class:`DegenerateAlignmentError` saying which.
+    """
+    source = np.asarray(source_c2w, dtype=np.float64)
+    target = np.asarray(target_c2w, dtype=np.float64)
+    if source.ndim != 3 or source.shape[1:] not in ((4, 4), (3, 4)) or source.shape != target.shape:
+        raise ValueError(f"source and target must both be (N, 4, 4) or (N, 3, 4), got {source.shape} and {target.shape}")
+    n = source.shape[0]
+    if n < 2:
+        raise DegenerateAlignmentError(f"camera alignment needs at least 2 cameras, got {n}")
+    if not (np.isfinite(source).all() and np.isfinite(target).all()):
+        raise DegenerateAlignmentError("camera alignment got non-finite poses")
+    u, _, vt = np.linalg.svd(np.einsum("nij,nkj->ik", target[:, :3, :3], source[:, :3, :3]))
+    sign = np.eye(3)
+    sign[2, 2] = np.sign(np.linalg.det(u @ vt)) or 1.0
+    rotation = u @ sign @ vt
+    xs = source[:, :3, 3] - source[:, :3, 3].mean(axis=0)
+    xt = target[:, :3, 3] - target[:, :3, 3].mean(axis=0)
+    for label, centred, pts in (("source", xs, source[:, :3, 3]), ("target", xt, target[:, :3, 3])):
+        if np.sqrt((centred**2).sum(axis=1).max()) <= 1e-12 * max(np.abs(pts).max(), 1.0):
+            raise DegenerateAlignmentError(f"the {label} camera centres are coincident: their spread gives no scale")
+    scale = float(np.sum(xt * (xs @ rotation.T)) / np.sum(xs**2))
+    if scale <= 0:
+        raise DegenerateAlignmentError(
+            "the camera centres do not fit the orientations' rotation with a positive scale "
+            "(the two rigs disagree, e.g. one is mirrored)"
+        )
+    translation = target[:, :3, 3].mean(axis=0) - scale * rotation @ source[:, :3, 3].mean(axis=0)
+    return Sim3(scale=scale, rotation=rotation, translation=translation)

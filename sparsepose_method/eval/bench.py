@@ -156,6 +156,8 @@ METHODS: Dict[str, Callable] = {
     "sparsepose-free-space": _sparsepose(free_space_loss_mult=0.05),
     # The same with the stretch ending at half the prior's depth: only floaters well in front of it.
     "sparsepose-free-space-near": _sparsepose(free_space_loss_mult=0.05, free_space_margin=0.5),
+    # Training keeps the front end's poses and focal even where the plan would refine them (unreliable prior).
+    "sparsepose-no-pose-refinement": _sparsepose(camera_refinement=False, focal_refinement=False),
     # L_M ramping to a third of the paper's weight: less pull toward the prior where it is wrong.
     "sparsepose-weak-lm": _sparsepose(confidence_loss_max_mult=0.03),
     # Depth patches only where the prior's depth came from matching, not from hole filling (L_U kept on
@@ -312,6 +314,10 @@ def run_method(method: str, settings: BenchSettings) -> Dict:
             final["budget_seconds"] = settings.seconds
             final["seconds_per_step_measured"] = budget.seconds_per_step
         final["rays_per_second"] = final["iterations"] * settings.rays_per_batch / max(final.get("train_seconds", 0.0), 1e-9)
+        eval_dataset = getattr(trainer.pipeline.datamanager, "eval_dataset", None)
+        alignment = getattr(eval_dataset, "metadata", {}).get("test_pose_alignment")
+        if alignment is not None:  # pose-free: how the held-out cameras were placed (which protocol)
+            final["test_pose_alignment"] = alignment
         if settings.time_render:
             final["render_seconds"] = time_first_test_view(trainer.pipeline)
         if settings.refine_test_steps > 0 and hasattr(trainer.pipeline.datamanager, "eval_pool"):

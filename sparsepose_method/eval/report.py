@@ -296,6 +296,10 @@ def sampled_psnr_table(runs: Sequence[Dict], methods: Sequence[str], scenes: Seq
     return "\n".join(lines)
 
 
+EARLIER_POSEFREE = "posefree_centres"
+"""Folder of the pose-free runs made with the earlier placement of the held-out cameras."""
+
+
 def load_protocol(root: Path, protocol: str) -> List[Dict]:
     """``load_bench`` dicts of ``root/<protocol>/<scene>/`` (benchmarks/nvs.py's layout), scenes that ran."""
     folder = Path(root) / protocol
@@ -347,6 +351,8 @@ def protocol_report(
     quality changes tried (``remedies``: ``benchmarks/seeds.py`` JSONs, one section each, in order) and the
     published figures apart."""
     posefree, gt = load_protocol(root, "posefree"), load_protocol(root, "gt")
+    earlier = load_protocol(root, EARLIER_POSEFREE)
+    placement = Path(root) / "posefree" / "alignment.md"
     sections = [
         "# sparsepose results",
         "",
@@ -360,8 +366,12 @@ def protocol_report(
         "",
         "## Pose-free (the paper's protocol), as trained",
         "",
-        "Training poses from the front end; held-out cameras by Sim(3) alignment of the estimated training",
-        "cameras to ground truth.",
+        "Training poses from the front end; each held-out ground-truth camera is mapped into the model's frame",
+        "by the Sim(3) that aligns the estimated training cameras to their ground truth (rotation from the",
+        "cameras' orientations, scale and translation from their centres: `camera_sim3`), and rendered with",
+        "the focal length the front end estimated for the training views (the model's calibration; the",
+        "dataset's intrinsics otherwise). What this placement changes on the same checkpoints is in",
+        "\"Pose-free: where the held-out cameras are placed\" below.",
         "",
         nvs_table(posefree, RUN_ORDER, scenes=STANDARD_SCENES),
         "",
@@ -380,6 +390,19 @@ def protocol_report(
         "",
         sampled_psnr_table(posefree, RUN_ORDER, STANDARD_SCENES),
         "",
+    ]
+    if placement.exists():
+        sections += ["## Pose-free: where the held-out cameras are placed", "",
+                     placement.read_text().split("\n", 2)[2].strip(), ""]
+    if earlier:
+        sections += [
+            "## Pose-free, earlier placement (centre-only Sim(3), the dataset's focal), PSNR on the sampled pixels", "",
+            f"Runs of 2026-12-15 kept in `nvs/{EARLIER_POSEFREE}/`, before the placement above. Their front end was",
+            "that day's: on fern its focal differed from today's (see the placement notes), so these rows are",
+            "not the same models as the rows above, only the earlier protocol's figures.", "",
+            sampled_psnr_table(earlier, RUN_ORDER, STANDARD_SCENES), "",
+        ]
+    sections += [
         "## Ground-truth poses",
         "",
         nvs_table(gt, RUN_ORDER, scenes=STANDARD_SCENES),

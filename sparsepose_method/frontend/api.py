@@ -121,10 +121,15 @@ def _estimate_prior(image_paths, settings, progress) -> ScenePrior:
 # --------------------------------------------------------------------------------------------- cache
 
 
+CACHE_REVISION = 2
+"""Part of every cache key: raised whenever the front end's result for the same photos and settings
+changes (2: a rival focal that fits as well makes the verdict unreliable), so no earlier result is reused."""
+
+
 def _cache_key(image_paths: Sequence[Path], settings: FrontendSettings) -> str:
     from sparsepose_method.frontend.scene_prior import sha256_of_file
 
-    blob = settings_hash(settings.to_dict()) + "".join(f"{Path(p).name}:{sha256_of_file(Path(p))};" for p in image_paths)
+    blob = f"r{CACHE_REVISION}:" + settings_hash(settings.to_dict()) + "".join(f"{Path(p).name}:{sha256_of_file(Path(p))};" for p in image_paths)
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
 

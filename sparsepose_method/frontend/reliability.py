@@ -2,7 +2,7 @@
 
 Map of this module:
 - :class:`ReliabilitySettings`: the thresholds, each with the measurement it comes from.
-- :func:`relative_rotation_change_deg`, :func:`profile_half_width`, :func:`camera_prior_focal`: pure
+- :func:`relative_rotation_change_deg`, :func:`profile_half_width`, :func:`camera_prior_focal`, :func:`rival_focal_models`: pure
   functions (tested alone).
 - :func:`focal_profile`: the model re-adjusted with its focal held at other values (pycolmap Ceres).
 - :func:`pair_rotation_disagreement_deg`: each pair's own two-view rotation against the joint model's.
@@ -64,6 +64,13 @@ class ReliabilitySettings:
     zooms (18 mm on APS-C is 27-29 mm)."""
     camera_prior_sigma: float = 0.47
     """Standard deviation of the prior in log focal (ln 1.6: 17-45 mm at one sigma)."""
+    rival_focal_ratio: float = 1.1
+    """A focal start that converged at least this factor away from the chosen focal is a rival..."""
+    rival_explained_fraction: float = 0.97
+    """...when it explains at least this fraction of the chosen model's observations (fern: two starts
+    at 0.82 and 0.95 x the longer side explain 1243 and 1259, 98.7%; which one wins has flipped between
+    machines). The data then do not decide between the two focals: the verdict says so and the camera
+    prior picks between them."""
 
 
 # ----------------------------------------------------------------------------------- pure functions
@@ -137,6 +144,31 @@ def camera_prior_focal(
 
 
 # ------------------------------------------------------------------------------------------ evidence
+
+
+def rival_focal_models(model: SparseModel, min_ratio: float, min_fraction: float) -> List[Tuple[int, SparseModel]]:
+    """The other focal starts' models that fit the matches about as well as ``model`` at a focal far from it.
+
+    Args:
+        model: the model chosen among focal starts, with ``focal_starts`` ``[(observations explained,
+            model), ...]`` (itself included); min_ratio: a rival's focal differs from ``model``'s by at
+            least this factor either way; min_fraction: and it explains at least this fraction of
+            ``model``'s observations, with as many views registered.
+
+    Returns:
+        ``[(observations explained, rival model), ...]``, most explained first.
+
+    Convention: a model without ``focal_starts`` (a given focal, a single start) has no rivals.
+    """
+    explained = next((n for n, m in model.focal_starts if m is model), None)
+    if explained is None:
+        return []
+    rivals = [
+        (n, m) for n, m in model.focal_starts
+        if m is not model and m.num_registered == model.num_registered and n >= min_fraction * explained
+        and abs(math.log(m.focal_relative / model.focal_relative)) >= math.log(min_ratio)
+    ]
+    return sorted(rivals, key=lambda item: -item[0])
 
 
 def _rotations(model: SparseModel) -> List[np.ndarray]:
@@ -263,6 +295,23 @@ def assess_feature_model(
 
     focal_reliable = True
     same_size = bool((np.asarray(sizes) == np.asarray(sizes)[0]).all())
+    diag = float(np.hypot(*np.asarray(sizes)[0]))
+    prior_px = settings.camera_prior_f35_mm / FULL_FRAME_DIAGONAL_MM * diag
+    rival_note: Optional[str] = None
+    rivals = [] if focal_known else rival_focal_models(model, settings.rival_focal_ratio, settings.rival_explained_fraction)
+    if rivals:
+        focal_reliable = False
+        explained = next(n for n, m in model.focal_starts if m is model)
+        described = ", ".join(f"{m.focal_relative:.2f} explains {n}" for n, m in rivals)
+        chosen = min([model] + [m for _, m in rivals], key=lambda m: abs(math.log(m.intrinsics[0, 0, 0] / prior_px)))
+        reasons.append(f"focal lengths far apart fit the matches about equally ({model.focal_relative:.2f} x the longer side "
+                       f"explains {explained} observations, {described})")
+        evidence["rival_focals_relative"] = [round(float(m.focal_relative), 4) for _, m in rivals]
+        remedies.append(REMEDY_FOCAL)
+        if chosen is not model:
+            rival_note = (f"the matches fit focals {model.focal_relative:.3f} and {chosen.focal_relative:.3f} x the longer "
+                          f"side about equally; the {settings.camera_prior_f35_mm:g} mm camera prior chose {chosen.focal_relative:.3f}")
+            model = chosen
     if not focal_known and model.num_registered >= 3 and same_size:
         profile = focal_profile(model, np.asarray(sizes), settings.focal_step)
         model = profile["model"]
@@ -287,8 +336,6 @@ def assess_feature_model(
         if not focal_reliable:
             remedies.append(REMEDY_FOCAL)
             longer = float(np.max(sizes))
-            diag = float(np.hypot(*np.asarray(sizes)[0]))
-            prior_px = settings.camera_prior_f35_mm / FULL_FRAME_DIAGONAL_MM * diag
             estimate = float(model.intrinsics[0, 0, 0])
             chosen = camera_prior_focal(estimate, profile["curvature"], prior_px, settings.camera_prior_sigma)
             evidence["focal_self_calibrated_relative"] = round(estimate / longer, 4)
@@ -321,6 +368,7 @@ def assess_feature_model(
         "model": model, "reliable": not reasons, "reasons": reasons,
         "remedies": list(dict.fromkeys(remedies)), "focal_reliable": focal_reliable, "evidence": evidence,
     }
+    focal_source = "; ".join(note for note in (rival_note, focal_source) if note) or None
     if focal_source is not None:
         verdict["focal_source"] = focal_source
     return verdict

@@ -118,6 +118,9 @@ class SparseModel:
     pair_inliers: Dict[Tuple[int, int], int] = field(default_factory=dict)
     reprojection_error_px: float = float("nan")
     focal_relative: float = float("nan")
+    focal_starts: list = field(default_factory=list)
+    """On the model chosen among focal starts: ``(observations explained, model)`` of every start's
+    polished model (this one included), so the verdict can see a rival focal that fits almost as well."""
 
     @property
     def num_registered(self) -> int:
@@ -799,12 +802,15 @@ def _reconstruct_sparse(features, matches, image_sizes, settings) -> SparseModel
     # With two views the focal is not observable: keep the guess rather than pick among starts.
     starts = [focal_rel] if known or first.registered.sum() < 3 else list(settings.focal_starts)
     best, best_key = None, None
+    scored = []
     # The starts are independent: side by side in forked processes, the same models as one after another.
     inputs = (features, matches, guided, sizes, settings, int(first.registered.sum()))
     for model in map_forked(lambda start: _model_from_start(start, inputs), starts, settings.start_workers):
         key = (model.num_registered, observations_explained(model, settings.focal_select_px))
+        scored.append((key[1], model))
         if best_key is None or key > best_key:
             best, best_key = model, key
+    best.focal_starts = scored
     return best
 
 

@@ -1,0 +1,85 @@
+"""How much of the pose-free gap is the placement of the held-out cameras? Same checkpoints, four placements.
+
+    python benchmarks/posefree_alignment.py [--scenes fern,horns,lego,dtu_scan24,temple] [--run sparsepose_300s]
+
+The pose-free protocol maps each held-out ground-truth camera into the model's frame by the Sim(3)
+that aligns the front end's training cameras to their ground truth, and renders it with some
+intrinsics. Training never sees the held-out cameras (the scene normalization uses the training
+cameras only), so one trained checkpoint (``benchmarks/nvs.py``'s pose-free runs keep theirs in the
+ignored ``runs/`` folders) can be evaluated under each placement:
+
+- alignment ``cameras``: rotation from the training cameras' orientations, scale and translation from
+  their centres (``camera_sim3``); ``centres``: Umeyama on the centres alone (the earlier protocol);
+- focal ``estimated``: the dataset's intrinsics with the focal the front end estimated for the
+  training views (the model's calibration); ``dataset``: the dataset's intrinsics as they are.
+
+Each placement is scored by PSNR on the same 8192 sampled held-out pixels, with the orientation error
+left on the training cameras after the alignment (RMS degrees) and the focal ratio applied. Writes
+``benchmarks/results/nvs/posefree/alignment.md``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from sparsepose_method.eval.bench import machine_description  # noqa: E402
+from sparsepose_method.eval.progress import sampled_psnr  # noqa: E402
+
+RESULTS = REPO / "benchmarks" / "results" / "nvs" / "posefree"
+PLACEMENTS = (("cameras", "estimated"), ("cameras", "dataset"), ("centres", "estimated"), ("centres", "dataset"))
+
+
+def placement_scores(config: Path, num_pixels: int) -> list:
+    """Sampled held-out PSNR of one checkpoint under each of ``PLACEMENTS``."""
+    from nerfstudio.utils.eval_utils import eval_setup
+
+    rows = []
+    for alignment, focal in PLACEMENTS:
+        def placed(trainer_config, alignment=alignment, focal=focal):
+            parser = trainer_config.pipeline.datamanager.dataparser
+            parser.test_alignment, parser.test_focal = alignment, focal
+            return trainer_config
+
+        _, pipeline, _, step = eval_setup(config, test_mode="test", update_config_callback=placed)
+        placement = pipeline.datamanager.eval_dataset.metadata["test_pose_alignment"]
+        rows.append({"alignment": alignment, "focal": focal, "step": step, "psnr_sampled": sampled_psnr(pipeline, num_pixels),
+                     "orientation_rms_deg": placement["orientation_rms_deg"],
+                     "centre_rms_percent": placement["residual_percent_of_extent"],
+                     "focal_ratio": placement["focal_ratio_x"] if focal == "estimated" else 1.0})
+    return rows
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--scenes", default="fern,horns,lego,dtu_scan24,temple")
+    parser.add_argument("--run", default="sparsepose_300s", help="run folder under each scene")
+    parser.add_argument("--sampled-pixels", type=int, default=8192)
+    args = parser.parse_args()
+    lines = ["| scene | alignment | held-out focal | training orientation error after alignment (RMS deg) | "
+             "training centre error (% of rig) | focal ratio applied | sampled PSNR |",
+             "|---|---|---|---|---|---|---|"]
+    for scene in args.scenes.split(","):
+        configs = sorted((RESULTS / scene / args.run / "runs").glob("**/config.yml"))
+        if not configs:
+            lines.append(f"| {scene} | not run | | | | | |")
+            continue
+        for row in placement_scores(configs[-1], args.sampled_pixels):
+            lines.append(f"| {scene} | {row['alignment']} | {row['focal']} | {row['orientation_rms_deg']:.2f} | "
+                         f"{row['centre_rms_percent']:.2f} | {row['focal_ratio']:.3f} | {row['psnr_sampled']:.2f} |")
+            print(lines[-1], flush=True)
+    command = f"python benchmarks/posefree_alignment.py --scenes {args.scenes} --run {args.run}"
+    text = ("# Pose-free: where the held-out cameras are placed, on the same checkpoints\n\n"
+            f"Checkpoints: each scene's `{args.run}` pose-free run (`benchmarks/nvs.py`). The protocol's default "
+            "is the first row of each scene (cameras, estimated); the earlier protocol is the last (centres, dataset).\n\n"
+            + "\n".join(lines) + f"\n\nCommand: `{command}`\nMachine: {machine_description()}\n")
+    (RESULTS / "alignment.md").write_text(text)
+    print(text)
+
+
+if __name__ == "__main__":
+    main()

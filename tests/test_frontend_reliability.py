@@ -156,6 +156,7 @@ def test_a_rival_focal_that_fits_as_well_is_reported_and_the_camera_prior_picks(
     assert any("fit the matches about equally" in r for r in verdict["reasons"]), verdict["reasons"]
     assert any("give the focal length" in r for r in verdict["remedies"])
     assert verdict["evidence"]["rival_focals_relative"]
+    assert verdict["only_rival_focals"] is (len(verdict["reasons"]) == 1)
     assert abs(verdict["model"].intrinsics[0, 0, 0] / gt.intrinsics[0, 0, 0] - 1) < 0.05
 
 

@@ -136,6 +136,17 @@ def test_pose_refinement_turns_on_for_an_unreliable_front_end_result():
     assert plan.value("camera_refinement") is True
     decision = next(d for d in plan.decisions if d.name == "camera_refinement")
     assert "unreliable" in decision.reason and "pin the focal" in decision.reason
+    # A verdict whose only doubt is between two focal basins (the camera prior chose): training does not
+    # refine poses or focal, which cannot choose between the basins; any other doubt still turns them on.
+    rival = ["focal lengths far apart fit the matches about equally (0.95 x the longer side explains 1259 observations, 0.82 explains 1243)"]
+    only_rival = make_plan(replace(base, pose_reliable=False, focal_reliable=False, pose_unreliable_reasons=rival,
+                                   only_rival_focals=True), config)
+    assert only_rival.value("camera_refinement") is False and only_rival.value("focal_refinement") is False
+    assert all("cannot choose between the two" in d.reason for d in only_rival.decisions
+               if d.name in ("camera_refinement", "focal_refinement"))
+    with_more = make_plan(replace(base, pose_reliable=False, focal_reliable=False,
+                                  pose_unreliable_reasons=rival + ["the matches do not pin the focal length"]), config)
+    assert with_more.value("camera_refinement") is True and with_more.value("focal_refinement") is True
 
 
 def test_depth_patches_follow_the_share_of_pixels_they_may_cover():

@@ -363,6 +363,7 @@ class SparsePoseDataParser(DataParser):
             # Camera-to-world rotations of this split's cameras (OpenGL axes), for focal refinement.
             "train_rotations": c2w_gl[:, :3, :3].astype(np.float32),
             "pose_unreliable_reasons": (list(prior.quality.get("reasons", [])) if prior is not None and inputs.scene_format == "prior" else []),
+            "only_rival_focals": bool(prior.quality.get("only_rival_focals", False)) if prior is not None and inputs.scene_format == "prior" else False,
         }
         return DataparserOutputs(
             image_filenames=[views.image_paths[i] for i in split_idx],

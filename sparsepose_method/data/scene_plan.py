@@ -58,6 +58,9 @@ class SceneFacts:
     pose_reliable: Optional[bool] = None
     """The front end's verdict on its poses (``quality.reliable``); None when not assessed."""
     pose_unreliable_reasons: List[str] = field(default_factory=list)
+    only_rival_focals: bool = False
+    """The verdict's only doubt: focal lengths far apart fit the matches about equally (the camera prior
+    chose between them; ``quality.only_rival_focals``)."""
     focal_reliable: Optional[bool] = None
     """Whether the front end's matches pinned the focal length (``quality.focal_reliable``)."""
 
@@ -197,6 +200,13 @@ def median_luminance(image: torch.Tensor) -> float:
     return float(luma.median())
 
 
+RIVAL_FOCALS_REASON = (
+    "the front end's only doubt is which of two focal lengths fits (its camera prior chose): refinement in "
+    "training only moves the focal and poses locally and cannot choose between the two (measured on fern, "
+    "5 min pose-free: 15.91 dB with pose and focal refinement, 18.44 without)"
+)
+
+
 def scene_facts(
     cam_to_world: np.ndarray,
     points: Optional[np.ndarray],
@@ -210,6 +220,7 @@ def scene_facts(
     pose_reliable: Optional[bool] = None,
     pose_unreliable_reasons: Optional[Sequence[str]] = None,
     focal_reliable: Optional[bool] = None,
+    only_rival_focals: bool = False,
     frustum_points: Optional[np.ndarray] = None,
     patch_region_fraction: Optional[float] = None,
     patch_region_colours: Optional[Dict[str, float]] = None,
@@ -243,6 +254,7 @@ def scene_facts(
         pose_residual_px=pose_residual_px,
         pose_reliable=pose_reliable,
         pose_unreliable_reasons=list(pose_unreliable_reasons or []),
+        only_rival_focals=bool(only_rival_focals),
         focal_reliable=focal_reliable,
     )
 
@@ -323,6 +335,8 @@ def make_plan(facts: SceneFacts, model_config) -> ScenePlan:
 
     if facts.pose_source == "dataset":
         cam, cam_reason = False, "poses come from the dataset (ground truth or calibrated)"
+    elif facts.pose_reliable is False and facts.only_rival_focals:
+        cam, cam_reason = False, RIVAL_FOCALS_REASON
     elif facts.pose_reliable is False:
         why = "; ".join(facts.pose_unreliable_reasons) or "no reason recorded"
         cam, cam_reason = True, f"the front end marked its poses unreliable ({why}): refine poses with a small learning rate"
@@ -332,7 +346,9 @@ def make_plan(facts: SceneFacts, model_config) -> ScenePlan:
         residual = "unknown" if facts.pose_residual_px is None else f"{facts.pose_residual_px:.2f} px"
         cam, cam_reason = True, f"front-end reprojection error {residual}: refine poses with a small learning rate"
     decisions.append(_decide("camera_refinement", cfg.camera_refinement, cam, cam_reason))
-    if facts.pose_source != "dataset" and facts.focal_reliable is False:
+    if facts.pose_source != "dataset" and facts.focal_reliable is False and facts.only_rival_focals:
+        focal, focal_reason = False, RIVAL_FOCALS_REASON
+    elif facts.pose_source != "dataset" and facts.focal_reliable is False:
         focal, focal_reason = True, ("the front end's matches did not pin the focal length: learn its scale in training "
                                      "(measured on fern started 20% short: not recovered in 600 iterations; give the "
                                      "focal length if it is known)")

@@ -367,6 +367,8 @@ def assess_feature_model(
     verdict: Dict[str, object] = {
         "model": model, "reliable": not reasons, "reasons": reasons,
         "remedies": list(dict.fromkeys(remedies)), "focal_reliable": focal_reliable, "evidence": evidence,
+        # The camera prior already chose between the basins; nothing else was doubted.
+        "only_rival_focals": bool(rivals) and len(reasons) == 1,
     }
     focal_source = "; ".join(note for note in (rival_note, focal_source) if note) or None
     if focal_source is not None:

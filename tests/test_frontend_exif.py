@@ -110,7 +110,9 @@ def test_classical_backend_holds_the_exif_focal(fern_with_exif):
     metrics = pose_metrics(prior.cam_to_world, split.cam_to_world)
     assert metrics["rra@5"] == 1.0 and metrics["rta@5"] == 1.0
     ignored = estimate_prior(paths, FrontendSettings(backend="classical", dense=fast, exif_focal="ignore"), progress=None)
-    assert ignored.quality["focal_source"] == "self-calibrated (EXIF ignored)"
+    # Where the focal came from first; then what the verdict did with it (fern: a rival basin, see
+    # test_frontend_reliability).
+    assert ignored.quality["focal_source"].split("; ")[0] == "self-calibrated (EXIF ignored)"
     assert not np.allclose(ignored.intrinsics[:, 0, 0], prior.intrinsics[:, 0, 0])
 
 

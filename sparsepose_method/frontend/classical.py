@@ -176,6 +176,8 @@ def run_classical(paths, images, own_sizes: np.ndarray, hashes, settings: Fronte
     focal_known = sfm.focal is not None and (sfm.fix_focal or from_exif)
     verdict = assess_feature_model(model, work_sizes, focal_known=focal_known, settings=settings.reliability)
     model = verdict.pop("model")
+    # Where the focal came from, then what the verdict did with it (a rival basin, the camera prior).
+    focal_source = "; ".join(note for note in (focal_source, verdict.pop("focal_source", None)) if note)
     seconds["reliability"] = time.perf_counter() - t0
     seconds["poses"] = time.perf_counter() - t_start  # image loading + checks, features, matching, SfM, verdict
     keep = np.flatnonzero(model.registered)

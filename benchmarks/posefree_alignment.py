@@ -50,7 +50,7 @@ def placement_scores(config: Path, num_pixels: int) -> list:
         rows.append({"alignment": alignment, "focal": focal, "step": step, "psnr_sampled": sampled_psnr(pipeline, num_pixels),
                      "orientation_rms_deg": placement["orientation_rms_deg"],
                      "centre_rms_percent": placement["residual_percent_of_extent"],
-                     "focal_ratio": placement["focal_ratio_x"] if focal == "estimated" else 1.0})
+                     "focal_ratio": placement["focal_ratio_x"]})
     return rows
 
 

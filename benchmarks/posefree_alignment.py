@@ -14,13 +14,17 @@ ignored ``runs/`` folders) can be evaluated under each placement:
   training views (the model's calibration); ``dataset``: the dataset's intrinsics as they are.
 
 Each placement is scored by PSNR on the same 8192 sampled held-out pixels, with the orientation error
-left on the training cameras after the alignment (RMS degrees) and the focal ratio applied. Writes
-``benchmarks/results/nvs/posefree/alignment.md``.
+left on the training cameras after the alignment (RMS degrees) and the focal ratio applied. Each
+scene's rows go to ``benchmarks/results/nvs/posefree/<scene>/alignment_<run>.json`` (a later command
+on other scenes keeps them, and runs on different scenes may go side by side); the table of every
+scene that has them is written to ``benchmarks/results/nvs/posefree/alignment.md``.
 """
 
 from __future__ import annotations
 
 import argparse
+import datetime
+import json
 import sys
 from pathlib import Path
 
@@ -54,29 +58,58 @@ def placement_scores(config: Path, num_pixels: int) -> list:
     return rows
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--scenes", default="fern,horns,lego,dtu_scan24,temple")
-    parser.add_argument("--run", default="sparsepose_300s", help="run folder under each scene")
-    parser.add_argument("--sampled-pixels", type=int, default=8192)
-    args = parser.parse_args()
+SCENE_ORDER = ("fern", "horns", "lego", "dtu_scan24", "temple")
+
+
+def scene_rows_path(scene: str, run: str) -> Path:
+    return RESULTS / scene / f"alignment_{run}.json"
+
+
+def table(run: str) -> str:
+    """alignment.md from every scene's stored rows for ``run`` (scenes without them: "not run")."""
     lines = ["| scene | alignment | held-out focal | training orientation error after alignment (RMS deg) | "
              "training centre error (% of rig) | focal ratio applied | sampled PSNR |",
              "|---|---|---|---|---|---|---|"]
-    for scene in args.scenes.split(","):
-        configs = sorted((RESULTS / scene / args.run / "runs").glob("**/config.yml"))
-        if not configs:
+    commands, machines, dates = {}, {}, {}
+    for scene in SCENE_ORDER:
+        path = scene_rows_path(scene, run)
+        if not path.exists():
             lines.append(f"| {scene} | not run | | | | | |")
             continue
-        for row in placement_scores(configs[-1], args.sampled_pixels):
+        stored = json.loads(path.read_text())
+        commands[stored["command"]] = machines[stored["machine"]] = dates[stored["date"]] = None
+        for row in stored["rows"]:
             lines.append(f"| {scene} | {row['alignment']} | {row['focal']} | {row['orientation_rms_deg']:.2f} | "
                          f"{row['centre_rms_percent']:.2f} | {row['focal_ratio']:.3f} | {row['psnr_sampled']:.2f} |")
-            print(lines[-1], flush=True)
-    command = f"python benchmarks/posefree_alignment.py --scenes {args.scenes} --run {args.run}"
-    text = ("# Pose-free: where the held-out cameras are placed, on the same checkpoints\n\n"
-            f"Checkpoints: each scene's `{args.run}` pose-free run (`benchmarks/nvs.py`). The protocol's default "
+    return ("# Pose-free: where the held-out cameras are placed, on the same checkpoints\n\n"
+            f"Checkpoints: each scene's `{run}` pose-free run (`benchmarks/nvs.py`). The protocol's default "
             "is the first row of each scene (cameras, estimated); the earlier protocol is the last (centres, dataset).\n\n"
-            + "\n".join(lines) + f"\n\nCommand: `{command}`\nMachine: {machine_description()}\n")
+            + "\n".join(lines) + "\n\n"
+            + "".join(f"Command: `{c}`\n" for c in commands) + "".join(f"Machine: {m}\n" for m in machines)
+            + "".join(f"Date: {d}\n" for d in dates))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--scenes", default=",".join(SCENE_ORDER))
+    parser.add_argument("--run", default="sparsepose_300s", help="run folder under each scene")
+    parser.add_argument("--sampled-pixels", type=int, default=8192)
+    args = parser.parse_args()
+    command = f"python benchmarks/posefree_alignment.py --scenes {args.scenes} --run {args.run}"
+    for scene in args.scenes.split(","):
+        if scene not in SCENE_ORDER:
+            raise SystemExit(f"--scenes: unknown scene {scene!r}; expected some of {', '.join(SCENE_ORDER)}")
+        configs = sorted((RESULTS / scene / args.run / "runs").glob("**/config.yml"))
+        if not configs:
+            print(f"{scene}: no {args.run} checkpoint (run benchmarks/nvs.py --protocol posefree first); skipped")
+            continue
+        rows = placement_scores(configs[-1], args.sampled_pixels)
+        for row in rows:
+            print(scene, row, flush=True)
+        scene_rows_path(scene, args.run).write_text(json.dumps(
+            {"command": command, "machine": machine_description(), "date": datetime.date.today().isoformat(),
+             "rows": rows}, indent=1))
+    text = table(args.run)
     (RESULTS / "alignment.md").write_text(text)
     print(text)
 

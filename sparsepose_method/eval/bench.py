@@ -160,6 +160,10 @@ METHODS: Dict[str, Callable] = {
     "sparsepose-no-pose-refinement": _sparsepose(camera_refinement=False, focal_refinement=False),
     # L_M ramping to a third of the paper's weight: less pull toward the prior where it is wrong.
     "sparsepose-weak-lm": _sparsepose(confidence_loss_max_mult=0.03),
+    # All levels unmasked only at 90% of training (FreeNeRF's schedule) instead of half-way.
+    "sparsepose-long-annealing": _sparsepose(annealing_fraction=0.9),
+    # A hash grid that stops at half the resolution: less capacity to fit three views' noise.
+    "sparsepose-coarse-grid": _sparsepose(max_res=512),
     # Depth patches only where the prior's depth came from matching, not from hole filling (L_U kept on
     # even where the plan would leave it out for lack of such patches).
     "sparsepose-confident-patches": _sparsepose({"depth_patch_min_confidence": 0.3}, low_frequency_regularization=True),

@@ -49,6 +49,7 @@ def placement_scores(config: Path, num_pixels: int) -> list:
             parser.test_alignment, parser.test_focal = alignment, focal
             return trainer_config
 
+        # The placement is a dataparser option, applied when the eval dataset is built: one setup each.
         _, pipeline, _, step = eval_setup(config, test_mode="test", update_config_callback=placed)
         placement = pipeline.datamanager.eval_dataset.metadata["test_pose_alignment"]
         rows.append({"alignment": alignment, "focal": focal, "step": step, "psnr_sampled": sampled_psnr(pipeline, num_pixels),
@@ -70,14 +71,16 @@ def table(run: str) -> str:
     lines = ["| scene | alignment | held-out focal | training orientation error after alignment (RMS deg) | "
              "training centre error (% of rig) | focal ratio applied | sampled PSNR |",
              "|---|---|---|---|---|---|---|"]
-    commands, machines, dates = {}, {}, {}
+    commands, machines, dates = [], [], []
     for scene in SCENE_ORDER:
         path = scene_rows_path(scene, run)
         if not path.exists():
             lines.append(f"| {scene} | not run | | | | | |")
             continue
         stored = json.loads(path.read_text())
-        commands[stored["command"]] = machines[stored["machine"]] = dates[stored["date"]] = None
+        commands.append(stored["command"])
+        machines.append(stored["machine"])
+        dates.append(stored["date"])
         for row in stored["rows"]:
             lines.append(f"| {scene} | {row['alignment']} | {row['focal']} | {row['orientation_rms_deg']:.2f} | "
                          f"{row['centre_rms_percent']:.2f} | {row['focal_ratio']:.3f} | {row['psnr_sampled']:.2f} |")
@@ -85,8 +88,9 @@ def table(run: str) -> str:
             f"Checkpoints: each scene's `{run}` pose-free run (`benchmarks/nvs.py`). The protocol's default "
             "is the first row of each scene (cameras, estimated); the earlier protocol is the last (centres, dataset).\n\n"
             + "\n".join(lines) + "\n\n"
-            + "".join(f"Command: `{c}`\n" for c in commands) + "".join(f"Machine: {m}\n" for m in machines)
-            + "".join(f"Date: {d}\n" for d in dates))
+            + "".join(f"Command: `{c}`\n" for c in dict.fromkeys(commands))
+            + "".join(f"Machine: {m}\n" for m in dict.fromkeys(machines))
+            + "".join(f"Date: {d}\n" for d in dict.fromkeys(dates)))
 
 
 def main() -> None:

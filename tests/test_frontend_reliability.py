@@ -20,6 +20,7 @@ from sparsepose_method.frontend.reliability import (
     assess_feature_model,
     camera_prior_focal,
     describe,
+    join_focal_notes,
     profile_half_width,
     relative_rotation_change_deg,
 )
@@ -37,6 +38,11 @@ def test_profile_half_width_inverts_a_quadratic_profile():
     assert profile_half_width(steps, a * steps**2) == pytest.approx(0.05, rel=1e-3)
     assert profile_half_width(steps, np.zeros(2)) == math.inf
     assert profile_half_width(steps, -np.ones(2)) == math.inf
+
+
+def test_focal_notes_join_in_order_and_skip_empty_ones():
+    assert join_focal_notes("from EXIF", None, "", "camera prior moved it") == "from EXIF; camera prior moved it"
+    assert join_focal_notes(None, "") == ""
 
 
 def test_camera_prior_focal_weighs_data_against_prior():

@@ -335,25 +335,27 @@ def make_plan(facts: SceneFacts, model_config) -> ScenePlan:
 
     if facts.pose_source == "dataset":
         cam, cam_reason = False, "poses come from the dataset (ground truth or calibrated)"
-    elif facts.pose_reliable is False and facts.only_rival_focals:
-        cam, cam_reason = False, RIVAL_FOCALS_REASON
     elif facts.pose_reliable is False:
-        why = "; ".join(facts.pose_unreliable_reasons) or "no reason recorded"
-        cam, cam_reason = True, f"the front end marked its poses unreliable ({why}): refine poses with a small learning rate"
+        if facts.only_rival_focals:
+            cam, cam_reason = False, RIVAL_FOCALS_REASON
+        else:
+            why = "; ".join(facts.pose_unreliable_reasons) or "no reason recorded"
+            cam, cam_reason = True, f"the front end marked its poses unreliable ({why}): refine poses with a small learning rate"
     elif facts.pose_residual_px is not None and facts.pose_residual_px <= POSE_RESIDUAL_OK_PX:
         cam, cam_reason = False, f"front-end reprojection error {facts.pose_residual_px:.2f} px (<= {POSE_RESIDUAL_OK_PX} px)"
     else:
         residual = "unknown" if facts.pose_residual_px is None else f"{facts.pose_residual_px:.2f} px"
         cam, cam_reason = True, f"front-end reprojection error {residual}: refine poses with a small learning rate"
     decisions.append(_decide("camera_refinement", cfg.camera_refinement, cam, cam_reason))
-    if facts.pose_source != "dataset" and facts.focal_reliable is False and facts.only_rival_focals:
-        focal, focal_reason = False, RIVAL_FOCALS_REASON
-    elif facts.pose_source != "dataset" and facts.focal_reliable is False:
-        focal, focal_reason = True, ("the front end's matches did not pin the focal length: learn its scale in training "
-                                     "(measured on fern started 20% short: not recovered in 600 iterations; give the "
-                                     "focal length if it is known)")
-    elif facts.pose_source == "dataset":
+    if facts.pose_source == "dataset":
         focal, focal_reason = False, "intrinsics come from the dataset"
+    elif facts.focal_reliable is False:
+        if facts.only_rival_focals:
+            focal, focal_reason = False, RIVAL_FOCALS_REASON
+        else:
+            focal, focal_reason = True, ("the front end's matches did not pin the focal length: learn its scale in "
+                                         "training (measured on fern started 20% short: not recovered in 600 "
+                                         "iterations; give the focal length if it is known)")
     else:
         focal, focal_reason = False, ("the focal length is pinned (or given)" if facts.focal_reliable
                                       else "no focal verdict from the front end")

@@ -164,6 +164,8 @@ METHODS: Dict[str, Callable] = {
     "sparsepose-long-annealing": _sparsepose(annealing_fraction=0.9),
     # A hash grid that stops at half the resolution: less capacity to fit three views' noise.
     "sparsepose-coarse-grid": _sparsepose(max_res=512),
+    # Five times the distortion loss (mip-NeRF 360's): weights pulled into one compact interval per ray.
+    "sparsepose-strong-distortion": _sparsepose(distortion_loss_mult=0.01),
     # Depth patches only where the prior's depth came from matching, not from hole filling (L_U kept on
     # even where the plan would leave it out for lack of such patches).
     "sparsepose-confident-patches": _sparsepose({"depth_patch_min_confidence": 0.3}, low_frequency_regularization=True),

@@ -20,7 +20,7 @@ from sparsepose_method.frontend.assembly import assemble_prior
 from sparsepose_method.frontend.features import extract_sift, match_pairs, retrieval_pairs
 from sparsepose_method.frontend.images import full_size_images, resize_rgb, scale_intrinsics, to_gray, working_size
 from sparsepose_method.frontend.object_centric import register_object_centric
-from sparsepose_method.frontend.reliability import assess_feature_model, silhouette_verdict
+from sparsepose_method.frontend.reliability import assess_feature_model, join_focal_notes, silhouette_verdict
 from sparsepose_method.frontend.scene_prior import ScenePrior
 from sparsepose_method.frontend.settings import FrontendSettings, say
 from sparsepose_method.frontend.sfm import SfmSettings, observations_explained, reconstruct_sparse
@@ -177,7 +177,7 @@ def run_classical(paths, images, own_sizes: np.ndarray, hashes, settings: Fronte
     verdict = assess_feature_model(model, work_sizes, focal_known=focal_known, settings=settings.reliability)
     model = verdict.pop("model")
     # Where the focal came from, then what the verdict did with it (a rival basin, the camera prior).
-    focal_source = "; ".join(note for note in (focal_source, verdict.pop("focal_source", None)) if note)
+    focal_source = join_focal_notes(focal_source, verdict.pop("focal_source", None))
     seconds["reliability"] = time.perf_counter() - t0
     seconds["poses"] = time.perf_counter() - t_start  # image loading + checks, features, matching, SfM, verdict
     keep = np.flatnonzero(model.registered)

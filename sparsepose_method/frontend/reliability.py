@@ -370,10 +370,16 @@ def assess_feature_model(
         # The camera prior already chose between the basins; nothing else was doubted.
         "only_rival_focals": bool(rivals) and len(reasons) == 1,
     }
-    focal_source = "; ".join(note for note in (rival_note, focal_source) if note) or None
+    focal_source = join_focal_notes(rival_note, focal_source) or None
     if focal_source is not None:
         verdict["focal_source"] = focal_source
     return verdict
+
+
+def join_focal_notes(*notes: Optional[str]) -> str:
+    """The non-empty notes on where a focal length came from, in order, as one "; "-separated line
+    ("" when there are none)."""
+    return "; ".join(note for note in notes if note)
 
 
 def silhouette_verdict(focal_source: str) -> Dict[str, object]:

@@ -19,7 +19,10 @@ sys.path.insert(0, str(REPO))
 from sparsepose_method.eval.report import protocol_report  # noqa: E402
 
 RESULTS = REPO / "benchmarks" / "results"
-REMEDIES = ("free_space/free_space.json", "confident_patches/confident_patches.json", "weak_lm/weak_lm.json")
+REMEDIES = (
+    "free_space/free_space.json", "confident_patches/confident_patches.json", "weak_lm/weak_lm.json",
+    "capacity/capacity.json", "capacity/distortion.json",
+)
 """Issue 14 item 5's seed studies, in the order they were run."""
 
 

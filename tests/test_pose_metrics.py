@@ -12,6 +12,7 @@ from sparsepose_method.eval.pose_metrics import (
     absolute_trajectory_error,
     accuracy_at,
     mean_average_accuracy,
+    nearest_reference_view,
     pose_metrics,
     relative_pose_errors,
     rotation_angle_deg,
@@ -250,3 +251,42 @@ def test_camera_sim3_degenerate_rigs_raise_a_clear_error(case, words):
 def test_camera_sim3_rejects_wrong_shapes():
     with pytest.raises(ValueError, match="must both be"):
         camera_sim3(np.tile(np.eye(4), (3, 1, 1)), np.tile(np.eye(4), (2, 1, 1)))
+
+
+def _camera(rotvec_deg, centre):
+    pose = np.eye(4)
+    pose[:3, :3] = Rotation.from_rotvec(np.radians(rotvec_deg)).as_matrix()
+    pose[:3, 3] = centre
+    return pose
+
+
+def test_nearest_reference_view_hand_computed_and_similarity_invariant():
+    reference = np.stack([_camera([0, 0, 0], [0, 0, 0]), _camera([0, 10, 0], [2, 0, 0])])
+    query = np.stack([_camera([0, 30, 0], [1.5, 0, 0]), _camera([0, 0, 0], [0, 0, 0])])
+    near = nearest_reference_view(query, reference)
+    np.testing.assert_array_equal(near["index"], [1, 0])
+    np.testing.assert_allclose(near["centre_distance"], [0.25, 0.0])  # 0.5 over a spread of 2
+    np.testing.assert_allclose(near["rotation_deg"], [20.0, 0.0], atol=1e-9)
+    # A similarity of the frame (rotation, scale 3, shift) changes none of it; (3, 4) input is accepted.
+    turn, scale, shift = Rotation.from_rotvec([0.2, -0.3, 0.1]).as_matrix(), 3.0, np.array([1.0, 2.0, 3.0])
+
+    def similar(poses):
+        out = np.empty((len(poses), 3, 4))
+        out[:, :, :3] = turn @ poses[:, :3, :3]
+        out[:, :, 3] = scale * poses[:, :3, 3] @ turn.T + shift
+        return out
+
+    again = nearest_reference_view(similar(query), similar(reference))
+    np.testing.assert_array_equal(again["index"], near["index"])
+    np.testing.assert_allclose(again["centre_distance"], near["centre_distance"], atol=1e-12)
+    np.testing.assert_allclose(again["rotation_deg"], near["rotation_deg"], atol=1e-5)  # arccos near 0
+
+
+def test_nearest_reference_view_edge_inputs():
+    one = np.stack([_camera([0, 0, 0], [0, 0, 0])])
+    query = np.stack([_camera([0, 0, 0], [1, 0, 0]), _camera([0, 0, 0], [0, 0, 0])])
+    np.testing.assert_array_equal(nearest_reference_view(query, one)["centre_distance"], [np.inf, 0.0])
+    with pytest.raises(ValueError, match="camera-to-world"):
+        nearest_reference_view(np.zeros((2, 3, 3)), one)
+    with pytest.raises(ValueError, match="N >= 1"):
+        nearest_reference_view(np.zeros((0, 4, 4)), one)

@@ -207,3 +207,36 @@ def focal_error(
     true = relative(gt_intrinsics, gt_sizes)
     with np.errstate(divide="ignore", invalid="ignore"):
         return np.where(true > 0, relative(est_intrinsics, est_sizes) / true - 1.0, np.nan)
+
+
+def nearest_reference_view(query_cam_to_world: np.ndarray, reference_cam_to_world: np.ndarray) -> Dict[str, np.ndarray]:
+    """How far each query camera (a held-out view) is from the closest reference camera (the training views).
+
+    Args:
+        query_cam_to_world: ``(N, 3, 4)`` or ``(N, 4, 4)``; reference_cam_to_world: ``(M, 3, 4)`` or
+            ``(M, 4, 4)``, both in the same frame and axis convention (the relative rotation angle does not
+            depend on which one, as long as it is shared).
+
+    Returns:
+        ``index`` ``(N,)``: the reference camera whose centre is closest; ``centre_distance`` ``(N,)``: that
+        distance over the reference rig's spread (the largest distance between two reference centres), so it
+        is the same under any similarity of the frame; ``rotation_deg`` ``(N,)``: the rotation angle between
+        the query camera and that reference camera.
+
+    Convention: with fewer than two reference cameras, or all at one centre, the spread is 0 and
+    ``centre_distance`` is inf (0 where the query sits on the reference centre).
+    """
+    query = np.asarray(query_cam_to_world, dtype=np.float64)
+    reference = np.asarray(reference_cam_to_world, dtype=np.float64)
+    for poses, name in ((query, "query_cam_to_world"), (reference, "reference_cam_to_world")):
+        if poses.ndim != 3 or poses.shape[1:] not in ((3, 4), (4, 4)) or len(poses) == 0:
+            raise ValueError(f"{name} must be (N, 3, 4) or (N, 4, 4) camera-to-world matrices, N >= 1; got {poses.shape}")
+    centres_q, centres_r = query[:, :3, 3], reference[:, :3, 3]
+    distances = np.linalg.norm(centres_q[:, None] - centres_r[None], axis=-1)
+    index = distances.argmin(axis=1)
+    spread = float(np.linalg.norm(centres_r[:, None] - centres_r[None], axis=-1).max())
+    nearest = distances[np.arange(len(query)), index]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        relative = nearest / spread if spread > 0 else np.where(nearest > 0, np.inf, 0.0)
+    relative_rotation = np.swapaxes(reference[index, :3, :3], -1, -2) @ query[:, :3, :3]
+    return {"index": index, "centre_distance": relative, "rotation_deg": rotation_angle_deg(relative_rotation)}

@@ -100,9 +100,10 @@ def depth_error_against_prior(
     return float(((z - prior_t).abs() / prior_t).median().item())
 
 
-def sampled_psnr(pipeline, num_pixels: int, seed: int = 0, chunk: int = 4096) -> float:
-    """PSNR of the model over ``num_pixels`` held-out pixels drawn with ``seed`` (same pixels for any model
-    on the same eval images), rendered in eval mode without gradients."""
+def sampled_squared_errors(pipeline, num_pixels: int, seed: int = 0, chunk: int = 4096) -> List[torch.Tensor]:
+    """Per held-out image, the ``(P,)`` squared colour errors (mean over RGB) of the model at ``P =
+    num_pixels // images`` pixels drawn with ``seed`` (same pixels for any model on the same eval images),
+    rendered in eval mode without gradients."""
     model = getattr(pipeline.model, "module", pipeline.model)
     dataset = pipeline.datamanager.eval_dataset
     generator = np.random.default_rng(seed)
@@ -122,7 +123,12 @@ def sampled_psnr(pipeline, num_pixels: int, seed: int = 0, chunk: int = 4096) ->
             rgb = torch.cat([model(bundle[k : k + chunk])["rgb"] for k in range(0, per_image, chunk)])
         errors.append(((rgb.cpu().clamp(0, 1) - image[torch.from_numpy(ys), torch.from_numpy(xs)]) ** 2).mean(dim=-1))
     model.train(was_training)
-    mse = torch.cat(errors).mean()
+    return errors
+
+
+def sampled_psnr(pipeline, num_pixels: int, seed: int = 0, chunk: int = 4096) -> float:
+    """PSNR of the model over the held-out pixels of :func:`sampled_squared_errors`, all images together."""
+    mse = torch.cat(sampled_squared_errors(pipeline, num_pixels, seed, chunk)).mean()
     return float(10.0 * torch.log10(1.0 / mse))
 
 

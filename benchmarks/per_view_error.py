@@ -1,0 +1,112 @@
+"""Where the held-out error is: PSNR of each held-out view against its distance from the training views.
+
+    python benchmarks/per_view_error.py [--scenes fern,horns,lego,dtu_scan24,temple] [--run sparsepose_300s]
+
+For each scene's trained pose-free checkpoint (``benchmarks/nvs.py``'s runs keep theirs in the ignored
+``runs/`` folders), every held-out view is scored by PSNR on sampled pixels (the same pixels for any
+checkpoint) and placed against the closest training camera: the distance between the centres, in units
+of the training rig's spread, and the rotation between the two cameras. The held-out cameras are where
+the protocol puts them (the Sim(3) of the training cameras), so the distances are in the model's frame.
+Spearman's rank correlation per scene says whether the far views are the bad ones.
+
+Writes ``benchmarks/results/nvs/posefree/per_view.csv`` and ``per_view.md`` (every scene asked for).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import datetime
+import sys
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from sparsepose_method.eval.bench import machine_description  # noqa: E402
+from sparsepose_method.eval.pose_metrics import nearest_reference_view  # noqa: E402
+from sparsepose_method.eval.progress import sampled_squared_errors  # noqa: E402
+
+RESULTS = REPO / "benchmarks" / "results" / "nvs" / "posefree"
+SCENE_ORDER = ("fern", "horns", "lego", "dtu_scan24", "temple")
+FIELDS = ("scene", "view", "psnr_sampled", "nearest_training_view", "centre_distance_rig", "rotation_deg")
+
+
+def per_view_rows(scene: str, config: Path, pixels_per_view: int) -> list:
+    """One row per held-out view of the checkpoint ``config``."""
+    import torch
+    from nerfstudio.utils.eval_utils import eval_setup
+
+    _, pipeline, _, _ = eval_setup(config, test_mode="test")
+    datamanager = pipeline.datamanager
+    errors = sampled_squared_errors(pipeline, pixels_per_view * len(datamanager.eval_dataset))
+    near = nearest_reference_view(datamanager.eval_dataset.cameras.camera_to_worlds.numpy(),
+                                  datamanager.train_dataset.cameras.camera_to_worlds.numpy())
+    train_names = [Path(p).stem for p in datamanager.train_dataset.image_filenames]
+    return [{"scene": scene, "view": Path(name).stem,
+             "psnr_sampled": float(10.0 * torch.log10(1.0 / error.mean())),
+             "nearest_training_view": train_names[int(index)], "centre_distance_rig": float(distance),
+             "rotation_deg": float(rotation)}
+            for name, error, index, distance, rotation in zip(
+                datamanager.eval_dataset.image_filenames, errors, near["index"], near["centre_distance"],
+                near["rotation_deg"])]
+
+
+def table(rows: list, run: str, command: str) -> str:
+    from scipy.stats import spearmanr
+
+    lines = [f"# Held-out error per view against the distance from the training views (`{run}`, pose-free)", "",
+             "PSNR on sampled pixels of each held-out view; its closest training camera (by centre), the distance "
+             "between the centres in units of the training rig's spread (largest distance between two training "
+             "centres) and the rotation between the two cameras.", "",
+             "| scene | view | sampled PSNR | closest training view | centre distance (rig spreads) | rotation (deg) |",
+             "|---|---|---|---|---|---|"]
+    lines += [f"| {r['scene']} | {r['view']} | {r['psnr_sampled']:.2f} | {r['nearest_training_view']} | "
+              f"{r['centre_distance_rig']:.2f} | {r['rotation_deg']:.1f} |" for r in rows]
+    lines += ["", "| scene | views | PSNR range | Spearman rho, PSNR vs centre distance | vs rotation |", "|---|---|---|---|---|"]
+    for scene in dict.fromkeys(r["scene"] for r in rows):
+        own = [r for r in rows if r["scene"] == scene]
+        psnr = [r["psnr_sampled"] for r in own]
+        if len(own) >= 3:
+            by_distance = spearmanr(psnr, [r["centre_distance_rig"] for r in own]).statistic
+            by_rotation = spearmanr(psnr, [r["rotation_deg"] for r in own]).statistic
+            rho = f"{by_distance:+.2f} | {by_rotation:+.2f}"
+        else:
+            rho = "– (fewer than 3 views) | –"
+        lines.append(f"| {scene} | {len(own)} | {min(psnr):.2f} - {max(psnr):.2f} | {rho} |")
+    lines += ["", f"Command: `{command}`", f"Machine: {machine_description()}",
+              f"Date: {datetime.date.today().isoformat()}"]
+    return "\n".join(lines) + "\n"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--scenes", default=",".join(SCENE_ORDER))
+    parser.add_argument("--run", default="sparsepose_300s", help="run folder under each scene")
+    parser.add_argument("--pixels-per-view", type=int, default=4096)
+    args = parser.parse_args()
+    command = (f"python benchmarks/per_view_error.py --scenes {args.scenes} --run {args.run} "
+               f"--pixels-per-view {args.pixels_per_view}")
+    rows = []
+    for scene in args.scenes.split(","):
+        if scene not in SCENE_ORDER:
+            raise SystemExit(f"--scenes: unknown scene {scene!r}; expected some of {', '.join(SCENE_ORDER)}")
+        configs = sorted((RESULTS / scene / args.run / "runs").glob("**/config.yml"))
+        if not configs:
+            print(f"{scene}: no {args.run} checkpoint (run benchmarks/nvs.py --protocol posefree first); skipped")
+            continue
+        scene_rows = per_view_rows(scene, configs[-1], args.pixels_per_view)
+        for row in scene_rows:
+            print(row, flush=True)
+        rows += scene_rows
+    with open(RESULTS / "per_view.csv", "w", newline="") as handle:
+        writer = csv.DictWriter(handle, fieldnames=FIELDS)
+        writer.writeheader()
+        writer.writerows(rows)
+    text = table(rows, args.run, command)
+    (RESULTS / "per_view.md").write_text(text)
+    print(text)
+
+
+if __name__ == "__main__":
+    main()

@@ -22,13 +22,13 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
+sys.path.insert(0, str(REPO / "benchmarks"))
 
+from scenes import POSEFREE_RESULTS as RESULTS, SCENES, posefree_checkpoints  # noqa: E402
 from sparsepose_method.eval.bench import machine_description  # noqa: E402
 from sparsepose_method.eval.pose_metrics import nearest_reference_view  # noqa: E402
 from sparsepose_method.eval.progress import sampled_squared_errors  # noqa: E402
 
-RESULTS = REPO / "benchmarks" / "results" / "nvs" / "posefree"
-SCENE_ORDER = ("fern", "horns", "lego", "dtu_scan24", "temple")
 FIELDS = ("scene", "view", "psnr_sampled", "nearest_training_view", "centre_distance_rig", "rotation_deg")
 
 
@@ -81,21 +81,15 @@ def table(rows: list, run: str, command: str) -> str:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--scenes", default=",".join(SCENE_ORDER))
+    parser.add_argument("--scenes", default=",".join(SCENES))
     parser.add_argument("--run", default="sparsepose_300s", help="run folder under each scene")
     parser.add_argument("--pixels-per-view", type=int, default=4096)
     args = parser.parse_args()
     command = (f"python benchmarks/per_view_error.py --scenes {args.scenes} --run {args.run} "
                f"--pixels-per-view {args.pixels_per_view}")
     rows = []
-    for scene in args.scenes.split(","):
-        if scene not in SCENE_ORDER:
-            raise SystemExit(f"--scenes: unknown scene {scene!r}; expected some of {', '.join(SCENE_ORDER)}")
-        configs = sorted((RESULTS / scene / args.run / "runs").glob("**/config.yml"))
-        if not configs:
-            print(f"{scene}: no {args.run} checkpoint (run benchmarks/nvs.py --protocol posefree first); skipped")
-            continue
-        scene_rows = per_view_rows(scene, configs[-1], args.pixels_per_view)
+    for scene, config in posefree_checkpoints(args.scenes, args.run):
+        scene_rows = per_view_rows(scene, config, args.pixels_per_view)
         for row in scene_rows:
             print(row, flush=True)
         rows += scene_rows

@@ -30,11 +30,12 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
+sys.path.insert(0, str(REPO / "benchmarks"))
 
+from scenes import POSEFREE_RESULTS as RESULTS, SCENES, posefree_checkpoints  # noqa: E402
 from sparsepose_method.eval.bench import machine_description  # noqa: E402
 from sparsepose_method.eval.progress import sampled_psnr  # noqa: E402
 
-RESULTS = REPO / "benchmarks" / "results" / "nvs" / "posefree"
 PLACEMENTS = (("cameras", "estimated"), ("cameras", "dataset"), ("centres", "estimated"), ("centres", "dataset"))
 
 
@@ -59,7 +60,6 @@ def placement_scores(config: Path, num_pixels: int) -> list:
     return rows
 
 
-SCENE_ORDER = ("fern", "horns", "lego", "dtu_scan24", "temple")
 
 
 def scene_rows_path(scene: str, run: str) -> Path:
@@ -72,7 +72,7 @@ def table(run: str) -> str:
              "training centre error (% of rig) | focal ratio applied | sampled PSNR |",
              "|---|---|---|---|---|---|---|"]
     commands, machines, dates = [], [], []
-    for scene in SCENE_ORDER:
+    for scene in SCENES:
         path = scene_rows_path(scene, run)
         if not path.exists():
             lines.append(f"| {scene} | not run | | | | | |")
@@ -95,19 +95,13 @@ def table(run: str) -> str:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--scenes", default=",".join(SCENE_ORDER))
+    parser.add_argument("--scenes", default=",".join(SCENES))
     parser.add_argument("--run", default="sparsepose_300s", help="run folder under each scene")
     parser.add_argument("--sampled-pixels", type=int, default=8192)
     args = parser.parse_args()
     command = f"python benchmarks/posefree_alignment.py --scenes {args.scenes} --run {args.run}"
-    for scene in args.scenes.split(","):
-        if scene not in SCENE_ORDER:
-            raise SystemExit(f"--scenes: unknown scene {scene!r}; expected some of {', '.join(SCENE_ORDER)}")
-        configs = sorted((RESULTS / scene / args.run / "runs").glob("**/config.yml"))
-        if not configs:
-            print(f"{scene}: no {args.run} checkpoint (run benchmarks/nvs.py --protocol posefree first); skipped")
-            continue
-        rows = placement_scores(configs[-1], args.sampled_pixels)
+    for scene, config in posefree_checkpoints(args.scenes, args.run):
+        rows = placement_scores(config, args.sampled_pixels)
         for row in rows:
             print(scene, row, flush=True)
         scene_rows_path(scene, args.run).write_text(json.dumps(

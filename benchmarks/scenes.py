@@ -11,9 +11,11 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Tuple
+from typing import Iterator, Tuple
 
 SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data"
+POSEFREE_RESULTS = Path(__file__).resolve().parent / "results" / "nvs" / "posefree"
+"""Where ``benchmarks/nvs.py --protocol posefree`` keeps each scene's runs (checkpoints in ignored ``runs/``)."""
 
 
 @dataclass(frozen=True)
@@ -49,3 +51,17 @@ SCENES = {
     "temple": Scene("temple", "middlebury_temple", ("0", "4", "8"), (2, 6, 10, 14), 640, "",
                     "templeSR0001/0005/0009 at the shared 640x480; test views templeSR0003/0007/0011/0015"),
 }
+
+
+def posefree_checkpoints(scenes: str, run: str) -> Iterator[Tuple[str, Path]]:
+    """``(scene, config.yml)`` of the newest checkpoint of each scene's pose-free ``run`` folder, for the
+    comma-separated ``scenes`` in their order. A scene without one is reported and skipped; an unknown
+    scene stops the command with the known ones."""
+    for scene in scenes.split(","):
+        if scene not in SCENES:
+            raise SystemExit(f"--scenes: unknown scene {scene!r}; expected some of {', '.join(SCENES)}")
+        configs = sorted((POSEFREE_RESULTS / scene / run / "runs").glob("**/config.yml"))
+        if not configs:
+            print(f"{scene}: no {run} checkpoint (run benchmarks/nvs.py --protocol posefree first); skipped")
+            continue
+        yield scene, configs[-1]

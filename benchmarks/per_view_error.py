@@ -26,6 +26,7 @@ sys.path.insert(0, str(REPO / "benchmarks"))
 
 from scenes import POSEFREE_RESULTS as RESULTS, SCENES, posefree_checkpoints  # noqa: E402
 from sparsepose_method.eval.bench import machine_description  # noqa: E402
+from sparsepose_method.eval.image_metrics import psnr_from_mse  # noqa: E402
 from sparsepose_method.eval.pose_metrics import nearest_reference_view  # noqa: E402
 from sparsepose_method.eval.progress import sampled_squared_errors  # noqa: E402
 
@@ -34,7 +35,6 @@ FIELDS = ("scene", "view", "psnr_sampled", "nearest_training_view", "centre_dist
 
 def per_view_rows(scene: str, config: Path, pixels_per_view: int) -> list:
     """One row per held-out view of the checkpoint ``config``."""
-    import torch
     from nerfstudio.utils.eval_utils import eval_setup
 
     _, pipeline, _, _ = eval_setup(config, test_mode="test")
@@ -44,7 +44,7 @@ def per_view_rows(scene: str, config: Path, pixels_per_view: int) -> list:
                                   datamanager.train_dataset.cameras.camera_to_worlds.numpy())
     train_names = [Path(p).stem for p in datamanager.train_dataset.image_filenames]
     return [{"scene": scene, "view": Path(name).stem,
-             "psnr_sampled": float(10.0 * torch.log10(1.0 / error.mean())),
+             "psnr_sampled": float(psnr_from_mse(error.mean())),
              "nearest_training_view": train_names[int(index)], "centre_distance_rig": float(distance),
              "rotation_deg": float(rotation)}
             for name, error, index, distance, rotation in zip(

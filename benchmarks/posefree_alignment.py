@@ -60,8 +60,6 @@ def placement_scores(config: Path, num_pixels: int) -> list:
     return rows
 
 
-
-
 def scene_rows_path(scene: str, run: str) -> Path:
     return RESULTS / scene / f"alignment_{run}.json"
 

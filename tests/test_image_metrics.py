@@ -10,7 +10,7 @@ import pytest
 import torch
 
 from sparsepose_method.eval import image_metrics
-from sparsepose_method.eval.image_metrics import LazyLPIPS, psnr, ssim
+from sparsepose_method.eval.image_metrics import LazyLPIPS, psnr, psnr_from_mse, ssim
 
 
 def test_psnr_hand_computed():
@@ -112,3 +112,11 @@ def test_lpips_is_computed_with_weights_in_the_torch_cache(tmp_path, monkeypatch
     assert same is not None and different is not None
     assert same.item() == pytest.approx(0.0, abs=1e-6)
     assert math.isfinite(different.item()) and different.item() > 1e-4
+
+
+def test_psnr_from_mse_matches_psnr_and_gives_inf_at_zero():
+    assert float(psnr_from_mse(torch.tensor(0.01))) == pytest.approx(20.0)
+    assert float(psnr_from_mse(torch.tensor(0.04), data_range=2.0)) == pytest.approx(20.0)
+    assert float(psnr_from_mse(torch.tensor(0.0))) == float("inf")
+    pred, target = torch.rand(8, 8, 3), torch.rand(8, 8, 3)
+    assert float(psnr_from_mse(((pred - target) ** 2).mean())) == pytest.approx(float(psnr(pred, target)))

@@ -22,7 +22,14 @@ def psnr(pred: torch.Tensor, target: torch.Tensor, data_range: float = 1.0) -> t
     """
     if pred.shape != target.shape:
         raise ValueError(f"pred {tuple(pred.shape)} and target {tuple(target.shape)} must have the same shape")
-    mse = torch.mean((pred.float() - target.float()) ** 2)
+    return psnr_from_mse(torch.mean((pred.float() - target.float()) ** 2), data_range)
+
+
+def psnr_from_mse(mse: torch.Tensor, data_range: float = 1.0) -> torch.Tensor:
+    r""":math:`10 \log_{10}(R^2 / \mathrm{MSE})` of an already computed mean squared error (any shape, elementwise).
+
+    Convention: an MSE of 0 gives ``inf``.
+    """
     return 10.0 * torch.log10(data_range**2 / mse)
 
 

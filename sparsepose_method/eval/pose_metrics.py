@@ -236,7 +236,6 @@ def nearest_reference_view(query_cam_to_world: np.ndarray, reference_cam_to_worl
     index = distances.argmin(axis=1)
     spread = float(np.linalg.norm(centres_r[:, None] - centres_r[None], axis=-1).max())
     nearest = distances[np.arange(len(query)), index]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        relative = nearest / spread if spread > 0 else np.where(nearest > 0, np.inf, 0.0)
+    relative = nearest / spread if spread > 0 else np.where(nearest > 0, np.inf, 0.0)
     relative_rotation = np.swapaxes(reference[index, :3, :3], -1, -2) @ query[:, :3, :3]
     return {"index": index, "centre_distance": relative, "rotation_deg": rotation_angle_deg(relative_rotation)}

@@ -20,6 +20,8 @@ from typing import Dict, List, Optional, Sequence
 import numpy as np
 import torch
 
+from sparsepose_method.eval.image_metrics import psnr_from_mse
+
 PROGRESS_COLUMNS = (
     "method",
     "step",
@@ -128,8 +130,7 @@ def sampled_squared_errors(pipeline, num_pixels: int, seed: int = 0, chunk: int 
 
 def sampled_psnr(pipeline, num_pixels: int, seed: int = 0, chunk: int = 4096) -> float:
     """PSNR of the model over the held-out pixels of :func:`sampled_squared_errors`, all images together."""
-    mse = torch.cat(sampled_squared_errors(pipeline, num_pixels, seed, chunk)).mean()
-    return float(10.0 * torch.log10(1.0 / mse))
+    return float(psnr_from_mse(torch.cat(sampled_squared_errors(pipeline, num_pixels, seed, chunk)).mean()))
 
 
 class TrainingProgress:

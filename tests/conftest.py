@@ -138,12 +138,23 @@ def tiny_trainer_config(data: Path, output_dir: Path, steps: int = 30, **datapar
     return config
 
 
+def set_up_trainer(config):
+    """nerfstudio's Trainer for ``config``, set up after seeding Python, NumPy and torch with
+    ``config.machine.seed``, as ns-train's launcher does. Without the seed, a training's initialisation
+    would depend on which tests ran before it in the same process."""
+    from sparsepose_method.eval.bench import seed_everything
+
+    seed_everything(config.machine.seed)
+    trainer = config.setup(local_rank=0, world_size=1)
+    trainer.setup()
+    return trainer
+
+
 def train(config):
     """Run nerfstudio's own Trainer in this process (as ns-train's train_loop does); returns it."""
     config.print_to_terminal()
     config.save_config()
-    trainer = config.setup(local_rank=0, world_size=1)
-    trainer.setup()
+    trainer = set_up_trainer(config)
     trainer.train()
     return trainer
 

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from conftest import fern_plane_prior, tiny_trainer_config
+from conftest import fern_plane_prior, set_up_trainer, tiny_trainer_config
 from sparsepose_method.data.low_frequency import low_frequency_map, patch_origins
 from sparsepose_method.data.ray_sampler import PixelPool
 
@@ -90,8 +90,7 @@ def test_loss_terms_appear_exactly_in_their_phases(fern_dir: Path, tmp_path: Pat
     prior_dir = fern_plane_prior(fern_dir, tmp_path / "prior")
     config = tiny_trainer_config(prior_dir, tmp_path / "out", steps=20, max_image_side=96)
     config.pipeline.datamanager.low_frequency_threshold = 1.0  # everything counts as textureless here
-    trainer = config.setup(local_rank=0, world_size=1)
-    trainer.setup()
+    trainer = set_up_trainer(config)
     pipeline, model = trainer.pipeline, trainer.pipeline.model
     assert model.total_steps == 20
     seen = {}

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import torch
 
-from conftest import fern_plane_prior, shared_scene, tiny_trainer_config
+from conftest import fern_plane_prior, set_up_trainer, shared_scene, tiny_trainer_config
 from sparsepose_method.frontend.scene_prior import ScenePrior, load_prior, save_prior
 
 pytestmark = pytest.mark.slow
@@ -36,9 +36,8 @@ def fast_given_prior(scene_dir: Path, train_views, test_views, out: Path) -> Pat
 
 
 def train_checking_finiteness(config):
-    """Train with every loss term and every parameter gradient checked after each iteration."""
-    trainer = config.setup(local_rank=0, world_size=1)
-    trainer.setup()
+    """Train (seeded) with every loss term and every parameter gradient checked after each iteration."""
+    trainer = set_up_trainer(config)
     original = trainer.train_iteration
     seen = {"iterations": 0, "terms": set()}
 
@@ -90,8 +89,9 @@ def scaled_llff(fern_dir: Path, out: Path, scale: float) -> Path:
 
 
 def test_scene_scale_is_absorbed_by_the_normalization(fern_dir: Path, tmp_path: Path):
-    """The same scene at 1e-3 and 1e3 times its size gives the same normalized cameras and trains to a
-    comparable held-out PSNR (float rounding makes runs differ slightly, as any two trainings do)."""
+    """The same scene at 1e-3 and 1e3 times its size gives the same normalized cameras and, from the same
+    seed, trains to the same held-out PSNR up to float rounding (the scale enters only the poses and
+    bounds, which the normalization divides out, so rounding is all that may tell the runs apart)."""
     results, cameras = {}, {}
     for scale in (1e-3, 1.0, 1e3):
         data = scaled_llff(fern_dir, tmp_path / f"fern_x{scale:g}", scale)
@@ -102,7 +102,8 @@ def test_scene_scale_is_absorbed_by_the_normalization(fern_dir: Path, tmp_path: 
         cameras[scale] = trainer.pipeline.datamanager.train_dataset.cameras.camera_to_worlds
     for scale in (1e-3, 1e3):
         torch.testing.assert_close(cameras[scale], cameras[1.0], atol=1e-5, rtol=1e-5)
-        assert abs(results[scale] - results[1.0]) < 0.5, results
+        # Seeded, the three runs came out bit-identical here; 0.05 dB leaves room for rounding only.
+        assert abs(results[scale] - results[1.0]) < 0.05, results
 
 
 def _edited_prior(fern_dir: Path, tmp_path: Path, edit) -> Path:
@@ -135,8 +136,7 @@ def test_all_zero_confidence_leaves_l_m_inert(fern_dir: Path, tmp_path: Path):
     prior = _edited_prior(fern_dir, tmp_path, lambda d, c: (d, [np.zeros_like(x) for x in c]))
     config = tiny_trainer_config(prior, tmp_path / "run", steps=12, max_image_side=64)
     config.pipeline.progress_eval_points = 0
-    trainer = config.setup(local_rank=0, world_size=1)
-    trainer.setup()
+    trainer = set_up_trainer(config)
     values = []
     original = trainer.train_iteration
 

@@ -1,4 +1,5 @@
-"""SparsePoseDataManager: all training pixels in memory, rays mixed with low-frequency depth patches."""
+"""SparsePoseDataManager: all training pixels in memory, rays mixed with low-frequency depth patches and,
+when the model asks for them, patches seen from virtual cameras (``unseen_views``)."""
 
 from __future__ import annotations
 
@@ -6,6 +7,7 @@ from dataclasses import dataclass, field
 from typing import Callable, Dict, List, Literal, Optional, Tuple, Type, Union
 
 import torch
+from nerfstudio.cameras.cameras import Cameras
 from nerfstudio.cameras.rays import RayBundle
 from nerfstudio.data.datamanagers.base_datamanager import VanillaDataManager, VanillaDataManagerConfig
 from nerfstudio.data.utils.dataloaders import FixedIndicesEvalDataloader, RandIndicesEvalDataloader
@@ -18,6 +20,7 @@ from sparsepose_method.data.dataparser import SparsePoseDataParserConfig
 from sparsepose_method.data.dataset import SparsePoseDataset
 from sparsepose_method.data.ray_sampler import PixelPool
 from sparsepose_method.data.scene_plan import background_colour_fractions, border_pixels, median_luminance
+from sparsepose_method.data.unseen_views import sample_unseen_poses
 
 
 @dataclass
@@ -42,6 +45,12 @@ class SparsePoseDataManagerConfig(VanillaDataManagerConfig):
     depth_patch_min_confidence: float = 0.0
     """Depth patches only cover low-frequency pixels whose prior confidence is at least this (0: every
     low-frequency pixel, as in the paper, whose learned prior is informative there too)."""
+    unseen_patch_ray_fraction: float = 0.25
+    """Share of each training batch rendered as depth patches from virtual cameras around the training
+    ones, when the model's unseen-view smoothness is on (``--pipeline.model.unseen-smoothness-loss-mult``);
+    the total number of rays per step stays ``train_num_rays_per_batch``."""
+    unseen_view_spread: float = 0.5
+    """How far virtual cameras stray from the training cameras' hull, in rig spreads (``unseen_views``)."""
     seed: int = 0
     """Seed of the ray sampler (offset by the process rank, so each rank draws its own rays)."""
 
@@ -90,6 +99,7 @@ class SparsePoseDataManager(VanillaDataManager[SparsePoseDataset]):
         **kwargs,
     ):
         self._phase_fn: Optional[Callable[[int], bool]] = None
+        self._unseen_fn: Optional[Callable[[], bool]] = None
         # Each process of a distributed run draws its own rays and patches.
         rank = torch.distributed.get_rank() if torch.distributed.is_initialized() else local_rank
         self._generator = torch.Generator().manual_seed(config.seed + rank)
@@ -110,6 +120,7 @@ class SparsePoseDataManager(VanillaDataManager[SparsePoseDataset]):
         self.train_pool = PixelPool(images, camera_indices=range(len(images)), patch_size=self.config.depth_patch_size)
         del images
         self.train_ray_generator = RayGenerator(self.train_dataset.cameras.to(self.device))
+        self.train_focus_distances = self._focus_distances()
         if "depth" in self.train_pool.values and not self.train_pool.can_sample_patches:
             CONSOLE.print(
                 "[yellow]sparsepose: no textureless region fits a depth patch in the training images; "
@@ -129,7 +140,56 @@ class SparsePoseDataManager(VanillaDataManager[SparsePoseDataset]):
         model = getattr(pipeline, "model", None) if pipeline is not None else None
         model = getattr(model, "module", model)  # unwrap DistributedDataParallel
         self._phase_fn = getattr(model, "low_frequency_phase_active", None)
+        self._unseen_fn = getattr(model, "unseen_smoothness_active", None)
         return []
+
+    def _focus_distances(self) -> torch.Tensor:
+        """``(N,)`` how far ahead of each training camera its subject is: the median of its prior's depth,
+        else the geometric mean of its near/far bounds, else its distance from the scene's origin."""
+        cameras = self.train_dataset.cameras
+        distances = cameras.camera_to_worlds[:, :, 3].norm(dim=-1)
+        near_far = (cameras.metadata or {}).get("near_far")
+        if near_far is not None:
+            distances = near_far.reshape(-1, 2).clamp(min=1e-6).prod(dim=-1).sqrt()
+        depth = self.train_pool.values.get("depth")
+        if depth is not None:
+            for i in range(len(cameras)):
+                values = depth[self.train_pool.offsets[i] : self.train_pool.offsets[i + 1], 0]
+                values = values[torch.isfinite(values) & (values > 0)]
+                if len(values) > 0:
+                    distances[i] = values.median()
+        return distances.float()
+
+    def unseen_view_rays(self, num_patches: int) -> RayBundle:
+        """Rays of ``num_patches`` square patches (side ``depth_patch_size``, rays patch after patch), each
+        at a random place in the image of a virtual camera drawn by ``unseen_views.sample_unseen_poses``.
+        A virtual camera takes the intrinsics, distortion and camera index of its nearest training camera
+        (so appearance and camera refinement treat it as that camera) and the rig's widest near/far."""
+        cameras = self.train_dataset.cameras
+        poses, nearest = sample_unseen_poses(
+            cameras.camera_to_worlds, self.train_focus_distances, num_patches, self._generator, self.config.unseen_view_spread
+        )
+        metadata = {key: value[nearest] for key, value in (cameras.metadata or {}).items()}
+        if "near_far" in metadata:
+            near_far = cameras.metadata["near_far"].reshape(-1, 2)
+            metadata["near_far"] = torch.stack([near_far[:, 0].min(), near_far[:, 1].max()]).expand(num_patches, 2).clone()
+        virtual = Cameras(
+            camera_to_worlds=poses, fx=cameras.fx[nearest], fy=cameras.fy[nearest], cx=cameras.cx[nearest],
+            cy=cameras.cy[nearest], width=cameras.width[nearest], height=cameras.height[nearest],
+            distortion_params=None if cameras.distortion_params is None else cameras.distortion_params[nearest],
+            camera_type=cameras.camera_type[nearest], metadata=metadata,
+        )
+        side = self.config.depth_patch_size
+        corner = torch.rand(num_patches, 2, generator=self._generator)
+        free = torch.cat([virtual.height, virtual.width], dim=1).float() - side
+        corner = (corner * (free.clamp(min=0) + 1)).floor()
+        dy, dx = torch.meshgrid(torch.arange(side), torch.arange(side), indexing="ij")
+        offsets = torch.stack([dy, dx], dim=-1).reshape(1, -1, 2).float()
+        coords = (corner[:, None, :] + offsets + 0.5).reshape(-1, 2)
+        virtual_index = torch.arange(num_patches).repeat_interleave(side * side)[:, None]
+        bundle = virtual.to(self.device).generate_rays(camera_indices=virtual_index.to(self.device), coords=coords.to(self.device))
+        bundle.camera_indices = nearest.to(self.device).repeat_interleave(side * side)[:, None]
+        return bundle
 
     def _to_device(self, batch: Dict[str, torch.Tensor]) -> Dict[str, torch.Tensor]:
         return {key: value.to(self.device) for key, value in batch.items()}
@@ -140,11 +200,39 @@ class SparsePoseDataManager(VanillaDataManager[SparsePoseDataset]):
         patches = 0
         if self._phase_fn is not None and self._phase_fn(step):
             patches = int(self.config.depth_patch_ray_fraction * num_rays) // self.config.depth_patch_size**2
-        batch = self.train_pool.sample(num_rays, patches, self._generator)
+        side = self.config.depth_patch_size
+        unseen = 0
+        if self._unseen_fn is not None and self._unseen_fn():
+            unseen = int(self.config.unseen_patch_ray_fraction * num_rays) // side**2
+        batch = self.train_pool.sample(num_rays - unseen * side**2, patches, self._generator)
         batch = self._to_device(batch)
-        return self.train_ray_generator(batch["indices"]), batch
+        ray_bundle = self.train_ray_generator(batch["indices"])
+        if unseen > 0:
+            ray_bundle = append_unseen_rays(ray_bundle, self.unseen_view_rays(unseen))
+            batch["unseen_patch_side"] = torch.tensor(side)
+        return ray_bundle, batch
 
     def next_eval(self, step: int) -> Tuple[RayBundle, Dict]:
         self.eval_count += 1
         batch = self._to_device(self.eval_pool.sample(self.config.eval_num_rays_per_batch, 0, self._generator))
         return self.eval_ray_generator(batch["indices"]), batch
+
+
+def append_unseen_rays(photo_rays: RayBundle, unseen_rays: RayBundle) -> RayBundle:
+    """One bundle: the photos' rays, then the virtual cameras' rays, with ``metadata["unseen_view"]``
+    ``(R, 1)`` bool marking the latter (the model splits the outputs there). Both bundles must carry
+    the same metadata keys (rays from the same cameras' metadata do)."""
+    photo_meta, unseen_meta = photo_rays.metadata or {}, unseen_rays.metadata or {}
+    if set(photo_meta) != set(unseen_meta):
+        raise ValueError(f"ray metadata differ: {sorted(photo_meta)} vs {sorted(unseen_meta)}")
+    metadata = {key: torch.cat([photo_meta[key], unseen_meta[key].to(photo_meta[key])]) for key in photo_meta}
+    flags = torch.zeros(len(photo_rays) + len(unseen_rays), 1, dtype=torch.bool, device=photo_rays.origins.device)
+    flags[len(photo_rays):] = True
+    metadata["unseen_view"] = flags
+    return RayBundle(
+        origins=torch.cat([photo_rays.origins, unseen_rays.origins]),
+        directions=torch.cat([photo_rays.directions, unseen_rays.directions]),
+        pixel_area=torch.cat([photo_rays.pixel_area, unseen_rays.pixel_area]),
+        camera_indices=torch.cat([photo_rays.camera_indices, unseen_rays.camera_indices.to(photo_rays.camera_indices)]),
+        metadata=metadata,
+    )

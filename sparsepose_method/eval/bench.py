@@ -166,6 +166,9 @@ METHODS: Dict[str, Callable] = {
     "sparsepose-coarse-grid": _sparsepose(max_res=512),
     # Five times the distortion loss (mip-NeRF 360's): weights pulled into one compact interval per ray.
     "sparsepose-strong-distortion": _sparsepose(distortion_loss_mult=0.01),
+    # RegNeRF's depth smoothness on patches from virtual cameras around the rig (a quarter of each batch):
+    # the held-out error grows with the distance from the training cameras.
+    "sparsepose-unseen-smoothness": _sparsepose(unseen_smoothness_loss_mult=1.0),
     # Depth patches only where the prior's depth came from matching, not from hole filling (L_U kept on
     # even where the plan would leave it out for lack of such patches).
     "sparsepose-confident-patches": _sparsepose({"depth_patch_min_confidence": 0.3}, low_frequency_regularization=True),

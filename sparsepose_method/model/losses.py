@@ -1,5 +1,5 @@
-"""Depth losses of SparsePose-NeRF: patch Pearson loss L_U, confidence-weighted loss L_M, and the
-prior-bounded free-space (occlusion) loss."""
+"""Depth losses of SparsePose-NeRF: patch Pearson loss L_U, confidence-weighted loss L_M, the
+prior-bounded free-space (occlusion) loss, and the depth smoothness of patches from unseen views."""
 
 from __future__ import annotations
 
@@ -211,6 +211,48 @@ def free_space_loss(
         opacity_in_front = torch.where(in_front, weights.float(), torch.zeros_like(weights, dtype=torch.float32)).sum(dim=(1, 2))
         total = (ray_weight[:, 0] * opacity_in_front).sum()
         return total / ray_weight.sum().clamp(min=torch.finfo(torch.float32).tiny) + 0.0 * weights.sum()
+
+
+def depth_smoothness_loss(depth_patches: torch.Tensor) -> torch.Tensor:
+    r"""RegNeRF's depth smoothness, on each patch's depth relative to its own mean.
+
+    For patch :math:`p` with depths :math:`d` and mean :math:`\bar d_p` (held constant),
+
+    .. math::
+        L_S = \frac{1}{|V|}\sum_{p \in V} \frac{1}{|E|}\sum_{(i, j) \in E}
+              \left(\frac{d_i - d_j}{\bar d_p}\right)^2
+
+    over the horizontally and vertically adjacent pixel pairs :math:`E`. Dividing by the patch's depth
+    makes it a relative roughness, the same for a near and a far patch of one shape (RegNeRF's
+    absolute form would let far patches dominate a forward-facing scene).
+
+    Args:
+        depth_patches: ``(P, S, S)`` rendered depths of ``P`` square patches of side ``S``.
+
+    Returns:
+        0-d float32 tensor, computed in float32.
+
+    Convention:
+        Patches with a non-finite or non-positive mean depth are skipped (not in :math:`V`); with none
+        left, or ``P = 0``, or ``S = 1`` (no adjacent pairs), the loss is an exact 0 that depends on
+        ``depth_patches`` (zero gradient, never NaN).
+    """
+    if depth_patches.ndim != 3 or depth_patches.shape[1] != depth_patches.shape[2]:
+        raise ValueError(f"depth_patches must be (P, S, S), got {tuple(depth_patches.shape)}")
+    with torch.autocast(device_type=depth_patches.device.type, enabled=False):
+        depth = depth_patches.float()
+        mean = depth.detach().mean(dim=(1, 2))
+        usable = torch.isfinite(mean) & (mean > 0) & torch.isfinite(depth).all(dim=2).all(dim=1)
+        safe = torch.where(usable[:, None, None], depth, torch.ones_like(depth))
+        relative = safe / torch.where(usable, mean, torch.ones_like(mean))[:, None, None]
+        across = (relative[:, :, 1:] - relative[:, :, :-1]).pow(2)
+        down = (relative[:, 1:, :] - relative[:, :-1, :]).pow(2)
+        pairs = across.shape[1] * across.shape[2] + down.shape[1] * down.shape[2]
+        if pairs == 0:
+            return 0.0 * depth_patches.float().nan_to_num().sum()
+        per_patch = (across.sum(dim=(1, 2)) + down.sum(dim=(1, 2))) / pairs
+        total = torch.where(usable, per_patch, torch.zeros_like(per_patch)).sum()
+        return total / usable.float().sum().clamp(min=1.0) + 0.0 * safe.sum()
 
 
 class PearsonDepthLoss(nn.Module):

@@ -34,6 +34,7 @@ from sparsepose_method.model.field import ProposalDensityField, SparsePoseField
 from sparsepose_method.model.focal_refinement import scale_ray_focal
 from sparsepose_method.model.losses import (
     confidence_depth_loss,
+    depth_smoothness_loss,
     free_space_loss,
     pearson_depth_loss,
     z_depth_to_ray_distance,
@@ -173,6 +174,10 @@ class SparsePoseModelConfig(ModelConfig):
     (it is still logged as the metric ``free_space_opacity``)."""
     free_space_margin: float = 0.2
     """Relative depth short of the prior's surface where the free-space loss's stretch ends."""
+    unseen_smoothness_loss_mult: float = 0.0
+    """Weight of the depth smoothness of patches seen from virtual cameras around the training ones
+    (RegNeRF's unseen-view regularization, ``losses.depth_smoothness_loss``) over the whole run; the
+    datamanager then spends ``unseen_patch_ray_fraction`` of each batch on those patches; 0 = off."""
     schedule_steps: Optional[int] = None
     """Training length T for the schedules (default: the trainer's max-num-iterations)."""
     camera_refinement: Optional[bool] = None
@@ -313,6 +318,10 @@ class SparsePoseModel(Model):
             step, self.total_steps, self.config.low_frequency_end_fraction
         )
 
+    def unseen_smoothness_active(self) -> bool:
+        """Whether training batches should carry patches from virtual cameras."""
+        return self.config.unseen_smoothness_loss_mult > 0
+
     def confidence_loss_weight(self, step: Optional[int] = None) -> float:
         """lambda of L_M at ``step`` (0 when L_M is disabled)."""
         if not self.option("confidence_depth_loss"):
@@ -366,6 +375,22 @@ class SparsePoseModel(Model):
 
     # ------------------------------------------------------------------------------- rendering
     def get_outputs(self, ray_bundle: RayBundle) -> Dict[str, torch.Tensor]:
+        unseen = (ray_bundle.metadata or {}).pop("unseen_view", None)
+        outputs = self._render(ray_bundle)
+        if unseen is not None:
+            # The datamanager appends the virtual cameras' rays after the photos' (append_unseen_rays):
+            # only their depth is used; every other output and loss sees the photos' rays alone.
+            num_photo_rays = int((~unseen).sum())
+            outputs["unseen_expected_depth"] = outputs["expected_depth"][num_photo_rays:]
+            for key in ("rgb", "accumulation", "expected_depth", "directions_norm", "depth"):
+                if key in outputs:
+                    outputs[key] = outputs[key][:num_photo_rays]
+            for key in ("weights_list", "ray_samples_list"):
+                if key in outputs:
+                    outputs[key] = [item[:num_photo_rays] for item in outputs[key]]
+        return outputs
+
+    def _render(self, ray_bundle: RayBundle) -> Dict[str, torch.Tensor]:
         if self.training:
             if self.log_focal_scale is not None and ray_bundle.camera_indices is not None:
                 cams = ray_bundle.camera_indices[..., 0].long()
@@ -456,6 +481,11 @@ class SparsePoseModel(Model):
             confidence = batch["confidence"].to(self.device).reshape(-1, 1)
             losses["confidence_depth_loss"] = weight * confidence_depth_loss(
                 pred_depth, prior_distance, confidence, self.config.confidence_loss_kind
+            )
+        if self.config.unseen_smoothness_loss_mult > 0 and "unseen_expected_depth" in outputs:
+            side = int(batch["unseen_patch_side"])
+            losses["unseen_smoothness_loss"] = self.config.unseen_smoothness_loss_mult * depth_smoothness_loss(
+                outputs["unseen_expected_depth"].reshape(-1, side, side)
             )
         if self.config.free_space_loss_mult > 0 and "free_space_opacity" in metrics_dict:
             losses["free_space_loss"] = self.config.free_space_loss_mult * metrics_dict["free_space_opacity"]

@@ -1,5 +1,6 @@
 # The two commands of the README: `make demo` and `make test`. Both set up everything first.
-# `make test` lists its 25 slowest tests, so the suite's time can be kept in check from any CI log.
+# `make test` (scripts/test.sh) runs the tests in parallel, then the serial ones, and lists the slowest
+# of each part, so the suite's time can be kept in check from any CI log.
 .PHONY: setup demo test
 
 setup:
@@ -9,4 +10,4 @@ demo: setup
 	scripts/demo.sh
 
 test: setup
-	.venv/bin/python -m pytest -q -ra --durations=25 tests
+	scripts/test.sh

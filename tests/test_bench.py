@@ -173,6 +173,7 @@ def test_a_seed_repeats_a_run_and_another_seed_changes_it(fern_dir: Path, tmp_pa
     assert final_psnr(1, "c") != first
 
 
+@pytest.mark.serial  # compares training time with its budget
 def test_a_time_budget_sets_every_methods_iterations_from_its_step_time(fern_dir: Path, tmp_path: Path):
     """sparsepose through its pipeline option, the baseline through the same budget class: each trains
     the T measured for it, its last evaluation is at T - 1 and the time spent is about the budget."""

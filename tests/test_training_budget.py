@@ -236,6 +236,7 @@ def test_cpu_defaults_only_on_a_cpu_and_only_where_nothing_was_set():
 
 
 @pytest.mark.slow
+@pytest.mark.serial  # compares training time with its budget
 def test_tiny_budgeted_run_spans_its_schedules(tmp_path, fern_dir, capsys):
     from conftest import tiny_trainer_config, train
 

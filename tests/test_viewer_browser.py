@@ -31,7 +31,7 @@ from PIL import Image
 
 from conftest import REPO
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.serial]  # a browser with timeouts: alone (scripts/test.sh)
 
 BIN = Path(sys.executable).parent
 TESTS_DIR = Path(__file__).resolve().parent

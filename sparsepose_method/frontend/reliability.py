@@ -146,6 +146,11 @@ def camera_prior_focal(
 # ------------------------------------------------------------------------------------------ evidence
 
 
+def chosen_start_explained(model: SparseModel) -> Optional[int]:
+    """Observations ``model`` explained when it was chosen among focal starts (None without starts)."""
+    return next((n for n, m in model.focal_starts if m is model), None)
+
+
 def rival_focal_models(model: SparseModel, min_ratio: float, min_fraction: float) -> List[Tuple[int, SparseModel]]:
     """The other focal starts' models that fit the matches about as well as ``model`` at a focal far from it.
 
@@ -160,7 +165,7 @@ def rival_focal_models(model: SparseModel, min_ratio: float, min_fraction: float
 
     Convention: a model without ``focal_starts`` (a given focal, a single start) has no rivals.
     """
-    explained = next((n for n, m in model.focal_starts if m is model), None)
+    explained = chosen_start_explained(model)
     if explained is None:
         return []
     rivals = [
@@ -301,7 +306,7 @@ def assess_feature_model(
     rivals = [] if focal_known else rival_focal_models(model, settings.rival_focal_ratio, settings.rival_explained_fraction)
     if rivals:
         focal_reliable = False
-        explained = next(n for n, m in model.focal_starts if m is model)
+        explained = chosen_start_explained(model)  # rivals exist only where there were starts
         described = ", ".join(f"{m.focal_relative:.2f} explains {n}" for n, m in rivals)
         chosen = min([model] + [m for _, m in rivals], key=lambda m: abs(math.log(m.intrinsics[0, 0, 0] / prior_px)))
         reasons.append(f"focal lengths far apart fit the matches about equally ({model.focal_relative:.2f} x the longer side "

@@ -169,6 +169,8 @@ METHODS: Dict[str, Callable] = {
     # RegNeRF's depth smoothness on patches from virtual cameras around the rig (a quarter of each batch):
     # the held-out error grows with the distance from the training cameras.
     "sparsepose-unseen-smoothness": _sparsepose(unseen_smoothness_loss_mult=1.0),
+    # The same at a tenth of the weight.
+    "sparsepose-unseen-smoothness-weak": _sparsepose(unseen_smoothness_loss_mult=0.1),
     # Depth patches only where the prior's depth came from matching, not from hole filling (L_U kept on
     # even where the plan would leave it out for lack of such patches).
     "sparsepose-confident-patches": _sparsepose({"depth_patch_min_confidence": 0.3}, low_frequency_regularization=True),

@@ -88,14 +88,29 @@ def run_ours(gt, backend="classical", poses_folder=None):
         prior = estimate_prior(gt.image_paths, settings, progress=None)
     except Exception as exc:  # noqa: BLE001 - fewer than 2 registered views: report as a failure
         print(f"  ours failed: {exc}")
-        return np.tile(np.eye(4), (len(gt), 1, 1)), np.zeros(len(gt), dtype=bool), {"poses": time.perf_counter() - t0}, None
-    names = [Path(p).name for p in gt.image_paths]
-    est = np.tile(np.eye(4), (len(gt), 1, 1))
-    registered = np.zeros(len(gt), dtype=bool)
-    for j, name in enumerate(prior.names):
-        est[names.index(name)] = prior.cam_to_world[j]
-        registered[names.index(name)] = True
+        return (*placed_cameras(None, gt.image_paths), {"poses": time.perf_counter() - t0}, None)
+    est, registered = placed_cameras(prior, gt.image_paths)
     return est, registered, prior.seconds, prior
+
+
+def placed_cameras(prior, image_paths):
+    """Where the prior put each of ``image_paths``: ``(N, 4, 4)`` camera-to-world and ``(N,)`` placed.
+
+    Convention: a view the prior left out (or every view, when ``prior`` is None) keeps the identity
+    and ``placed=False``; the pose metrics count it as unregistered.
+    """
+    names = [Path(p).name for p in image_paths]
+    est = np.tile(np.eye(4), (len(names), 1, 1))
+    placed = np.zeros(len(names), dtype=bool)
+    for j, name in enumerate(prior.names if prior is not None else ()):
+        est[names.index(name)], placed[names.index(name)] = prior.cam_to_world[j], True
+    return est, placed
+
+
+def focal_ratio_of(prior, gt):
+    """Median over the prior's views of estimated / true focal (in units of the longer side), or None."""
+    error = focal_error_of(prior, gt)
+    return None if error is None else 1.0 + error
 
 
 def focal_error_of(prior, gt):
@@ -205,16 +220,11 @@ def object_centric_splits(data: Path, out: Path) -> str:
             settings = FrontendSettings(backend="classical", allow_partial=True, dense=DenseSettings(max_side=64, num_depths=8))
             try:
                 prior = estimate_prior(gt.image_paths, settings, progress=messages.append)
-                est = np.tile(np.eye(4), (len(gt), 1, 1))
-                reg = np.zeros(len(gt), dtype=bool)
-                for j, name in enumerate(prior.names):
-                    i = [Path(p).name for p in gt.image_paths].index(name)
-                    est[i], reg[i] = prior.cam_to_world[j], True
-                seconds = prior.seconds
-                focal_ratio = float(prior.intrinsics[0, 0, 0] / gt.intrinsics[0, 0, 0])
             except Exception as exc:  # noqa: BLE001 - a failure is a result here
-                est, reg, seconds, focal_ratio = np.tile(np.eye(4), (len(gt), 1, 1)), np.zeros(len(gt), dtype=bool), {}, None
+                prior = None
                 messages.append(str(exc))
+            est, reg = placed_cameras(prior, gt.image_paths)
+            seconds, focal_ratio = (prior.seconds if prior is not None else {}), focal_ratio_of(prior, gt)
             m = pose_metrics(est, gt.cam_to_world, reg)
             how = next((x.split("object-centric fallback", 1)[1].split("(")[0].strip(" :") for x in messages
                         if "object-centric fallback" in x), "did not run")
@@ -342,14 +352,10 @@ def exif_focal_runs(data: Path, scenes) -> str:
                     check = {"exif_focal_min_fit": 0.0} if "no fit check" in use else {}
                     settings = FrontendSettings(backend="classical", exif_focal=use.split(",")[0], allow_partial=True, **check)
                     prior = estimate_prior(paths, settings, progress=None)
-                    names = [Path(p).name for p in paths]
-                    est = np.tile(np.eye(4), (len(gt), 1, 1))
-                    reg = np.zeros(len(gt), dtype=bool)
-                    for j, name in enumerate(prior.names):
-                        est[names.index(name)], reg[names.index(name)] = prior.cam_to_world[j], True
+                    est, reg = placed_cameras(prior, paths)
                     m = pose_metrics(est, gt.cam_to_world, reg)
                     d = depth_scores(views, prior, est, reg) or {}
-                    focal_ratio = float(prior.intrinsics[0, 0, 0]) / float(gt.intrinsics[0, 0, 0])
+                    focal_ratio = focal_ratio_of(prior, gt)
                     lines.append(f"| {scene} | {f35} mm ({label}) | {use} | {focal_ratio:.3f} | {int(reg.sum())}/{len(reg)} | "
                                  f"{fmt(m['rra@5'], True)} | {fmt(m['rta@5'], True)} | {fmt(d.get('depth_within5'), True)} | "
                                  f"{fmt(d.get('depth_scale_bias'))} | {fmt(prior.seconds.get('poses'))} |")

@@ -171,6 +171,9 @@ METHODS: Dict[str, Callable] = {
     "sparsepose-unseen-smoothness": _sparsepose(unseen_smoothness_loss_mult=1.0),
     # The same at a tenth of the weight.
     "sparsepose-unseen-smoothness-weak": _sparsepose(unseen_smoothness_loss_mult=0.1),
+    # The same with a fifth of the batch for the virtual views: run with --rays 1280, the photos keep
+    # their 1024 rays and the virtual views' 256 come on top (25% more rays per step).
+    "sparsepose-unseen-smoothness-weak-added": _sparsepose({"unseen_patch_ray_fraction": 0.2}, unseen_smoothness_loss_mult=0.1),
     # Depth patches only where the prior's depth came from matching, not from hole filling (L_U kept on
     # even where the plan would leave it out for lack of such patches).
     "sparsepose-confident-patches": _sparsepose({"depth_patch_min_confidence": 0.3}, low_frequency_regularization=True),

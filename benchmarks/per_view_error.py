@@ -10,6 +10,12 @@ the protocol puts them (the Sim(3) of the training cameras), so the distances ar
 Spearman's rank correlation per scene says whether the far views are the bad ones.
 
 Writes ``benchmarks/results/nvs/posefree/per_view.csv`` and ``per_view.md`` (every scene asked for).
+
+    python benchmarks/per_view_error.py --study benchmarks/results/unseen_smoothness --seed 0 \
+        --methods sparsepose,sparsepose-unseen-smoothness-weak [--scenes fern,horns]
+
+scores instead the checkpoints a ``benchmarks/seeds.py`` study kept (ground-truth poses), the variants
+side by side per view, into ``per_view.csv`` and ``per_view.md`` of the study's folder.
 """
 
 from __future__ import annotations
@@ -19,13 +25,14 @@ import csv
 import datetime
 import sys
 from pathlib import Path
+from typing import Iterator, Tuple
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 sys.path.insert(0, str(REPO / "benchmarks"))
 
 from scenes import POSEFREE_RESULTS as RESULTS, SCENES, posefree_checkpoints  # noqa: E402
-from sparsepose_method.eval.bench import machine_description  # noqa: E402
+from sparsepose_method.eval.bench import METHODS, machine_description  # noqa: E402
 from sparsepose_method.eval.image_metrics import psnr_from_mse  # noqa: E402
 from sparsepose_method.eval.pose_metrics import nearest_reference_view  # noqa: E402
 from sparsepose_method.eval.progress import sampled_squared_errors  # noqa: E402
@@ -79,12 +86,69 @@ def table(rows: list, run: str, command: str) -> str:
     return "\n".join(lines) + "\n"
 
 
+def study_checkpoints(study: Path, scenes: str, seed: int, methods: str) -> Iterator[Tuple[str, str, Path]]:
+    """``(scene, variant, config.yml)`` of each run a ``benchmarks/seeds.py`` study under ``study`` kept,
+    for the comma-separated ``scenes`` and ``methods``; a run without a checkpoint is reported and skipped."""
+    from nerfstudio.utils import eval_utils
+
+    for scene in scenes.split(","):
+        for method in methods.split(","):
+            if method not in METHODS:
+                raise SystemExit(f"--methods: unknown variant {method!r}; expected some of {', '.join(METHODS)}")
+            # eval_setup restores the datamanager from the registered method of that name; a bench variant
+            # is sparsepose's config with other options, so it shares sparsepose's datamanager.
+            eval_utils.all_methods.setdefault(method, eval_utils.all_methods["sparsepose"])
+            configs = sorted((study / "runs" / scene / f"seed{seed}" / method).glob("**/config.yml"))
+            if not configs:
+                print(f"{scene}: no checkpoint of {method} seed {seed} under {study}; skipped")
+                continue
+            yield scene, method, configs[-1]
+
+
+def study_table(rows: list, command: str) -> str:
+    """The variants' sampled PSNR side by side, per held-out view, with the view's distance from the rig."""
+    variants = list(dict.fromkeys(r["variant"] for r in rows))
+    lines = ["# Held-out error per view, per variant (ground-truth poses)", "",
+             "Sampled PSNR of each held-out view (the same pixels for every variant); centre distance to the closest "
+             "training camera in units of the training rig's spread.", "",
+             "| scene | view | centre distance (rig spreads) | " + " | ".join(variants) + " |",
+             "|---|---|---|" + "---|" * len(variants)]
+    views = dict.fromkeys((r["scene"], r["view"]) for r in rows)
+    for scene, view in views:
+        own = {r["variant"]: r for r in rows if (r["scene"], r["view"]) == (scene, view)}
+        distance = next(iter(own.values()))["centre_distance_rig"]
+        cells = [f"{own[v]['psnr_sampled']:.2f}" if v in own else "not run" for v in variants]
+        lines.append(f"| {scene} | {view} | {distance:.2f} | " + " | ".join(cells) + " |")
+    lines += ["", f"Command: `{command}`", f"Machine: {machine_description()}",
+              f"Date: {datetime.date.today().isoformat()}"]
+    return "\n".join(lines) + "\n"
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--scenes", default=",".join(SCENES))
     parser.add_argument("--run", default="sparsepose_300s", help="run folder under each scene")
     parser.add_argument("--pixels-per-view", type=int, default=4096)
+    parser.add_argument("--study", type=Path, help="a benchmarks/seeds.py --out folder: score its kept checkpoints instead")
+    parser.add_argument("--seed", type=int, default=0, help="with --study: which seed's runs")
+    parser.add_argument("--methods", default="sparsepose", help="with --study: comma-separated variants")
     args = parser.parse_args()
+    if args.study is not None:
+        study = args.study.resolve()
+        command = (f"python benchmarks/per_view_error.py --study {study.relative_to(REPO) if study.is_relative_to(REPO) else study} "
+                   f"--seed {args.seed} --methods {args.methods} --scenes {args.scenes} --pixels-per-view {args.pixels_per_view}")
+        rows = []
+        for scene, method, config in study_checkpoints(study, args.scenes, args.seed, args.methods):
+            rows += [{"variant": method, **row} for row in per_view_rows(scene, config, args.pixels_per_view)]
+            print(scene, method, [round(r["psnr_sampled"], 2) for r in rows if r["variant"] == method and r["scene"] == scene], flush=True)
+        with open(study / "per_view.csv", "w", newline="") as handle:
+            writer = csv.DictWriter(handle, fieldnames=("variant", *FIELDS))
+            writer.writeheader()
+            writer.writerows(rows)
+        text = study_table(rows, command)
+        (study / "per_view.md").write_text(text)
+        print(text)
+        return
     command = (f"python benchmarks/per_view_error.py --scenes {args.scenes} --run {args.run} "
                f"--pixels-per-view {args.pixels_per_view}")
     rows = []

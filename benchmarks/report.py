@@ -21,7 +21,7 @@ from sparsepose_method.eval.report import protocol_report  # noqa: E402
 RESULTS = REPO / "benchmarks" / "results"
 REMEDIES = (
     "free_space/free_space.json", "confident_patches/confident_patches.json", "weak_lm/weak_lm.json",
-    "capacity/capacity.json", "capacity/distortion.json",
+    "capacity/capacity.json", "capacity/distortion.json", "unseen_smoothness/unseen_smoothness.json",
 )
 """Issue 14 item 5's seed studies, in the order they were run."""
 

@@ -124,6 +124,16 @@ def study_table(rows: list, command: str) -> str:
     return "\n".join(lines) + "\n"
 
 
+def write_results(folder: Path, rows: list, fields: tuple, text: str) -> None:
+    """``per_view.csv`` (``rows`` with ``fields``) and ``per_view.md`` (``text``) in ``folder``; prints the table."""
+    with open(folder / "per_view.csv", "w", newline="") as handle:
+        writer = csv.DictWriter(handle, fieldnames=fields)
+        writer.writeheader()
+        writer.writerows(rows)
+    (folder / "per_view.md").write_text(text)
+    print(text)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--scenes", default=",".join(SCENES))
@@ -141,13 +151,7 @@ def main() -> None:
         for scene, method, config in study_checkpoints(study, args.scenes, args.seed, args.methods):
             rows += [{"variant": method, **row} for row in per_view_rows(scene, config, args.pixels_per_view)]
             print(scene, method, [round(r["psnr_sampled"], 2) for r in rows if r["variant"] == method and r["scene"] == scene], flush=True)
-        with open(study / "per_view.csv", "w", newline="") as handle:
-            writer = csv.DictWriter(handle, fieldnames=("variant", *FIELDS))
-            writer.writeheader()
-            writer.writerows(rows)
-        text = study_table(rows, command)
-        (study / "per_view.md").write_text(text)
-        print(text)
+        write_results(study, rows, ("variant", *FIELDS), study_table(rows, command))
         return
     command = (f"python benchmarks/per_view_error.py --scenes {args.scenes} --run {args.run} "
                f"--pixels-per-view {args.pixels_per_view}")
@@ -157,13 +161,7 @@ def main() -> None:
         for row in scene_rows:
             print(row, flush=True)
         rows += scene_rows
-    with open(RESULTS / "per_view.csv", "w", newline="") as handle:
-        writer = csv.DictWriter(handle, fieldnames=FIELDS)
-        writer.writeheader()
-        writer.writerows(rows)
-    text = table(rows, args.run, command)
-    (RESULTS / "per_view.md").write_text(text)
-    print(text)
+    write_results(RESULTS, rows, FIELDS, table(rows, args.run, command))
 
 
 if __name__ == "__main__":

@@ -50,7 +50,8 @@ class SparsePoseDataManagerConfig(VanillaDataManagerConfig):
     ones, when the model's unseen-view smoothness is on (``--pipeline.model.unseen-smoothness-loss-mult``);
     the total number of rays per step stays ``train_num_rays_per_batch``."""
     unseen_view_spread: float = 0.5
-    """How far virtual cameras stray from the training cameras' hull, in rig spreads (``unseen_views``)."""
+    """How far virtual cameras stray from the training cameras' hull: the standard deviation of their
+    offset, in units of the RMS distance of the training centres from their mean (``unseen_views``)."""
     seed: int = 0
     """Seed of the ray sampler (offset by the process rank, so each rank draws its own rays)."""
 
@@ -197,10 +198,10 @@ class SparsePoseDataManager(VanillaDataManager[SparsePoseDataset]):
     def next_train(self, step: int) -> Tuple[RayBundle, Dict]:
         self.train_count += 1
         num_rays = self.train_pixel_sampler.num_rays_per_batch
+        side = self.config.depth_patch_size
         patches = 0
         if self._phase_fn is not None and self._phase_fn(step):
-            patches = int(self.config.depth_patch_ray_fraction * num_rays) // self.config.depth_patch_size**2
-        side = self.config.depth_patch_size
+            patches = int(self.config.depth_patch_ray_fraction * num_rays) // side**2
         unseen = 0
         if self._unseen_fn is not None and self._unseen_fn():
             unseen = int(self.config.unseen_patch_ray_fraction * num_rays) // side**2

@@ -379,15 +379,16 @@ class SparsePoseModel(Model):
         outputs = self._render(ray_bundle)
         if unseen is not None:
             # The datamanager appends the virtual cameras' rays after the photos' (append_unseen_rays):
-            # only their depth is used; every other output and loss sees the photos' rays alone.
-            num_photo_rays = int((~unseen).sum())
-            outputs["unseen_expected_depth"] = outputs["expected_depth"][num_photo_rays:]
-            for key in ("rgb", "accumulation", "expected_depth", "directions_norm", "depth"):
-                if key in outputs:
-                    outputs[key] = outputs[key][:num_photo_rays]
-            for key in ("weights_list", "ray_samples_list"):
-                if key in outputs:
-                    outputs[key] = [item[:num_photo_rays] for item in outputs[key]]
+            # only their depth is used; every other output and loss sees the photos' rays alone, so every
+            # per-ray output (a tensor, or a list of them, one row per ray) is cut to the photos' rows.
+            num_rays, num_photo_rays = len(unseen), int((~unseen).sum())
+            unseen_depth = outputs["expected_depth"][num_photo_rays:]
+            for key, value in outputs.items():
+                if isinstance(value, list):
+                    outputs[key] = [item[:num_photo_rays] for item in value]
+                elif torch.is_tensor(value) and value.shape[:1] == (num_rays,):
+                    outputs[key] = value[:num_photo_rays]
+            outputs["unseen_expected_depth"] = unseen_depth
         return outputs
 
     def _render(self, ray_bundle: RayBundle) -> Dict[str, torch.Tensor]:
@@ -482,7 +483,7 @@ class SparsePoseModel(Model):
             losses["confidence_depth_loss"] = weight * confidence_depth_loss(
                 pred_depth, prior_distance, confidence, self.config.confidence_loss_kind
             )
-        if self.config.unseen_smoothness_loss_mult > 0 and "unseen_expected_depth" in outputs:
+        if self.unseen_smoothness_active() and "unseen_expected_depth" in outputs:
             side = int(batch["unseen_patch_side"])
             losses["unseen_smoothness_loss"] = self.config.unseen_smoothness_loss_mult * depth_smoothness_loss(
                 outputs["unseen_expected_depth"].reshape(-1, side, side)

@@ -26,10 +26,10 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from sparsepose_method.eval.alignment import DegenerateAlignmentError, umeyama_sim3  # noqa: E402
 from sparsepose_method.eval.depth_metrics import depth_accuracy, sample_depth  # noqa: E402
 from sparsepose_method.eval.pose_metrics import focal_error, pose_metrics  # noqa: E402
 from sparsepose_method.eval.splits import SCENE_FOLDERS, standard_split  # noqa: E402
+from sparsepose_method.geometry import DegenerateAlignmentError, umeyama_sim3  # noqa: E402
 
 
 def cpu_model() -> str:

@@ -33,9 +33,9 @@ sys.path.insert(0, str(REPO / "benchmarks"))
 
 from scenes import POSEFREE_RESULTS as RESULTS, SCENES, posefree_checkpoints  # noqa: E402
 from sparsepose_method.eval.bench import METHODS, machine_description  # noqa: E402
-from sparsepose_method.eval.image_metrics import psnr_from_mse  # noqa: E402
 from sparsepose_method.eval.pose_metrics import nearest_reference_view  # noqa: E402
 from sparsepose_method.eval.progress import sampled_squared_errors  # noqa: E402
+from sparsepose_method.image_metrics import psnr_from_mse  # noqa: E402
 
 FIELDS = ("scene", "view", "psnr_sampled", "nearest_training_view", "centre_distance_rig", "rotation_deg")
 

@@ -23,9 +23,9 @@ import torch
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from sparsepose_method.eval.alignment import umeyama_sim3  # noqa: E402
 from sparsepose_method.eval.bench import machine_description  # noqa: E402
 from sparsepose_method.eval.progress import sampled_psnr  # noqa: E402
+from sparsepose_method.geometry import umeyama_sim3  # noqa: E402
 
 RESULTS = REPO / "benchmarks" / "results" / "nvs" / "posefree"
 

@@ -9,8 +9,8 @@ import kornia
 import pytest
 import torch
 
-from sparsepose_method.eval import image_metrics
-from sparsepose_method.eval.image_metrics import LazyLPIPS, psnr, psnr_from_mse, ssim
+from sparsepose_method import image_metrics
+from sparsepose_method.image_metrics import LazyLPIPS, psnr, psnr_from_mse, ssim
 
 
 def test_psnr_hand_computed():

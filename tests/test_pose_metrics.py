@@ -6,7 +6,6 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from sparsepose_method.eval.alignment import DegenerateAlignmentError, Sim3, camera_sim3, umeyama_sim3
 from sparsepose_method.eval.depth_metrics import depth_accuracy, sample_depth
 from sparsepose_method.eval.pose_metrics import (
     absolute_trajectory_error,
@@ -15,9 +14,9 @@ from sparsepose_method.eval.pose_metrics import (
     nearest_reference_view,
     pose_metrics,
     relative_pose_errors,
-    rotation_angle_deg,
     vector_angle_deg,
 )
+from sparsepose_method.geometry import DegenerateAlignmentError, Sim3, camera_sim3, rotation_angle_deg, umeyama_sim3
 
 
 def look_at_rig(num: int = 4, radius: float = 3.0) -> np.ndarray:

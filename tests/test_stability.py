@@ -17,9 +17,9 @@ from scipy.spatial.transform import Rotation
 from conftest import camera_ring
 from sparsepose_method.data.low_frequency import low_frequency_map, patch_origins
 from sparsepose_method.data.normalization import normalize_scene
-from sparsepose_method.eval.alignment import DegenerateAlignmentError, umeyama_sim3
 from sparsepose_method.eval.pose_metrics import pose_metrics
 from sparsepose_method.frontend.bounds import near_far_from_points
+from sparsepose_method.geometry import DegenerateAlignmentError, umeyama_sim3
 from sparsepose_method.model.encodings import HashGrid
 from sparsepose_method.model.losses import (
     confidence_depth_loss,

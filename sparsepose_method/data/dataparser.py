@@ -441,8 +441,7 @@ def views_with_aligned_test_poses(
     ones) and the alignment: scale, RMS centre error in ground-truth units and as a percentage of the
     rig's extent, RMS orientation error in degrees, and the focal ratio applied.
     """
-    from sparsepose_method.eval.alignment import DegenerateAlignmentError, camera_sim3, umeyama_sim3
-    from sparsepose_method.eval.pose_metrics import rotation_angle_deg
+    from sparsepose_method.geometry import DegenerateAlignmentError, camera_sim3, rotation_angle_deg, umeyama_sim3
 
     matched = match_to_ground_truth(prior_views.image_paths, gt)
     missing = [n for n, j in zip(prior_views.names, matched) if j is None]

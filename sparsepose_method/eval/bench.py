@@ -27,9 +27,9 @@ import numpy as np
 import torch
 
 from sparsepose_method.data.dataparser import SparsePoseDataParser, SparsePoseDataParserConfig
-from sparsepose_method.eval.image_metrics import ensure_lpips_weights
 from sparsepose_method.eval.nvs import refine_test_poses
 from sparsepose_method.eval.progress import PROGRESS_COLUMNS, TrainingProgress, log_spaced_steps, read_progress
+from sparsepose_method.image_metrics import ensure_lpips_weights
 from sparsepose_method.training_budget import TrainingTimeBudget
 
 

@@ -12,7 +12,7 @@ from typing import Dict, Optional, Sequence
 
 import numpy as np
 
-from sparsepose_method.eval.alignment import DegenerateAlignmentError, umeyama_sim3
+from sparsepose_method.geometry import DegenerateAlignmentError, rotation_angle_deg, umeyama_sim3
 
 
 def _check_poses(poses: np.ndarray, name: str) -> np.ndarray:
@@ -20,16 +20,6 @@ def _check_poses(poses: np.ndarray, name: str) -> np.ndarray:
     if poses.ndim != 3 or poses.shape[1:] != (4, 4):
         raise ValueError(f"{name} must be (N, 4, 4) camera-to-world matrices, got {poses.shape}")
     return poses
-
-
-def rotation_angle_deg(rotation: np.ndarray) -> np.ndarray:
-    """``(..., 3, 3)`` rotations -> ``(...)`` rotation angles in degrees, in [0, 180].
-
-    Convention: the trace is clipped to [-1, 3], so slightly non-orthonormal input gives a finite angle.
-    """
-    rotation = np.asarray(rotation, dtype=np.float64)
-    cos = (np.trace(rotation, axis1=-2, axis2=-1) - 1.0) / 2.0
-    return np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
 
 
 def vector_angle_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:

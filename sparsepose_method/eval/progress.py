@@ -20,7 +20,7 @@ from typing import Dict, List, Optional, Sequence
 import numpy as np
 import torch
 
-from sparsepose_method.eval.image_metrics import psnr_from_mse
+from sparsepose_method.image_metrics import psnr_from_mse
 
 PROGRESS_COLUMNS = (
     "method",

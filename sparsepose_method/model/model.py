@@ -29,7 +29,7 @@ from nerfstudio.models.base_model import Model, ModelConfig
 from nerfstudio.utils import colormaps
 from torch.nn import Parameter
 
-from sparsepose_method.eval.image_metrics import LazyLPIPS, psnr, ssim
+from sparsepose_method.image_metrics import LazyLPIPS, psnr, ssim
 from sparsepose_method.model.field import ProposalDensityField, SparsePoseField
 from sparsepose_method.model.focal_refinement import scale_ray_focal
 from sparsepose_method.model.losses import (

@@ -1,10 +1,25 @@
-"""Similarity (Sim(3)) alignment of point sets, used to compare estimated and ground-truth cameras."""
+"""Camera geometry shared by the data pipeline and evaluation: Sim(3) alignment and rotation angles.
+
+The dataparser places held-out ground-truth cameras with these (``--test-poses-from``) and ``eval/``
+scores poses with them; they live at the package's top level, like :mod:`sparsepose_method.cameras`,
+so that imports run one way (frontend -> data -> model -> eval) and ``data/`` never imports ``eval/``.
+"""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
 import numpy as np
+
+
+def rotation_angle_deg(rotation: np.ndarray) -> np.ndarray:
+    """``(..., 3, 3)`` rotations -> ``(...)`` rotation angles in degrees, in [0, 180].
+
+    Convention: the trace is clipped to [-1, 3], so slightly non-orthonormal input gives a finite angle.
+    """
+    rotation = np.asarray(rotation, dtype=np.float64)
+    cos = (np.trace(rotation, axis1=-2, axis2=-1) - 1.0) / 2.0
+    return np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
 
 
 class DegenerateAlignmentError(ValueError):

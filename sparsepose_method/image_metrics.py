@@ -1,5 +1,8 @@
 """Image quality metrics: PSNR and SSIM always; LPIPS when its AlexNet weights can be had (already in
-the torch cache, or fetched once the way torchvision fetches them), else reported unavailable."""
+the torch cache, or fetched once the way torchvision fetches them), else reported unavailable.
+
+The model logs them while it trains and ``eval/`` reports them; they live at the package's top level so
+that ``model/`` never imports ``eval/`` (imports run one way: frontend -> data -> model -> eval)."""
 
 from __future__ import annotations
 

@@ -8,6 +8,10 @@ cd "$(dirname "$0")/.."
 export PATH="$PWD/.venv/bin:$PATH"
 # Many small tensor operations: one thread per process is faster on a small CPU.
 export OMP_NUM_THREADS="${OMP_NUM_THREADS:-1}"
+# nerfstudio's commands import code that torch warns about before they load the plugin (which then
+# silences the rest in-process): the same narrow filters from the start; the caller's own come last and win.
+PYTHONWARNINGS="$(python sparsepose_method/quiet_warnings.py)${PYTHONWARNINGS:+,$PYTHONWARNINGS}"
+export PYTHONWARNINGS
 
 OUT="${SPARSEPOSE_DEMO_OUT:-outputs/demo}"
 STAMP="$(date +%Y%m%d-%H%M%S)"

@@ -79,7 +79,7 @@ def settings_for(scene_name: str, protocol: str, seconds: float, args, out: Path
     posefree = protocol == "posefree"
     return bench.BenchSettings(
         data=scene.photos_dir if posefree else scene.data,
-        scene_format="images" if posefree else "auto",
+        scene_format="images" if posefree else scene.scene_format,
         test_poses_from=scene.data if posefree else None,
         out=out,
         train_views=scene.train_views,

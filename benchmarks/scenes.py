@@ -1,4 +1,4 @@
-"""The five shared scenes with their standard 3-view splits and evaluation sizes, as the benchmarks use them.
+"""The shared scenes with their standard 3-view splits and evaluation sizes, as the benchmarks use them.
 
 Indices address each scene's image list as sparsepose-data reads it (sorted by file name; Blender:
 transforms_train.json, then transforms_test.json). LLFF: every 8th image held out, 3 training views
@@ -29,6 +29,8 @@ class Scene:
     photos: str = ""
     """Sub-folder with the photos, for the pose-free protocol."""
     note: str = ""
+    scene_format: str = "auto"
+    """How sparsepose-data reads ``folder`` for the ground-truth protocol (auto: detected)."""
 
     @property
     def data(self) -> Path:
@@ -50,6 +52,14 @@ SCENES = {
                         "views 25, 22, 28 at the shared 384x384; test views every 8th (0, 8, ..., 48)"),
     "temple": Scene("temple", "middlebury_temple", ("0", "4", "8"), (2, 6, 10, 14), 640, "",
                     "templeSR0001/0005/0009 at the shared 640x480; test views templeSR0003/0007/0011/0015"),
+    # The phone captures with lens distortion (shared/data README splits). Held out: between the training
+    # views and just beyond them on either side. 480 px on the longer side, so that a CPU renders them.
+    "fox": Scene("fox", "fox_ngp", ("0002.jpg", "0009.jpg", "0019.jpg"), (0, 4, 10, 16), 480, "images",
+                 "instant-ngp fox (transforms.json, OPENCV lens) at 270x480; training 0002, 0009, 0019; "
+                 "test 0001, 0005, 0014, 0022"),
+    "beer_can": Scene("beer_can", "beer_can_colmap", ("0000.jpg", "0011.jpg", "0023.jpg"), (68, 5, 17, 26), 480, "images",
+                      "beer can (COLMAP sparse/0, SIMPLE_RADIAL lens) at 270x480; training 0000, 0011, 0023; "
+                      "test 0068, 0005, 0017, 0026", scene_format="colmap"),
 }
 
 

@@ -30,6 +30,13 @@ class PosedViews:
         source_format: which reader produced this.
         depth_bounds: ``(N, 2)`` near/far z-depths per view when the source gives them (LLFF).
         splits: predefined view indices per split name (e.g. Blender's ``train``/``val``/``test``).
+        lens_models: ``N`` lens model names (:data:`~sparsepose_method.lens.LENS_MODELS`); None: all
+            ``pinhole``.
+        distortion: ``(N, 6)`` coefficients ``(k1, k2, k3, k4, p1, p2)`` of each view's lens
+            (:mod:`sparsepose_method.lens`; unchanged by resizing); None: all zero.
+
+    Convention: the intrinsics with the lens describe the photos as stored (distorted), never an
+    undistorted copy of them.
     """
 
     names: List[str]
@@ -40,20 +47,49 @@ class PosedViews:
     source_format: str
     depth_bounds: Optional[np.ndarray] = None
     splits: Dict[str, List[int]] = field(default_factory=dict)
+    lens_models: Optional[List[str]] = None
+    distortion: Optional[np.ndarray] = None
 
     def __post_init__(self) -> None:
+        from sparsepose_method.lens import check_lens
+
         n = len(self.names)
+        # Frozen: the defaults are filled in once here, so every reader of the views sees N entries.
+        if self.lens_models is None:
+            object.__setattr__(self, "lens_models", ["pinhole"] * n)
+        if self.distortion is None:
+            object.__setattr__(self, "distortion", np.zeros((n, 6)))
+        object.__setattr__(self, "lens_models", list(self.lens_models))
+        object.__setattr__(self, "distortion", np.asarray(self.distortion, dtype=np.float64))
         checks = {
             "image_paths": len(self.image_paths) == n,
             "intrinsics (N, 3, 3)": self.intrinsics.shape == (n, 3, 3),
             "cam_to_world (N, 4, 4)": self.cam_to_world.shape == (n, 4, 4),
             "image_sizes (N, 2)": self.image_sizes.shape == (n, 2),
+            "lens_models (N)": len(self.lens_models) == n,
+            "distortion (N, 6)": self.distortion.shape == (n, 6),
         }
         if self.depth_bounds is not None:
             checks["depth_bounds (N, 2)"] = self.depth_bounds.shape == (n, 2)
         bad = [k for k, ok in checks.items() if not ok]
         if bad:
             raise ValueError(f"PosedViews with {n} names has inconsistent fields: {', '.join(bad)}")
+        for name, model, coefficients in zip(self.names, self.lens_models, self.distortion):
+            try:
+                check_lens(model, coefficients)
+            except ValueError as exc:
+                raise ValueError(f"PosedViews: the lens of {name}: {exc}") from exc
+
+    @property
+    def distorted(self) -> np.ndarray:
+        """``(N,)`` bool: whether each view's lens differs from a pinhole's."""
+        from sparsepose_method.lens import is_distorted
+
+        return np.array([is_distorted(m, d) for m, d in zip(self.lens_models, self.distortion)], dtype=bool)
+
+    def as_pinhole(self) -> "PosedViews":
+        """The same views with every lens treated as a pinhole (distortion ignored), for comparisons."""
+        return replace(self, lens_models=None, distortion=None)
 
     def __len__(self) -> int:
         return len(self.names)
@@ -92,6 +128,8 @@ class PosedViews:
             image_sizes=self.image_sizes[idx],
             depth_bounds=None if self.depth_bounds is None else self.depth_bounds[idx],
             splits={},
+            lens_models=[self.lens_models[i] for i in idx],
+            distortion=self.distortion[idx],
         )
 
     def index_of(self, name: str) -> int:

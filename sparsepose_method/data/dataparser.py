@@ -17,6 +17,7 @@ from sparsepose_method.data.normalization import SceneNormalization, normalize_s
 from sparsepose_method.cameras import OPENGL_TO_OPENCV, PosedViews
 from sparsepose_method.data.scene_readers import (
     SceneFormat,
+    colmap_model_dir,
     detect_scene_format,
     read_posed_views,
 )
@@ -85,6 +86,11 @@ class SparsePoseDataParserConfig(DataParserConfig):
     """Pose-free protocol: held-out views get the dataset's intrinsics with the focal length the prior
     estimated for the training views (the same camera, so the model's calibration; their median ratio to
     the dataset's focal, per axis), or the dataset's own intrinsics."""
+    lens_distortion: Literal["use", "ignore"] = "use"
+    """Cameras with lens distortion (transforms.json OPENCV / OPENCV_FISHEYE, COLMAP SIMPLE_RADIAL etc., a
+    prior that carries a lens): use it, so every ray goes through the real lens (nerfstudio's
+    distortion_params), or ignore it and treat every camera as a pinhole (wrong towards the image edges;
+    for comparisons)."""
     alpha_color: Literal["white", "black"] = "white"
     """Colour that transparent pixels of RGBA images are composited onto."""
     orient_up: bool = True
@@ -142,6 +148,12 @@ class SparsePoseDataParser(DataParser):
         else:
             kwargs = {"images_subdir": self.config.images_subdir} if scene_format == "llff" else {}
             views = read_posed_views(data, scene_format, **kwargs)
+            if scene_format == "llff" and self.config.scene_format == "auto" and colmap_model_dir(data) is not None:
+                CONSOLE.print(
+                    f"[yellow]sparsepose: {data} holds both poses_bounds.npy (read, pinhole cameras) and a COLMAP "
+                    "model; pass --pipeline.datamanager.dataparser.scene-format colmap to read the COLMAP cameras "
+                    "with their lens distortion instead."
+                )
         self.test_alignment: Optional[Dict[str, object]] = None
         if gt is not None:
             if scene_format != "prior":
@@ -154,6 +166,8 @@ class SparsePoseDataParser(DataParser):
                 views, gt, self.config.test_every, self.config.test_views,
                 alignment=self.config.test_alignment, focal=self.config.test_focal,
             )
+        if self.config.lens_distortion == "ignore":
+            views = views.as_pinhole()
         if self.config.depth_prior == "none":
             prior = None
         elif self.config.depth_prior != "auto":
@@ -191,6 +205,7 @@ class SparsePoseDataParser(DataParser):
             exif_focal=self.config.exif_focal,
             pose_image_side=self.config.pose_image_side,
             features=self.config.features,
+            given_lens=self.config.lens_distortion,
         )
         for key, value in overrides.items():
             setattr(settings, key, value)
@@ -322,6 +337,8 @@ class SparsePoseDataParser(DataParser):
         near_far = self._near_far(views, norm, points_norm, c2w_split, intrinsics, new_sizes, split_idx)
 
         c2w_gl = c2w_split @ OPENGL_TO_OPENCV  # OpenCV -> OpenGL axes (the flip is its own inverse)
+        lens_models = [views.lens_models[i] for i in split_idx]
+        distorted = views.distorted[split_idx]
         cameras = Cameras(
             camera_to_worlds=torch.from_numpy(c2w_gl[:, :3, :4]).float(),
             fx=torch.from_numpy(intrinsics[:, 0, 0]).float()[:, None],
@@ -330,7 +347,11 @@ class SparsePoseDataParser(DataParser):
             cy=torch.from_numpy(intrinsics[:, 1, 2]).float()[:, None],
             width=torch.from_numpy(new_sizes[:, 0]).long()[:, None],
             height=torch.from_numpy(new_sizes[:, 1]).long()[:, None],
-            camera_type=CameraType.PERSPECTIVE,
+            # Distortion coefficients are in normalized image coordinates: a resize leaves them as they are.
+            distortion_params=torch.from_numpy(views.distortion[split_idx]).float() if distorted.any() else None,
+            camera_type=torch.tensor(
+                [[(CameraType.FISHEYE if m == "fisheye" else CameraType.PERSPECTIVE).value] for m in lens_models]
+            ),
             metadata={"near_far": torch.from_numpy(near_far).float()},
         )
 
@@ -435,9 +456,10 @@ def views_with_aligned_test_poses(
     :func:`camera_sim3`, rotation from the orientations; ``centres`` = Umeyama on the centres) is
     inverted and applied to the held-out ground-truth cameras. Images and intrinsics are the dataset's,
     except that with ``focal="estimated"`` the focal lengths are scaled by the median ratio (per axis,
-    in units of the image width / height) of the prior's training focals to their ground truth: the
-    model was fitted with the prior's calibration, and a held-out photo of the same camera is rendered
-    with it. Returns the merged views (splits ``train`` = the prior's views, ``test`` = the held-out
+    in units of the image width / height) of the prior's training focals to their ground truth, and they
+    get the prior's lens when all its views share one (else a pinhole): the model was fitted with the
+    prior's calibration, and a held-out photo of the same camera is rendered with it. With
+    ``focal="dataset"`` they keep the dataset's intrinsics and lens. Returns the merged views (splits ``train`` = the prior's views, ``test`` = the held-out
     ones) and the alignment: scale, RMS centre error in ground-truth units and as a percentage of the
     rig's extent, RMS orientation error in degrees, and the focal ratio applied.
     """
@@ -499,6 +521,9 @@ def views_with_aligned_test_poses(
         focal_ratio = np.median(per_view, axis=0)
         test_intrinsics[:, 0, 0] *= focal_ratio[0]
         test_intrinsics[:, 1, 1] *= focal_ratio[1]
+        test_lenses, test_distortion = _shared_lens(prior_views, len(gt_test))
+    else:
+        test_lenses, test_distortion = [gt.lens_models[i] for i in gt_test], gt.distortion[gt_test]
     num_train = len(prior_views)
     merged = PosedViews(
         names=list(prior_views.names) + [gt.names[i] for i in gt_test],
@@ -508,6 +533,8 @@ def views_with_aligned_test_poses(
         image_sizes=np.concatenate([prior_views.image_sizes, gt.image_sizes[gt_test]]),
         source_format="prior",
         splits={"train": list(range(num_train)), "test": list(range(num_train, num_train + len(gt_test)))},
+        lens_models=list(prior_views.lens_models) + test_lenses,
+        distortion=np.concatenate([prior_views.distortion, test_distortion]),
     )
     alignment = {
         "scale": float(sim.scale),
@@ -520,3 +547,12 @@ def views_with_aligned_test_poses(
         "num_test_views": len(gt_test),
     }
     return merged, alignment
+
+
+def _shared_lens(views: PosedViews, count: int) -> Tuple[List[str], np.ndarray]:
+    """``count`` copies of the lens all ``views`` share, or pinholes when they differ."""
+    first_model, first = views.lens_models[0], views.distortion[0]
+    shared = all(m == first_model for m in views.lens_models) and np.allclose(views.distortion, first[None])
+    if not shared:
+        return ["pinhole"] * count, np.zeros((count, 6))
+    return [first_model] * count, np.tile(first, (count, 1))

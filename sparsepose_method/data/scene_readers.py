@@ -1,7 +1,8 @@
 """Readers for posed-image scene folders, all returning one structure in one convention.
 
-Every reader returns :class:`PosedViews`: per-view pinhole intrinsics for the image files as stored
-on disk and camera-to-world matrices in the OpenCV convention (x right, y down, z forward). The
+Every reader returns :class:`PosedViews`: per-view pinhole intrinsics and lens distortion
+(:mod:`sparsepose_method.lens`) for the image files as stored on disk and camera-to-world matrices in
+the OpenCV convention (x right, y down, z forward). The
 dataparser and the pose evaluation both read ground truth through here, so a format is parsed in
 exactly one place.
 
@@ -26,7 +27,7 @@ from __future__ import annotations
 import json
 import re
 from pathlib import Path
-from typing import Dict, List, Literal, Optional, Sequence
+from typing import Dict, List, Literal, Optional, Sequence, Tuple
 
 import numpy as np
 
@@ -85,7 +86,7 @@ def detect_scene_format(folder: Path) -> SceneFormat:
         return "nerfstudio"
     if (folder / "poses_bounds.npy").exists():
         return "llff"
-    if _colmap_model_dir(folder) is not None:
+    if colmap_model_dir(folder) is not None:
         return "colmap"
     if (folder / "cameras.npz").exists():
         return "dtu"
@@ -236,63 +237,141 @@ def read_blender(folder: Path) -> PosedViews:
     return PosedViews.from_lists(names, paths, intrs, c2ws, sizes, "blender", splits=splits)
 
 
-def read_nerfstudio_transforms(folder: Path) -> PosedViews:
-    """nerfstudio ``transforms.json`` (OpenGL c2w; intrinsics per frame or shared at the top level).
+# nerfstudio's ``camera_model`` names (transforms.json) -> this project's lens models. nerfstudio reads
+# the distortion keys whatever the model says, so PINHOLE with non-zero k1 means a distorted perspective
+# camera to it as well.
+_TRANSFORMS_LENS = {"PINHOLE": "opencv", "SIMPLE_PINHOLE": "opencv", "OPENCV": "opencv", "OPENCV_FISHEYE": "fisheye"}
+_DISTORTION_KEYS = ("k1", "k2", "k3", "k4", "p1", "p2")
 
-    Distortion parameters are not supported: images must be undistorted (a clear error otherwise).
+
+def _transforms_lens(meta: dict, frame: dict, where: str) -> Tuple[str, np.ndarray]:
+    """The lens of one transforms.json frame: ``camera_model`` (or instant-ngp's ``is_fisheye``) and the
+    coefficients from ``distortion_params`` (nerfstudio's 6-vector) or the k1..p2 keys, per frame or shared."""
+    model_name = frame.get("camera_model", meta.get("camera_model"))
+    if model_name is None:
+        fisheye = bool(frame.get("is_fisheye", meta.get("is_fisheye", False)))
+        model_name = "OPENCV_FISHEYE" if fisheye else "OPENCV"
+    if model_name not in _TRANSFORMS_LENS:
+        raise SparsePoseInputError(
+            f"{where} uses the camera model {model_name!r}, which sparsepose does not read.",
+            f"Use one of {', '.join(_TRANSFORMS_LENS)} (perspective or OpenCV fisheye cameras); an "
+            "EQUIRECTANGULAR capture needs another method, e.g. nerfstudio's own nerfacto.",
+        )
+    params = frame.get("distortion_params", meta.get("distortion_params"))
+    if params is not None:
+        coefficients = np.asarray(params, dtype=np.float64).reshape(-1)
+    else:
+        coefficients = np.array([float(frame.get(k, meta.get(k, 0.0)) or 0.0) for k in _DISTORTION_KEYS])
+    lens = _TRANSFORMS_LENS[model_name]
+    if lens == "opencv" and not np.any(coefficients != 0):
+        lens = "pinhole"
+    try:
+        from sparsepose_method.lens import check_lens
+
+        return lens, check_lens(lens, coefficients)
+    except ValueError as exc:
+        raise SparsePoseInputError(
+            f"{where}: the distortion of its {model_name} camera cannot be read: {exc}.",
+            "Give k1, k2, k3, p1, p2 for OPENCV (k4 must be 0: OpenCV's model has no r^8 term) or k1..k4 for "
+            "OPENCV_FISHEYE (no p1, p2), as nerfstudio's ns-process-data writes them.",
+        ) from exc
+
+
+def read_nerfstudio_transforms(folder: Path) -> PosedViews:
+    """nerfstudio / instant-ngp ``transforms.json`` (OpenGL c2w; intrinsics and lens per frame or shared).
+
+    Cameras: ``camera_model`` PINHOLE, OPENCV or OPENCV_FISHEYE (instant-ngp: ``is_fisheye``), distortion
+    as ``k1``..``k4``, ``p1``, ``p2`` or nerfstudio's ``distortion_params``; ``fl_x`` or
+    ``camera_angle_x`` (``fl_y`` / ``camera_angle_y``, else ``fl_x``); ``w``/``h`` default to the image's.
     """
     folder = Path(folder)
-    meta = json.loads((folder / "transforms.json").read_text())
+    where = folder / "transforms.json"
+    meta = json.loads(where.read_text())
     frames = meta.get("frames", [])
     if not frames:
-        raise SparsePoseInputError(
-            f"{folder / 'transforms.json'} lists no frames.", "Add frames or point --data at another folder."
-        )
-    distortion_keys = ("k1", "k2", "k3", "k4", "p1", "p2")
-    names, paths, c2ws, intrs, sizes = [], [], [], [], []
+        raise SparsePoseInputError(f"{where} lists no frames.", "Add frames or point --data at another folder.")
+    names, paths, c2ws, intrs, sizes, lenses, coefficients = [], [], [], [], [], [], []
     for frame in frames:
-        def get(key: str, frame=frame):
-            value = frame.get(key, meta.get(key))
-            if value is None:
-                raise SparsePoseInputError(
-                    f"{folder / 'transforms.json'} has no {key!r} for frame {frame.get('file_path')}.",
-                    "Each frame (or the file's top level) needs fl_x, fl_y, cx, cy, w, h.",
-                )
-            return float(value)
+        def get(key: str, default=None, frame=frame):
+            value = frame.get(key, meta.get(key, default))
+            return None if value is None else float(value)
 
-        if any(abs(float(frame.get(k, meta.get(k, 0.0)) or 0.0)) > 0 for k in distortion_keys):
-            raise SparsePoseInputError(
-                f"{folder / 'transforms.json'} has lens distortion for frame {frame.get('file_path')}.",
-                "Undistort the images first (e.g. ns-process-data does) so that a pinhole model holds.",
-            )
         path = _frame_image_path(folder, frame["file_path"])
         width, height = image_size(path)
-        sx, sy = width / get("w"), height / get("h")
+        described_w, described_h = get("w", width), get("h", height)
+        fl_x = get("fl_x")
+        if fl_x is None and get("camera_angle_x") is not None:
+            fl_x = 0.5 * described_w / np.tan(0.5 * get("camera_angle_x"))
+        fl_y = get("fl_y")
+        if fl_y is None:
+            fl_y = 0.5 * described_h / np.tan(0.5 * get("camera_angle_y")) if get("camera_angle_y") is not None else fl_x
+        if fl_x is None:
+            raise SparsePoseInputError(
+                f"{where} has no focal length (fl_x or camera_angle_x) for frame {frame.get('file_path')}.",
+                "Each frame (or the file's top level) needs fl_x (or camera_angle_x); cx, cy default to the centre.",
+            )
+        sx, sy = width / described_w, height / described_h
+        cx, cy = get("cx", described_w / 2.0), get("cy", described_h / 2.0)
+        lens, params = _transforms_lens(meta, frame, f"{where} (frame {frame.get('file_path')})")
         names.append(path.name)
         paths.append(path)
         c2ws.append(np.asarray(frame["transform_matrix"], dtype=np.float64) @ OPENGL_TO_OPENCV)
-        intrs.append(_pinhole(get("fl_x") * sx, get("fl_y") * sy, get("cx") * sx, get("cy") * sy))
+        intrs.append(_pinhole(fl_x * sx, fl_y * sy, cx * sx, cy * sy))
         sizes.append((width, height))
+        lenses.append(lens)
+        coefficients.append(params)
     c2ws = [np.concatenate([c, [[0, 0, 0, 1.0]]]) if c.shape[0] == 3 else c for c in c2ws]
-    return PosedViews.from_lists(names, paths, intrs, c2ws, sizes, "nerfstudio")
+    return PosedViews.from_lists(names, paths, intrs, c2ws, sizes, "nerfstudio", lens_models=lenses,
+                                 distortion=np.stack(coefficients))
 
 
 # --------------------------------------------------------------------------------------------- colmap
 
 
-def _colmap_model_dir(folder: Path) -> Optional[Path]:
+def colmap_model_dir(folder: Path) -> Optional[Path]:
+    """The folder of the COLMAP model under ``folder`` (``sparse/0``, ``sparse`` or ``colmap/sparse/0``), or None."""
     for candidate in (folder / "sparse" / "0", folder / "sparse", folder / "colmap" / "sparse" / "0"):
         if any((candidate / f"images{ext}").exists() for ext in (".bin", ".txt")):
             return candidate
     return None
 
 
+def colmap_camera_lens(model: str, params: Sequence[float]) -> Optional[Tuple[np.ndarray, str, np.ndarray]]:
+    """A COLMAP camera as ``(K, lens model, (k1, k2, k3, k4, p1, p2))``, or None for a model nerfstudio's
+    cameras cannot represent (FOV, THIN_PRISM_FISHEYE, FULL_OPENCV with its rational k4..k6 in use).
+
+    COLMAP's SIMPLE_RADIAL_FISHEYE and RADIAL_FISHEYE are the equidistant fisheye with ``theta (1 + k1
+    theta^2 [+ k2 theta^4])``, which is OpenCV's fisheye model with the higher terms zero.
+    """
+    p = [float(v) for v in params]
+    table = {
+        "SIMPLE_PINHOLE": lambda: ((p[0], p[0], p[1], p[2]), "pinhole", ()),
+        "PINHOLE": lambda: ((p[0], p[1], p[2], p[3]), "pinhole", ()),
+        "SIMPLE_RADIAL": lambda: ((p[0], p[0], p[1], p[2]), "opencv", (p[3],)),
+        "RADIAL": lambda: ((p[0], p[0], p[1], p[2]), "opencv", (p[3], p[4])),
+        "OPENCV": lambda: ((p[0], p[1], p[2], p[3]), "opencv", (p[4], p[5], 0.0, 0.0, p[6], p[7])),
+        "FULL_OPENCV": lambda: ((p[0], p[1], p[2], p[3]), "opencv", (p[4], p[5], p[8], 0.0, p[6], p[7])),
+        "OPENCV_FISHEYE": lambda: ((p[0], p[1], p[2], p[3]), "fisheye", (p[4], p[5], p[6], p[7])),
+        "SIMPLE_RADIAL_FISHEYE": lambda: ((p[0], p[0], p[1], p[2]), "fisheye", (p[3],)),
+        "RADIAL_FISHEYE": lambda: ((p[0], p[0], p[1], p[2]), "fisheye", (p[3], p[4])),
+    }
+    if model not in table or (model == "FULL_OPENCV" and any(abs(v) > 0 for v in p[9:12])):
+        return None
+    (fx, fy, cx, cy), lens, coefficients = table[model]()
+    coefficients = np.array(list(coefficients) + [0.0] * (6 - len(coefficients)), dtype=np.float64)
+    if lens == "opencv" and not np.any(coefficients != 0):
+        lens = "pinhole"
+    return _pinhole(fx, fy, cx, cy), lens, coefficients
+
+
 def read_colmap(folder: Path, model_dir: Optional[Path] = None, images_dir: Optional[Path] = None) -> PosedViews:
-    """A COLMAP model read with pycolmap (pinhole-like cameras only; distortion must be undone first)."""
+    """A COLMAP model read with pycolmap, one camera per image or shared, with its lens: SIMPLE_PINHOLE,
+    PINHOLE, SIMPLE_RADIAL, RADIAL, OPENCV, FULL_OPENCV (k4..k6 zero), OPENCV_FISHEYE,
+    SIMPLE_RADIAL_FISHEYE, RADIAL_FISHEYE (see :func:`colmap_camera_lens`)."""
     import pycolmap
 
     folder = Path(folder)
-    model_dir = Path(model_dir) if model_dir is not None else _colmap_model_dir(folder)
+    model_dir = Path(model_dir) if model_dir is not None else colmap_model_dir(folder)
     if model_dir is None:
         raise SparsePoseInputError(
             f"No COLMAP model (sparse/0/images.bin or .txt) under {folder}.", "Run COLMAP's mapper first."
@@ -300,21 +379,19 @@ def read_colmap(folder: Path, model_dir: Optional[Path] = None, images_dir: Opti
     images_dir = Path(images_dir) if images_dir is not None else folder / "images"
     recon = pycolmap.Reconstruction(str(model_dir))
     entries = sorted(recon.images.values(), key=lambda im: im.name)
-    names, paths, c2ws, intrs, sizes = [], [], [], [], []
+    names, paths, c2ws, intrs, sizes, lenses, coefficients = [], [], [], [], [], [], []
     for image in entries:
         camera = recon.cameras[image.camera_id]
         model = camera.model.name
-        params = list(camera.params)
-        if model in ("SIMPLE_PINHOLE", "SIMPLE_RADIAL", "RADIAL") and (model == "SIMPLE_PINHOLE" or abs(params[3]) < 1e-9):
-            fx = fy = params[0]
-            cx, cy = params[1], params[2]
-        elif model == "PINHOLE":
-            fx, fy, cx, cy = params[:4]
-        else:
+        described = colmap_camera_lens(model, camera.params)
+        if described is None:
             raise SparsePoseInputError(
-                f"The COLMAP camera of {image.name} uses the {model} model with distortion.",
-                "Undistort the model first (colmap image_undistorter) and point --data at the result.",
+                f"The COLMAP camera of {image.name} uses the {model} model, which nerfstudio's cameras cannot "
+                "represent" + (" (FULL_OPENCV with its rational terms k4..k6 in use)" if model == "FULL_OPENCV" else "") + ".",
+                "Undistort the model first (colmap image_undistorter) and point --data at the result, or "
+                "calibrate with OPENCV, OPENCV_FISHEYE or a simpler model.",
             )
+        k, lens, params = described
         path = images_dir / image.name
         _require(path, "The image", f"COLMAP lists {image.name}; put the images in {images_dir}.")
         width, height = image_size(path)
@@ -324,11 +401,14 @@ def read_colmap(folder: Path, model_dir: Optional[Path] = None, images_dir: Opti
         names.append(Path(image.name).name)
         paths.append(path.resolve())
         c2ws.append(_world_to_cam_to_c2w(w2c[:3, :3], w2c[:3, 3]))
-        intrs.append(_pinhole(fx * sx, fy * sy, cx * sx, cy * sy))
+        intrs.append(np.diag([sx, sy, 1.0]) @ k)
         sizes.append((width, height))
+        lenses.append(lens)
+        coefficients.append(params)
     if not names:
         raise SparsePoseInputError(f"The COLMAP model in {model_dir} has no registered images.", "Re-run the mapper.")
-    return PosedViews.from_lists(names, paths, intrs, c2ws, sizes, "colmap")
+    return PosedViews.from_lists(names, paths, intrs, c2ws, sizes, "colmap", lens_models=lenses,
+                                 distortion=np.stack(coefficients))
 
 
 # --------------------------------------------------------------------------------------------- dtu

@@ -13,6 +13,7 @@ from __future__ import annotations
 import contextlib
 import copy
 import csv
+import dataclasses
 import datetime as _dt
 import json
 import math
@@ -117,11 +118,16 @@ def baseline_lpips(policy: str):
 # ------------------------------------------------------------------------------------ method configs
 
 
-def _sparsepose(datamanager_overrides: Optional[Dict[str, object]] = None, **model_overrides) -> Callable:
+def _sparsepose(
+    datamanager_overrides: Optional[Dict[str, object]] = None, dataparser_overrides: Optional[Dict[str, object]] = None,
+    **model_overrides,
+) -> Callable:
     def build():
         from sparsepose_method.method_configs import sparsepose_config
 
         config = sparsepose_config()
+        for key, value in (dataparser_overrides or {}).items():
+            setattr(config.pipeline.datamanager.dataparser, key, value)
         for key, value in model_overrides.items():
             setattr(config.pipeline.model, key, value)
         for key, value in (datamanager_overrides or {}).items():
@@ -186,6 +192,8 @@ METHODS: Dict[str, Callable] = {
         appearance_embedding=True,
         camera_refinement=True,
     ),
+    # Every camera treated as a pinhole, lens distortion ignored (rays and depth prior alike).
+    "sparsepose-pinhole": _sparsepose(dataparser_overrides={"lens_distortion": "ignore"}),
     "nerfacto": _nerfstudio("nerfacto"),
     "depth-nerfacto": _nerfstudio("depth-nerfacto"),
 }
@@ -251,7 +259,11 @@ def configure(method: str, settings: BenchSettings):
     datamanager.train_num_rays_per_batch = settings.rays_per_batch
     datamanager.eval_num_rays_per_batch = settings.rays_per_batch
     depth_dir = settings.out / "runs" / "depth" / method if method == "depth-nerfacto" else None
-    datamanager.dataparser = BaselineDataParserConfig(
+    # A variant's own dataparser options (e.g. sparsepose-pinhole's lens) stay; the shared ones are set here.
+    own = datamanager.dataparser if isinstance(datamanager.dataparser, SparsePoseDataParserConfig) else None
+    options = {f.name: getattr(own, f.name) for f in dataclasses.fields(SparsePoseDataParserConfig)
+               if own is not None and f.init and f.name != "_target"}
+    options.update(
         data=settings.data,
         train_views=settings.train_views,
         test_views=settings.test_views,
@@ -260,8 +272,8 @@ def configure(method: str, settings: BenchSettings):
         scene_format=settings.scene_format,
         test_poses_from=settings.test_poses_from,
         max_image_side=settings.max_image_side,
-        depth_npy_dir=depth_dir,
     )
+    datamanager.dataparser = BaselineDataParserConfig(**options, depth_npy_dir=depth_dir)
     if hasattr(datamanager, "data"):
         datamanager.data = None
     if method.startswith("sparsepose"):

@@ -1,7 +1,7 @@
 """Cameras for other tools: a COLMAP text model and a nerfstudio ``transforms.json``.
 
 Both take :class:`~sparsepose_method.cameras.PosedViews` (OpenCV camera-to-world,
-pinhole intrinsics of the image files as stored) and write what the project's own readers
+pinhole intrinsics and lens of the image files as stored) and write what the project's own readers
 (:func:`~sparsepose_method.data.scene_readers.read_colmap`,
 :func:`~sparsepose_method.data.scene_readers.read_nerfstudio_transforms`) read back to the same poses.
 """
@@ -11,16 +11,31 @@ from __future__ import annotations
 import json
 import os
 from pathlib import Path
-from typing import Optional
+from typing import List, Optional, Tuple
 
 import numpy as np
 
 from sparsepose_method.cameras import OPENGL_TO_OPENCV, PosedViews
+from sparsepose_method.lens import check_lens
 
 
 def image_root(views: PosedViews) -> Path:
     """The folder all images sit under (COLMAP names images relative to one folder)."""
     return Path(os.path.commonpath([str(Path(p).resolve().parent) for p in views.image_paths]))
+
+
+def colmap_camera(intrinsics: np.ndarray, lens_model: str, coefficients: np.ndarray) -> Tuple[str, List[float]]:
+    """COLMAP's camera model and parameters for a pinhole matrix and lens (:mod:`sparsepose_method.lens`):
+    PINHOLE, OPENCV (or FULL_OPENCV where k3 is used) or OPENCV_FISHEYE, which read back to the same lens."""
+    fx, fy, cx, cy = (float(v) for v in (intrinsics[0, 0], intrinsics[1, 1], intrinsics[0, 2], intrinsics[1, 2]))
+    k1, k2, k3, k4, p1, p2 = (float(v) for v in check_lens(lens_model, coefficients))
+    if lens_model == "pinhole":
+        return "PINHOLE", [fx, fy, cx, cy]
+    if lens_model == "fisheye":
+        return "OPENCV_FISHEYE", [fx, fy, cx, cy, k1, k2, k3, k4]
+    if k3 != 0:
+        return "FULL_OPENCV", [fx, fy, cx, cy, k1, k2, p1, p2, k3, 0.0, 0.0, 0.0]
+    return "OPENCV", [fx, fy, cx, cy, k1, k2, p1, p2]
 
 
 def write_colmap_text(
@@ -31,7 +46,8 @@ def write_colmap_text(
 ) -> Path:
     """Write ``views`` (and optionally a cloud) as a COLMAP text model into the existing ``model_dir``.
 
-    One PINHOLE camera per view (``cameras.txt``), its world-to-camera pose (``images.txt``, image
+    One camera per view (``cameras.txt``) in the COLMAP model of its lens (:func:`colmap_camera`), its
+    world-to-camera pose (``images.txt``, image
     names relative to :func:`image_root`), and ``points`` ``(M, 3)`` with ``colors`` ``(M, 3)`` uint8
     as track-less 3D points (``points3D.txt``; splatfacto initialises from them). Written by pycolmap,
     which also writes COLMAP's ``rigs.txt`` and ``frames.txt`` (one trivial rig and frame per image).
@@ -47,12 +63,9 @@ def write_colmap_text(
     root = image_root(views)
     recon = pycolmap.Reconstruction()
     for index in range(len(views)):
-        k = views.intrinsics[index]
         width, height = (int(v) for v in views.image_sizes[index])
-        camera = pycolmap.Camera(
-            model="PINHOLE", width=width, height=height, params=[k[0, 0], k[1, 1], k[0, 2], k[1, 2]],
-            camera_id=index + 1,
-        )
+        model, params = colmap_camera(views.intrinsics[index], views.lens_models[index], views.distortion[index])
+        camera = pycolmap.Camera(model=model, width=width, height=height, params=params, camera_id=index + 1)
         recon.add_camera_with_trivial_rig(camera)
         world_to_camera = np.linalg.inv(views.cam_to_world[index])[:3, :4]
         name = Path(views.image_paths[index]).resolve().relative_to(root).as_posix()
@@ -74,7 +87,8 @@ def write_colmap_text(
 
 
 def transforms_json(views: PosedViews, base_dir: Path, ply_file_path: Optional[str] = None) -> dict:
-    """The nerfstudio ``transforms.json`` content for ``views`` (per-frame pinhole intrinsics).
+    """The nerfstudio ``transforms.json`` content for ``views`` (per-frame intrinsics and lens: ``k1``..``k4``,
+    ``p1``, ``p2``; ``camera_model`` OPENCV, or OPENCV_FISHEYE when every lens is a fisheye).
 
     ``file_path`` entries are relative to ``base_dir`` when the image lies below it, else absolute
     (nerfstudio and :func:`read_nerfstudio_transforms` accept both). ``transform_matrix`` is the
@@ -100,9 +114,16 @@ def transforms_json(views: PosedViews, base_dir: Path, ply_file_path: Optional[s
                 "cy": float(k[1, 2]),
                 "w": int(views.image_sizes[index][0]),
                 "h": int(views.image_sizes[index][1]),
+                # nerfstudio's keys, read per frame by its dataparser and by read_nerfstudio_transforms.
+                **dict(zip(("k1", "k2", "k3", "k4", "p1", "p2"), (float(v) for v in views.distortion[index]))),
             }
         )
-    content = {"camera_model": "OPENCV", "frames": frames}
+    fisheye = {m == "fisheye" for m in views.lens_models}
+    if len(fisheye) > 1:
+        raise ValueError(
+            "transforms.json has one camera_model for all frames, but these views mix fisheye and perspective lenses"
+        )
+    content = {"camera_model": "OPENCV_FISHEYE" if fisheye == {True} else "OPENCV", "frames": frames}
     if ply_file_path is not None:
         content["ply_file_path"] = ply_file_path
     return content

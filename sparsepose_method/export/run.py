@@ -131,7 +131,7 @@ def run_views(pipeline: "Pipeline", splits: Sequence[Split], frame: Frame) -> Po
     import torch
 
     outputs = pipeline.datamanager.train_dataparser_outputs
-    names, paths, c2ws, intrinsics, sizes = [], [], [], [], []
+    names, paths, c2ws, intrinsics, sizes, lens_models, distortion = [], [], [], [], [], [], []
     seen = set()
     for split in splits:
         cameras, image_paths = split_cameras(pipeline, split)
@@ -142,6 +142,9 @@ def run_views(pipeline: "Pipeline", splits: Sequence[Split], frame: Frame) -> Po
         image_paths = [Path(image_paths[i]).resolve() for i in keep]
         seen.update(image_paths)
         k, wh = intrinsics_for_files(cameras, image_paths)
+        models, coefficients = lenses_of(cameras)
+        lens_models += models
+        distortion.append(coefficients)
         names += [p.name for p in image_paths]
         paths += image_paths
         c2ws.append(poses_in_frame(outputs, cameras.camera_to_worlds.detach().cpu().numpy(), frame))
@@ -154,4 +157,19 @@ def run_views(pipeline: "Pipeline", splits: Sequence[Split], frame: Frame) -> Po
         cam_to_world=np.concatenate(c2ws),
         image_sizes=np.concatenate(sizes),
         source_format=f"sparsepose run ({frame} frame)",
+        lens_models=lens_models,
+        distortion=np.concatenate(distortion),
     )
+
+
+def lenses_of(cameras: "Cameras") -> Tuple[List[str], np.ndarray]:
+    """The lens model names and ``(N, 6)`` coefficients of nerfstudio cameras (:mod:`sparsepose_method.lens`)."""
+    from nerfstudio.cameras.cameras import CameraType
+
+    from sparsepose_method.lens import is_distorted
+
+    count = len(cameras)
+    types = cameras.camera_type.reshape(-1).tolist()
+    coefficients = np.zeros((count, 6)) if cameras.distortion_params is None else cameras.distortion_params.reshape(count, 6).double().cpu().numpy()
+    models = ["fisheye" if t == CameraType.FISHEYE.value else "opencv" for t in types]
+    return [m if is_distorted(m, c) else "pinhole" for m, c in zip(models, coefficients)], coefficients

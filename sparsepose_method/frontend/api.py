@@ -121,10 +121,11 @@ def _estimate_prior(image_paths, settings, progress) -> ScenePrior:
 # --------------------------------------------------------------------------------------------- cache
 
 
-CACHE_REVISION = 3
+CACHE_REVISION = 4
 """Part of every cache key: raised whenever the front end's result for the same photos and settings
 changes (2: a rival focal that fits as well makes the verdict unreliable; 3: the verdict records
-``only_rival_focals``), so no earlier result is reused."""
+``only_rival_focals``; 4: the given backend keeps a dataset's lens distortion), so no earlier result is
+reused."""
 
 
 def _cache_key(image_paths: Sequence[Path], settings: FrontendSettings) -> str:

@@ -78,9 +78,26 @@ def assemble_prior(
     cam_to_world: np.ndarray, sparse_points: np.ndarray, settings: FrontendSettings, backend: str,
     seconds: Dict[str, float], unregistered: Sequence[str] = (), progress: Optional[Progress] = None,
     depths: Optional[List[np.ndarray]] = None, confidences: Optional[List[np.ndarray]] = None,
-    quality: Optional[Dict[str, object]] = None,
+    quality: Optional[Dict[str, object]] = None, lens_models: Optional[Sequence[str]] = None,
+    distortion: Optional[np.ndarray] = None,
 ) -> ScenePrior:
-    """Dense depth (unless given), fused cloud, normalization and near/far -> :class:`ScenePrior`."""
+    """Dense depth (unless given), fused cloud, normalization and near/far -> :class:`ScenePrior`.
+
+    With a lens (``lens_models``, ``distortion`` ``(N, 6)``, :mod:`sparsepose_method.lens`) that is not a
+    pinhole, ``images`` are the photos as taken and ``intrinsics`` their pinhole part: the plane sweep and
+    the fusion run on each photo's pinhole view (same intrinsics and size), and the depth and confidence
+    maps are resampled onto the photo's pixels, so depth at ``(u, v)`` is the depth of the ray through the
+    real lens at ``(u, v)``; photo pixels whose ray leaves the pinhole view get NaN depth, confidence 0.
+    Given ``depths`` must be on the pinhole views then.
+    """
+    from sparsepose_method import lens
+
+    n = len(images)
+    lens_models = list(lens_models) if lens_models is not None else ["pinhole"] * n
+    distortion = np.zeros((n, 6)) if distortion is None else np.asarray(distortion, dtype=np.float64)
+    distorted = [lens.is_distorted(m, d) for m, d in zip(lens_models, distortion)]
+    images = [lens.pinhole_view(img, k, m, d) if bent else img
+              for img, k, m, d, bent in zip(images, intrinsics, lens_models, distortion, distorted)]
     sizes = np.array([(img.shape[1], img.shape[0]) for img in images])
     if depths is None:
         say(progress, f"front end: dense depth for {len(images)} views (plane sweep)")
@@ -97,6 +114,8 @@ def assemble_prior(
     points_n = (s * (points - c)).astype(np.float32)
     depths_n = [(d * s).astype(np.float32) for d in depths]
     near_far = near_far_from_points(points_n, c2w, intrinsics, sizes, margin=settings.near_far_margin)
+    if any(distorted):
+        depths_n, confidences = _on_photo_pixels(depths_n, confidences, intrinsics, lens_models, distortion, distorted)
     seconds["fusion"] = time.perf_counter() - t0
     say(progress, f"front end: fused cloud of {len(points_n)} points")
     return ScenePrior(
@@ -116,4 +135,28 @@ def assemble_prior(
         near_far=near_far,
         unregistered=list(unregistered),
         quality=dict(quality or {}),
+        lens_models=lens_models,
+        distortion=distortion,
     )
+
+
+def _on_photo_pixels(depths, confidences, intrinsics, lens_models, distortion, distorted):
+    """Pinhole-view depth and confidence maps resampled on the photos' pixels (see :func:`assemble_prior`).
+
+    Inverse depth is interpolated (as the dense stage upsamples), so a pixel between a near and a far
+    surface does not get a depth in mid-air that neither has."""
+    from sparsepose_method import lens
+
+    out_depths, out_confs = [], []
+    for depth, conf, k, model, coefficients, bent in zip(depths, confidences, intrinsics, lens_models, distortion, distorted):
+        if not bent:
+            out_depths.append(depth)
+            out_confs.append(conf)
+            continue
+        inverse = np.where(np.isfinite(depth) & (depth > 0), 1.0 / np.maximum(depth, 1e-12), 0.0)
+        inverse = lens.photo_view(inverse, k, model, coefficients)
+        known = lens.photo_view(np.isfinite(depth).astype(np.float32), k, model, coefficients, nearest=True) > 0
+        known &= inverse > 0
+        out_depths.append(np.where(known, 1.0 / np.maximum(inverse, 1e-12), np.nan).astype(np.float32))
+        out_confs.append(np.where(known, lens.photo_view(np.nan_to_num(conf), k, model, coefficients), 0.0).astype(np.float32))
+    return out_depths, out_confs

@@ -1,5 +1,10 @@
 """The given backend: cameras from a posed dataset (LLFF, Blender, transforms.json, COLMAP, DTU,
-Middlebury), matched by image file name; depth, cloud and bounds still estimated."""
+Middlebury), matched by image file name; depth, cloud and bounds still estimated.
+
+A dataset whose cameras distort (OpenCV / fisheye lenses, e.g. COLMAP's SIMPLE_RADIAL) is matched and
+triangulated on the photos' pinhole views, and its prior keeps the lens: :func:`assemble_prior` puts
+the depth maps back on the photos' own pixels (``settings.given_lens = "ignore"`` treats every camera as
+a pinhole instead, for comparisons)."""
 
 from __future__ import annotations
 
@@ -8,6 +13,7 @@ from typing import Dict, List
 
 import numpy as np
 
+from sparsepose_method import lens
 from sparsepose_method.errors import SparsePoseInputError
 from sparsepose_method.frontend.assembly import assemble_prior
 from sparsepose_method.frontend.classical import features_and_matches
@@ -49,11 +55,18 @@ def run_given(paths, images, hashes, settings: FrontendSettings, progress, secon
             )
         index.append(i)
     sub = views.subset(index)
+    if settings.given_lens == "ignore":
+        sub = sub.as_pinhole()
     sizes = np.array([(img.shape[1], img.shape[0]) for img in images])
     if (sub.image_sizes != sizes).any():
         raise SparsePoseInputError("The posed dataset's image sizes differ from the image files.", "Check --given-poses.")
     seconds["poses"] = 0.0
-    features, matches = features_and_matches(images, settings, seconds, progress)
+    pinhole_images = [
+        lens.pinhole_view(img, k, model, coefficients) if bent else img
+        for img, k, model, coefficients, bent in zip(images, sub.intrinsics, sub.lens_models, sub.distortion, sub.distorted)
+    ]
+    features, matches = features_and_matches(pinhole_images, settings, seconds, progress)
     points, _ = triangulate_with_poses(features, matches, sub.intrinsics, sub.cam_to_world)
     return assemble_prior(paths, images, hashes, sub.intrinsics, sub.cam_to_world, points, settings, "given", seconds, (),
-                          progress, quality={"pose_method": "dataset"})
+                          progress, quality={"pose_method": "dataset"}, lens_models=sub.lens_models,
+                          distortion=sub.distortion)

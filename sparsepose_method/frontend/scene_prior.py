@@ -16,7 +16,10 @@ input frame maps to ``s * (x - c)`` in the prior frame; identity when the input 
 view with ``name``, ``sha256`` (of the image file's bytes), ``width``, ``height``, ``intrinsics``
 (3x3), ``cam_to_world`` (4x4), ``depth`` and ``confidence`` (paths relative to the folder), and,
 when known, ``near`` and ``far`` (z-depth sampling bounds of that camera in the prior's frame, paper
-eqs. 9-10). Optional top-level ``unregistered``: names of input images the front end could not place
+eqs. 9-10), and, for a lens that is not a pinhole, ``lens_model`` (``opencv`` or ``fisheye``, see
+:mod:`sparsepose_method.lens`) and ``distortion`` (``k1, k2, k3, k4, p1, p2``): the depth maps are then
+on the photo's own (distorted) pixels, the depth at ``(u, v)`` being that of the ray through the real
+lens. Optional top-level ``unregistered``: names of input images the front end could not place
 (present only when it was asked to keep going without them).
 
 Writing is atomic: everything goes to a hidden sibling folder that is renamed into place only once
@@ -84,6 +87,9 @@ class ScenePrior:
         quality: how the poses were found and how well they fit, e.g. ``{"pose_method": "features",
             "reprojection_error_px": 0.5}`` (``silhouettes`` for the object-centric fallback, ``dataset``
             for given poses); the scene plan reads it to decide on pose refinement.
+        lens_models: ``N`` lens model names (:mod:`sparsepose_method.lens`), or None: all pinhole.
+        distortion: ``(N, 6)`` lens coefficients, or None: all zero. Depth and confidence are on the
+            photos' own pixels through this lens.
     """
 
     names: List[str]
@@ -102,8 +108,13 @@ class ScenePrior:
     near_far: Optional[np.ndarray] = None
     unregistered: List[str] = field(default_factory=list)
     quality: Dict[str, Any] = field(default_factory=dict)
+    lens_models: Optional[List[str]] = None
+    distortion: Optional[np.ndarray] = None
 
     def __post_init__(self) -> None:
+        n = len(self.names)
+        self.lens_models = list(self.lens_models) if self.lens_models is not None else ["pinhole"] * n
+        self.distortion = np.zeros((n, 6)) if self.distortion is None else np.asarray(self.distortion, dtype=np.float64)
         self.validate()
 
     def __len__(self) -> int:
@@ -132,6 +143,8 @@ class ScenePrior:
             raise ValueError(f"points must be (M, 3) with M >= 1, got {self.points.shape}")
         if self.colors is not None and self.colors.shape != self.points.shape:
             raise ValueError(f"colors must be (M, 3) like points, got {self.colors.shape}")
+        if len(self.lens_models) != n or self.distortion.shape != (n, 6):
+            raise ValueError(f"need {n} lens models and (N, 6) distortion, got {len(self.lens_models)} and {self.distortion.shape}")
         if self.image_sha256 and len(self.image_sha256) != n:
             raise ValueError(f"need {n} image hashes, got {len(self.image_sha256)}")
         if self.near_far is not None:
@@ -152,6 +165,8 @@ class ScenePrior:
             cam_to_world=self.cam_to_world.astype(np.float64),
             image_sizes=self.image_sizes(),
             source_format="prior",
+            lens_models=list(self.lens_models),
+            distortion=self.distortion.copy(),
         )
 
 
@@ -237,6 +252,9 @@ def save_prior(prior: ScenePrior, out_dir: Path) -> Path:
                     "confidence": f"confidence/{file_name}",
                 }
             )
+            if prior.lens_models[i] != "pinhole":
+                views[-1]["lens_model"] = prior.lens_models[i]
+                views[-1]["distortion"] = [float(v) for v in prior.distortion[i]]
             if prior.near_far is not None:
                 views[-1]["near"] = float(prior.near_far[i, 0])
                 views[-1]["far"] = float(prior.near_far[i, 1])
@@ -382,6 +400,8 @@ def load_prior(prior_dir: Path, images_dir: Optional[Path] = None, verify_images
         ),
         unregistered=list(manifest.get("unregistered", [])),
         quality=dict(manifest.get("quality", {})),
+        lens_models=[v.get("lens_model", "pinhole") for v in manifest["views"]],
+        distortion=np.array([v.get("distortion", [0.0] * 6) for v in manifest["views"]], dtype=np.float64).reshape(-1, 6),
     )
 
 

@@ -77,6 +77,9 @@ class FrontendSettings:
     given_poses: Optional[str] = None
     """given backend: posed dataset folder (LLFF, Blender, transforms.json, COLMAP, DTU, Middlebury) whose
     cameras are used, matched by image file name; default: the image folder or its parent."""
+    given_lens: Literal["use", "ignore"] = "use"
+    """given backend: use the dataset's lens distortion (depth on the photos' own pixels, through the real
+    lens) or ignore it (every camera a pinhole: the comparison of the camera-models benchmark)."""
     mast3r_checkpoint: Optional[str] = None
     """mast3r backend: path of a local MASt3R checkpoint (.pth); nothing is ever downloaded."""
     mast3r_device: str = "cuda"

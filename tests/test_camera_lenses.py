@@ -279,8 +279,8 @@ def test_lens_checks_coefficients_the_model_lacks():
 # ----------------------------------------------------------------------------------- depth prior
 
 
-def _render_tilted_plane(folder: Path, model: str, coefficients: np.ndarray, size=(320, 240), focal=300.0):
-    """Three photos of a textured plane through the lens, written as a transforms.json scene; returns
+def _render_tilted_plane(folder: Path, model: str, coefficients: np.ndarray, size=(320, 240), focal=300.0, count=3):
+    """``count`` photos of a textured plane through the lens, written as a transforms.json scene; returns
     the cameras and, per photo, the true z-depth of the ray through each pixel (NaN off the plane)."""
     from PIL import Image
 
@@ -288,7 +288,7 @@ def _render_tilted_plane(folder: Path, model: str, coefficients: np.ndarray, siz
 
     width, height = size
     k = np.array([[focal, 0, width / 2 + 1.3], [0, focal, height / 2 - 0.8], [0, 0, 1.0]])
-    c2w = _orbit_c2w(3)
+    c2w = _orbit_c2w(count)
     normal = np.array([np.sin(np.radians(40)), 0.0, -np.cos(np.radians(40))])  # tilted 40 degrees towards x
     u_axis = np.cross(normal, [0.0, 1.0, 0.0])
     u_axis /= np.linalg.norm(u_axis)
@@ -401,3 +401,72 @@ def test_run_cameras_keep_their_lens_for_export():
     models, coefficients = lenses_of(cameras)
     assert models == ["opencv", "fisheye", "pinhole"]
     np.testing.assert_allclose(coefficients[:2], [OPENCV, FISHEYE], atol=1e-7)
+
+
+# ------------------------------------------------------------------------------ z-depth along rays
+
+
+def test_fisheye_rays_turn_z_depth_into_the_right_ray_distance(tmp_path):
+    """Near/far bounds and depth priors are z-depths: through a fisheye ray the model must walk
+    z / cos(theta), not z (nerfstudio's fisheye rays carry a norm of 1)."""
+    import torch
+
+    from sparsepose_method.model.model import PriorNearFarCollider
+
+    _write_transforms(tmp_path, "OPENCV_FISHEYE", FISHEYE)
+    cameras = _dataparser_cameras(tmp_path).cameras
+    assert "optical_axis" in cameras.metadata
+    coords = torch.tensor([[0.5, 0.5], [60.0, 80.0], [119.5, 159.5], [5.0, 150.0]])
+    bundle = cameras.generate_rays(camera_indices=torch.full((4, 1), 2), coords=coords)
+    bundle = PriorNearFarCollider(torch.tensor([0.1, 10.0])).set_nears_and_fars(bundle)
+    c2w = cameras.camera_to_worlds[2]
+    for distance, z_bound in ((bundle.nears, bundle.metadata["near_far"][:, :1]), (bundle.fars, bundle.metadata["near_far"][:, 1:])):
+        points = bundle.origins + bundle.directions * distance
+        z = ((points - c2w[:, 3]) @ -c2w[:, 2])[:, None]  # OpenGL: the camera looks along -z
+        torch.testing.assert_close(z, z_bound, rtol=1e-4, atol=1e-6)
+
+
+def test_axial_norm_is_nerfstudios_norm_for_perspective_rays(tmp_path):
+    import torch
+
+    from sparsepose_method.model.losses import axial_directions_norm
+
+    _write_transforms(tmp_path, "OPENCV", STRONG_OPENCV)
+    cameras = _dataparser_cameras(tmp_path).cameras
+    assert "optical_axis" not in cameras.metadata  # perspective sets keep nerfstudio's own norms
+    coords = torch.tensor([[0.5, 0.5], [60.0, 80.0], [119.5, 159.5]])
+    bundle = cameras.generate_rays(camera_indices=torch.full((3, 1), 1), coords=coords)
+    axis = -cameras.camera_to_worlds[1, :, 2].expand(3, 3)
+    torch.testing.assert_close(axial_directions_norm(bundle.directions, axis), bundle.metadata["directions_norm"], rtol=1e-5, atol=1e-6)
+
+
+def test_distorted_run_trains_renders_and_exports_its_lens(tmp_path):
+    """A run on a distorted dataset: trains, ns-render renders it, and sparsepose-export's cameras carry
+    the lens into files that nerfstudio's own dataparser reads (what ns-train nerfacto --data EXPORT uses)."""
+    from conftest import tiny_trainer_config, train
+    from nerfstudio.data.dataparsers.nerfstudio_dataparser import NerfstudioDataParserConfig
+    from test_render_exports import ns_render, sparsepose_export
+
+    scene = tmp_path / "scene"
+    _render_tilted_plane(scene, "opencv", STRONG_OPENCV, count=5)
+    config = tiny_trainer_config(scene, tmp_path / "runs", steps=10, train_views=("0", "2", "4"), test_views=(1, 3))
+    trainer = train(config)
+    cameras = trainer.pipeline.datamanager.train_dataset.cameras
+    np.testing.assert_allclose(cameras.distortion_params.numpy(), np.tile(STRONG_OPENCV, (3, 1)), atol=1e-7)
+    config_path = config.get_base_dir() / "config.yml"
+    ns_render("interpolate", "--load-config", config_path, "--pose-source", "eval", "--interpolation-steps", "1",
+              "--output-path", tmp_path / "frames", "--output-format", "images", "--downscale-factor", 2)
+    assert len(list((tmp_path / "frames").glob("*.jpg")) + list((tmp_path / "frames").glob("*.png"))) >= 1
+    export = tmp_path / "export"
+    sparsepose_export("cameras", "--load-config", config_path, "--output-dir", export)
+    for views in (_read(export), _read_colmap_export(export, scene)):
+        assert views.lens_models == ["opencv"] * 5
+        np.testing.assert_allclose(views.distortion, np.tile(STRONG_OPENCV, (5, 1)), atol=1e-6)
+    outputs = NerfstudioDataParserConfig(data=export, eval_mode="all", load_3D_points=False).setup().get_dataparser_outputs("train")
+    np.testing.assert_allclose(outputs.cameras.distortion_params.numpy(), np.tile(STRONG_OPENCV, (5, 1)), atol=1e-6)
+
+
+def _read_colmap_export(export: Path, scene: Path):
+    from sparsepose_method.data.scene_readers import read_colmap
+
+    return read_colmap(export, model_dir=export / "colmap" / "sparse" / "0", images_dir=scene / "images")

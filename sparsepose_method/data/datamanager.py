@@ -171,6 +171,8 @@ class SparsePoseDataManager(VanillaDataManager[SparsePoseDataset]):
             cameras.camera_to_worlds, self.train_focus_distances, num_patches, self._generator, self.config.unseen_view_spread
         )
         metadata = {key: value[nearest] for key, value in (cameras.metadata or {}).items()}
+        if "optical_axis" in metadata:  # the virtual camera's own axis (OpenGL: it looks along -z)
+            metadata["optical_axis"] = -poses[:, :3, 2].to(metadata["optical_axis"])
         if "near_far" in metadata:
             near_far = cameras.metadata["near_far"].reshape(-1, 2)
             metadata["near_far"] = torch.stack([near_far[:, 0].min(), near_far[:, 1].max()]).expand(num_patches, 2).clone()

@@ -352,7 +352,7 @@ class SparsePoseDataParser(DataParser):
             camera_type=torch.tensor(
                 [[(CameraType.FISHEYE if m == "fisheye" else CameraType.PERSPECTIVE).value] for m in lens_models]
             ),
-            metadata={"near_far": torch.from_numpy(near_far).float()},
+            metadata=self._camera_metadata(near_far, c2w_gl, lens_models),
         )
 
         depth_maps: Optional[List[np.ndarray]] = None
@@ -395,6 +395,16 @@ class SparsePoseDataParser(DataParser):
             dataparser_transform=torch.from_numpy(norm.transform).float(),
             dataparser_scale=float(norm.scale),
         )
+
+    @staticmethod
+    def _camera_metadata(near_far: np.ndarray, c2w_gl: np.ndarray, lens_models: Sequence[str]) -> Dict[str, torch.Tensor]:
+        """Per-camera ray metadata: ``near_far`` z-depths, and with a fisheye among the cameras each one's
+        forward axis ``optical_axis`` ``(N, 3)``, from which the model gets the rays' distance per unit
+        z-depth (nerfstudio's fisheye rays carry no such norm)."""
+        metadata = {"near_far": torch.from_numpy(near_far).float()}
+        if "fisheye" in lens_models:
+            metadata["optical_axis"] = torch.from_numpy(-c2w_gl[:, :3, 2].copy()).float()
+        return metadata
 
     def _near_far(
         self,

@@ -29,6 +29,28 @@ def z_depth_to_ray_distance(z_depth: torch.Tensor, directions_norm: torch.Tensor
     return z_depth * directions_norm
 
 
+def axial_directions_norm(directions: torch.Tensor, optical_axis: torch.Tensor, min_cosine: float = 0.05) -> torch.Tensor:
+    r"""Ray distance per unit z-depth, :math:`1 / \cos\theta`, from the ray and its camera's optical axis.
+
+    nerfstudio's ``directions_norm`` is this for perspective cameras (distorted or not), but 1 for its
+    fisheye cameras, whose directions are generated unit length: taken as is, z-depth bounds and depth
+    priors would be read as ray distances, short by :math:`\cos\theta` towards the edge of the view.
+
+    Args:
+        directions: ``(..., 3)`` unit ray directions.
+        optical_axis: ``(..., 3)`` unit forward axis of each ray's camera, same frame.
+        min_cosine: smallest cosine used (rays 87 degrees or more off the axis, which a fisheye can have,
+            get ``1 / min_cosine`` instead of an unbounded or negative factor).
+
+    Returns:
+        ``(..., 1)``. Convention: for a pinhole ray it equals nerfstudio's ``directions_norm``.
+    """
+    if directions.shape != optical_axis.shape or directions.shape[-1] != 3:
+        raise ValueError(f"directions {tuple(directions.shape)} and optical_axis {tuple(optical_axis.shape)} must be equal (..., 3)")
+    cosine = (directions * optical_axis).sum(dim=-1, keepdim=True)
+    return 1.0 / cosine.clamp(min=min_cosine)
+
+
 def ray_distance_to_z_depth(distance: torch.Tensor, directions_norm: torch.Tensor) -> torch.Tensor:
     """Inverse of :func:`z_depth_to_ray_distance` (shapes ``(..., 1)``)."""
     if distance.shape != directions_norm.shape:

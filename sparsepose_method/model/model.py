@@ -33,6 +33,7 @@ from sparsepose_method.image_metrics import LazyLPIPS, psnr, ssim
 from sparsepose_method.model.field import ProposalDensityField, SparsePoseField
 from sparsepose_method.model.focal_refinement import scale_ray_focal
 from sparsepose_method.model.losses import (
+    axial_directions_norm,
     confidence_depth_loss,
     depth_smoothness_loss,
     free_space_loss,
@@ -52,7 +53,9 @@ class PriorNearFarCollider(SceneCollider):
 
     Rays generated from a dataset camera carry ``metadata["near_far"]`` ``(R, 2)`` (z-depths); others
     (viewer, camera paths) use ``global_near_far`` ``(2,)``. z-depths become ray distances through
-    ``metadata["directions_norm"]`` when present.
+    ``metadata["directions_norm"]`` when present, which is first set from ``metadata["optical_axis"]``
+    when the cameras carry one (fisheye lenses: :func:`~sparsepose_method.model.losses.axial_directions_norm`);
+    the depth losses read the same norms.
     """
 
     def __init__(self, global_near_far: torch.Tensor) -> None:
@@ -66,6 +69,8 @@ class PriorNearFarCollider(SceneCollider):
             z_near, z_far = metadata["near_far"][..., 0:1], metadata["near_far"][..., 1:2]
         else:
             z_near, z_far = ones * self.global_near_far[0], ones * self.global_near_far[1]
+        if "optical_axis" in metadata:  # fisheye cameras in the set: nerfstudio's norms are 1 for them
+            metadata["directions_norm"] = axial_directions_norm(ray_bundle.directions, metadata["optical_axis"].to(ones))
         if "directions_norm" in metadata:
             z_near = z_depth_to_ray_distance(z_near, metadata["directions_norm"])
             z_far = z_depth_to_ray_distance(z_far, metadata["directions_norm"])

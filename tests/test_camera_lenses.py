@@ -243,6 +243,14 @@ def test_transforms_json_unknown_camera_model_says_which(tmp_path):
         _read(tmp_path)
 
 
+def test_transforms_json_coefficients_the_model_lacks_are_refused(tmp_path):
+    from sparsepose_method.errors import SparsePoseInputError
+
+    _write_transforms(tmp_path, "OPENCV", np.array([0.05, 0.0, 0.0, 0.01, 0.0, 0.0]))
+    with pytest.raises(SparsePoseInputError, match="no k4 term"):
+        _read(tmp_path)
+
+
 def test_shared_fox_and_beer_can_read_with_their_lenses():
     from conftest import shared_scene
     from sparsepose_method.data.scene_readers import read_colmap
@@ -457,6 +465,11 @@ def test_distorted_run_trains_renders_and_exports_its_lens(tmp_path):
     ns_render("interpolate", "--load-config", config_path, "--pose-source", "eval", "--interpolation-steps", "1",
               "--output-path", tmp_path / "frames", "--output-format", "images", "--downscale-factor", 2)
     assert len(list((tmp_path / "frames").glob("*.jpg")) + list((tmp_path / "frames").glob("*.png"))) >= 1
+    # ns-eval evaluates the held-out views through the same cameras.
+    from nerfstudio.scripts.eval import ComputePSNR
+
+    ComputePSNR(load_config=config_path, output_path=tmp_path / "eval.json").main()
+    assert np.isfinite(json.loads((tmp_path / "eval.json").read_text())["results"]["psnr"])
     export = tmp_path / "export"
     sparsepose_export("cameras", "--load-config", config_path, "--output-dir", export)
     for views in (_read(export), _read_colmap_export(export, scene)):

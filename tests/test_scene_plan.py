@@ -213,3 +213,39 @@ def test_prior_quality_reaches_the_plan(tmp_path):
     assert loaded.quality == {"pose_method": "features", "reprojection_error_px": 0.42, "reliable": False,
                               "reasons": ["focal"], "evidence": {"observations_per_view": [40]}}
     assert loaded.quality["reliable"] is False  # a bool, not 0.0
+
+
+def test_the_front_end_says_what_the_plan_does_with_its_cameras():
+    """One account: for every kind of verdict, the line the front end prints about training (its
+    ``describe``) names the camera and focal refinement the scene plan then chooses. The bundled
+    example's verdict doubts only the focal basin, where the plan turns both off."""
+    from dataclasses import replace
+
+    from sparsepose_method.data.scene_plan import SceneFacts, make_plan
+    from sparsepose_method.frontend.reliability import describe
+    from sparsepose_method.model.model import SparsePoseModelConfig
+
+    rival = "focal lengths far apart fit the matches about equally (0.95 x the longer side explains 1259 observations)"
+    verdicts = [
+        {"reliable": False, "reasons": [rival], "only_rival_focals": True, "focal_reliable": False, "reprojection_error_px": 0.4},
+        {"reliable": False, "reasons": [rival, "views [2] hold fewer than 30 observations"], "only_rival_focals": False,
+         "focal_reliable": False, "reprojection_error_px": 0.4},
+        {"reliable": False, "reasons": ["views 0 and 1 disagree with the joint model by 7.0 deg"], "focal_reliable": True,
+         "reprojection_error_px": 0.4},
+    ]
+    base = SceneFacts(num_views=3, scene_format="prior", pose_source="prior:classical", has_depth_prior=True,
+                      scene_kind="forward-facing", scene_kind_evidence="", max_axis_angle_deg=5.0,
+                      low_frequency_fraction=0.2, exposure_spread=0.01)
+    said = []
+    for quality in verdicts:
+        plan = make_plan(replace(base, pose_reliable=quality["reliable"], pose_unreliable_reasons=quality["reasons"],
+                                 only_rival_focals=quality.get("only_rival_focals", False),
+                                 focal_reliable=quality["focal_reliable"], pose_residual_px=quality["reprojection_error_px"]),
+                         SparsePoseModelConfig())
+        text = describe(quality)
+        state = lambda name: "on" if plan.value(name) else "off"  # noqa: E731
+        assert f"pose refinement {state('camera_refinement')}" in text, text
+        assert f"focal refinement {state('focal_refinement')}" in text, text
+        said.append((plan.value("camera_refinement"), plan.value("focal_refinement")))
+    # the three verdicts do reach different decisions, so the agreement above is not one constant
+    assert said == [(False, False), (True, True), (True, False)]

@@ -15,6 +15,14 @@ from typing import Any, Dict, List, Optional, Sequence, Tuple
 import numpy as np
 import torch
 
+# The refinement rules are shared with the front end's description of its verdict (one account).
+from sparsepose_method.refinement_rules import (  # noqa: F401 - POSE_RESIDUAL_OK_PX, RIVAL_FOCALS_REASON re-exported
+    POSE_RESIDUAL_OK_PX,
+    RIVAL_FOCALS_REASON,
+    camera_refinement_rule,
+    focal_refinement_rule,
+)
+
 # Decision thresholds (documented in the reasons the plan prints).
 FORWARD_FACING_MAX_ANGLE_DEG = 30.0
 BOUNDED_CLOUD_RADIUS_FRACTION = 0.9
@@ -24,7 +32,6 @@ MIN_LOW_FREQUENCY_FRACTION = 0.02
 MAX_PATCH_REGION_ON_BACKGROUND = 0.5
 APPEARANCE_MIN_VIEWS = 6
 EXPOSURE_MAX_SPREAD = 0.05
-POSE_RESIDUAL_OK_PX = 1.0
 
 
 @dataclass
@@ -200,11 +207,6 @@ def median_luminance(image: torch.Tensor) -> float:
     return float(luma.median())
 
 
-RIVAL_FOCALS_REASON = (
-    "the front end's only doubt is which of two focal lengths fits (its camera prior chose): refinement in "
-    "training only moves the focal and poses locally and cannot choose between the two (measured on fern, "
-    "5 min pose-free: 15.91 dB with pose and focal refinement, 18.44 without)"
-)
 
 
 def scene_facts(
@@ -333,32 +335,10 @@ def make_plan(facts: SceneFacts, model_config) -> ScenePlan:
         app, app_reason = True, f"exposure differs between views (median luminance spread {facts.exposure_spread:.3f})"
     decisions.append(_decide("appearance_embedding", cfg.appearance_embedding, app, app_reason))
 
-    if facts.pose_source == "dataset":
-        cam, cam_reason = False, "poses come from the dataset (ground truth or calibrated)"
-    elif facts.pose_reliable is False:
-        if facts.only_rival_focals:
-            cam, cam_reason = False, RIVAL_FOCALS_REASON
-        else:
-            why = "; ".join(facts.pose_unreliable_reasons) or "no reason recorded"
-            cam, cam_reason = True, f"the front end marked its poses unreliable ({why}): refine poses with a small learning rate"
-    elif facts.pose_residual_px is not None and facts.pose_residual_px <= POSE_RESIDUAL_OK_PX:
-        cam, cam_reason = False, f"front-end reprojection error {facts.pose_residual_px:.2f} px (<= {POSE_RESIDUAL_OK_PX} px)"
-    else:
-        residual = "unknown" if facts.pose_residual_px is None else f"{facts.pose_residual_px:.2f} px"
-        cam, cam_reason = True, f"front-end reprojection error {residual}: refine poses with a small learning rate"
+    cam, cam_reason = camera_refinement_rule(facts.pose_source, facts.pose_reliable, facts.only_rival_focals,
+                                             facts.pose_unreliable_reasons, facts.pose_residual_px)
     decisions.append(_decide("camera_refinement", cfg.camera_refinement, cam, cam_reason))
-    if facts.pose_source == "dataset":
-        focal, focal_reason = False, "intrinsics come from the dataset"
-    elif facts.focal_reliable is False:
-        if facts.only_rival_focals:
-            focal, focal_reason = False, RIVAL_FOCALS_REASON
-        else:
-            focal, focal_reason = True, ("the front end's matches did not pin the focal length: learn its scale in "
-                                         "training (measured on fern started 20% short: not recovered in 600 "
-                                         "iterations; give the focal length if it is known)")
-    else:
-        focal, focal_reason = False, ("the focal length is pinned (or given)" if facts.focal_reliable
-                                      else "no focal verdict from the front end")
+    focal, focal_reason = focal_refinement_rule(facts.pose_source, facts.focal_reliable, facts.only_rival_focals)
     decisions.append(_decide("focal_refinement", cfg.focal_refinement, focal, focal_reason))
 
     plan = ScenePlan(facts=facts, decisions=decisions)

@@ -410,8 +410,27 @@ def describe(quality: Dict[str, object]) -> str:
     lines += [f"  - {r}" for r in quality.get("reasons", [])]
     if quality.get("remedies"):
         lines.append("  what would help: " + "; ".join(quality["remedies"]))
-    lines.append("  training turns pose refinement on for this prior")
+    lines.append("  " + training_refinement(quality))
     return "\n".join(lines)
+
+
+def training_refinement(quality: Dict[str, object]) -> str:
+    """What training's scene plan will do with the cameras of a prior whose verdict is ``quality``, in
+    one line, from the very rules the plan decides with (:mod:`sparsepose_method.refinement_rules`), so
+    the front end never promises what the plan then does not do.
+
+    Convention: a quality record without a verdict is read as unassessed (the rules' ``None``); options
+    set on the command line still win in training, as the plan's table says.
+    """
+    from sparsepose_method.refinement_rules import camera_refinement_rule, focal_refinement_rule
+
+    only_rival = bool(quality.get("only_rival_focals", False))
+    poses, poses_why = camera_refinement_rule("prior", quality.get("reliable"), only_rival, list(quality.get("reasons", [])),
+                                              quality.get("reprojection_error_px"))
+    focal, focal_why = focal_refinement_rule("prior", quality.get("focal_reliable"), only_rival)
+    state = lambda on: "on" if on else "off"  # noqa: E731
+    why = poses_why if poses_why == focal_why else f"poses: {poses_why}; focal: {focal_why}"
+    return f"training (scene plan, unless set on the command line): pose refinement {state(poses)}, focal refinement {state(focal)}: {why}"
 
 
 def _headline(quality: Dict[str, object]) -> Dict[str, object]:

@@ -167,3 +167,103 @@ def test_dataparser_passes_exif_focal_to_the_front_end():
     for mode in ("fix", "refine", "ignore"):
         parser = SparsePoseDataParserConfig(data=SHARED_DATA / "fern_llff", exif_focal=mode).setup()
         assert parser._frontend_settings().exif_focal == mode
+
+
+# ------------------------------------------------------------------------ EXIF against the file's size
+
+
+def test_frame_relation_tells_a_resize_from_a_crop():
+    from sparsepose_method.frontend.exif import crop_scales, frame_relation
+
+    assert frame_relation((4032, 3024), (4032, 3024)) == ("as recorded", 1.0)
+    assert frame_relation((504, 378), (4032, 3024)) == ("resized", 0.125)
+    assert frame_relation((378, 504), (4032, 3024)) == ("resized", 0.125)  # rotated by an editor: the same frame
+    assert frame_relation((378, 378), (4032, 3024))[0] == "cropped"
+    assert frame_relation((4032, 2268), (4032, 3024))[0] == "cropped"  # 16:9 from 4:3
+    assert frame_relation((504, 378), None)[0] == "unknown"
+    assert frame_relation((504, 378), (0, 3024))[0] == "unknown"
+    with pytest.raises(ValueError, match="positive"):
+        frame_relation((0, 378), (4032, 3024))
+    # A square crop of a photo resized 8x can only have kept the shorter side or been cut at full size;
+    # keeping the longer side would not fit the frame.
+    assert [rule for _, rule in crop_scales((378, 378), (4032, 3024))] == ["at the recorded resolution", "keeping the shorter side"]
+    assert crop_scales((378, 378), (4032, 3024))[1][0] == pytest.approx(0.125)
+
+
+def test_readings_follow_the_frame(tmp_path):
+    from sparsepose_method.frontend.exif import read_exif_readings
+
+    sensor = {0x920A: 4.2, 0xA20E: 10000.0, 0xA210: 3, 0xA002: 4000, 0xA003: 3000}  # 4200 px at 4000 x 3000
+    # resized to 64 x 48: both tags hold, the focal-plane focal scaled by 64 / 4000; they agree, so one reading
+    resized = read_exif_readings(write_photo(tmp_path / "r.png", size=(64, 48), tags={**sensor, 0xA405: 4200 / 4000 * 43.2666 / 1.25}))
+    assert len(resized) == 1 and resized[0].relative == pytest.approx(4200 / 4000, rel=1e-3)
+    # cropped to a square at the recorded resolution: the focal-plane focal in pixels holds (4200 px on
+    # 3000), not relative to the uncropped 4000 px width (what was used before: 34% short)
+    square = read_exif_readings(write_photo(tmp_path / "c.png", size=(3000, 3000), tags=sensor))
+    assert square[0].relative == pytest.approx(4200 / 3000) and "cropped to 3000x3000 at the recorded resolution" in square[0].source
+    # the 35 mm tag on a crop: the full frame's field of view at each possible scale, and the crop's own
+    crop35 = read_exif_readings(write_photo(tmp_path / "c35.png", size=(48, 48), tags={0xA405: 28, 0xA002: 4032, 0xA003: 3024}))
+    full_frame_px = focal_relative_from_35mm(28, 4032, 3024) * 4032
+    assert [r.relative for r in crop35] == pytest.approx([full_frame_px / 48, full_frame_px * 48 / 3024 / 48,
+                                                          focal_relative_from_35mm(28, 48, 48)])
+
+
+def _horns_copies(folder: Path, edit) -> tuple:
+    """horns' standard views, each edited by ``edit`` (a PIL image -> PIL image) and saved with its own
+    EXIF as it came from the camera (28 mm equivalent, 4032 x 3024 recorded)."""
+    split = standard_split("horns", SHARED_DATA)
+    paths = []
+    for source in split.image_paths:
+        with Image.open(source) as img:
+            exif = img.getexif()
+            assert exif.get_ifd(EXIF_IFD).get(0xA002) == 4032, "horns' photos are expected to carry their EXIF"
+            edit(img).save(folder / source.name, exif=exif.tobytes())
+        paths.append(folder / source.name)
+    return split, paths
+
+
+def test_a_cropped_set_with_stale_exif_is_not_held_at_the_stale_focal(tmp_path):
+    """horns cropped to a square after capture, EXIF unchanged: FocalLengthIn35mmFilm 28 mm describes
+    the 4:3 frame, so read on the square it gives 0.915 x the side, 18% short; it used to be held fixed
+    there and reported reliable. The readings are tried and the matches decide."""
+    split, paths = _horns_copies(tmp_path, lambda img: img.crop((63, 0, 441, 378)))
+    stale_px = focal_relative_from_35mm(28, 378, 378) * 378
+    messages = []
+    prior = estimate_prior(paths, FrontendSettings(backend="classical", dense=DenseSettings(max_side=48, num_depths=8)),
+                           progress=messages.append)
+    focal = float(prior.intrinsics[0, 0, 0])
+    assert abs(focal / stale_px - 1) > 0.1, prior.quality["focal_source"]
+    assert abs(focal / float(split.intrinsics[0, 0, 0]) - 1) < 0.05  # a crop keeps the focal in pixels
+    assert "cropped to 378x378" in prior.quality["focal_source"] and "readings" in prior.quality["focal_source"]
+    assert not prior.quality["focal_source"].split("; ")[0].endswith("fixed")
+    assert any("ambiguous" in m for m in messages)
+
+
+def test_a_resized_set_has_its_exif_focal_scaled(tmp_path):
+    """horns at 3/4 of the stored size, EXIF as it came: the same 4:3 aspect as the recorded frame, so
+    a resize; the 35 mm focal holds and is held fixed, and the focal-plane focal (written here: 4 mm at
+    840 px/mm, the iPhone X's 3360 px at 4032) is scaled to the file's pixels."""
+    def resize(img):
+        return img.resize((378, 283), Image.LANCZOS)
+
+    split, paths = _horns_copies(tmp_path, resize)
+    settings = FrontendSettings(backend="classical", dense=DenseSettings(max_side=48, num_depths=8))
+    prior = estimate_prior(paths, settings, progress=None)
+    np.testing.assert_allclose(prior.intrinsics[:, 0, 0], focal_relative_from_35mm(28, 378, 283) * 378, rtol=1e-9)
+    assert prior.quality["focal_source"] == "EXIF FocalLengthIn35mmFilm 28 mm, photo resized from 4032x3024, fixed"
+    # Only the focal plane: 3360 px at 4032, so 3360 x 378 / 4032 = 315 px in this file.
+    plane_only = tmp_path / "plane"
+    plane_only.mkdir()
+    plane_paths = []
+    for p in paths:
+        with Image.open(p) as img:
+            exif = img.getexif()
+            sub = exif.get_ifd(EXIF_IFD)
+            del sub[0xA405]
+            sub[0xA20E], sub[0xA210] = 840.0, 4
+            img.save(plane_only / p.name, exif=exif.tobytes())
+        plane_paths.append(plane_only / p.name)
+    plane = estimate_prior(plane_paths, settings, progress=None)
+    np.testing.assert_allclose(plane.intrinsics[:, 0, 0], 3360 * 378 / 4032, rtol=1e-6)
+    assert plane.quality["focal_source"] == "EXIF FocalLength 4 mm at 840 px/mm, scaled x0.09375, photo resized from 4032x3024, fixed"
+    assert pose_metrics(plane.cam_to_world, split.cam_to_world)["rra@5"] == 1.0

@@ -60,26 +60,79 @@ def features_and_matches(images, settings: FrontendSettings, seconds: Dict[str, 
 
 
 def _focal_settings(paths, work_sizes: np.ndarray, own_sizes: np.ndarray, settings: FrontendSettings,
-                    progress) -> Tuple[SfmSettings, str]:
-    """The SfM options, in pixels of the working size, with the focal given or recorded in the photos'
-    EXIF (per ``settings.exif_focal``), and a phrase saying where the focal comes from (kept in the
-    prior's quality record)."""
-    from sparsepose_method.frontend.exif import shared_exif_focal
+                    progress) -> Tuple[SfmSettings, str, list]:
+    """The SfM options, in pixels of the working size, with the focal given or the first EXIF reading
+    (per ``settings.exif_focal``), a phrase saying where the focal comes from (kept in the prior's
+    quality record), and every shared EXIF reading (:func:`~.exif.shared_exif_readings`; empty when the
+    focal is given, ignored or not recorded) for :func:`_exif_model` to choose from."""
+    from sparsepose_method.frontend.exif import shared_exif_readings
 
     to_work = float(work_sizes.max()) / float(own_sizes.max())
     if settings.sfm.focal is not None:
         sfm = dataclasses.replace(settings.sfm, focal=settings.sfm.focal * to_work)
-        return sfm, f"given ({settings.sfm.focal:g} px, {'fixed' if settings.sfm.fix_focal else 'refined'})"
+        return sfm, f"given ({settings.sfm.focal:g} px, {'fixed' if settings.sfm.fix_focal else 'refined'})", []
     if settings.exif_focal == "ignore":
-        return settings.sfm, "self-calibrated (EXIF ignored)"
-    found, message = shared_exif_focal(paths)
-    if found is None:
+        return settings.sfm, "self-calibrated (EXIF ignored)", []
+    readings, message = shared_exif_readings(paths)
+    if not readings:
         say(progress, f"front end: {message}; self-calibrating the focal length")
-        return settings.sfm, "self-calibrated"
+        return settings.sfm, "self-calibrated", []
     fixed = settings.exif_focal == "fix"
-    say(progress, f"front end: {message}, {'held fixed' if fixed else 'refined'}")
-    sfm = dataclasses.replace(settings.sfm, focal=found.relative * float(work_sizes.max()), fix_focal=fixed)
-    return sfm, f"EXIF {found.source}, {'fixed' if fixed else 'refined'}"
+    say(progress, f"front end: {message}" + ("; the matches decide" if len(readings) > 1
+                                             else f", {'held fixed' if fixed else 'refined'}"))
+    sfm = dataclasses.replace(settings.sfm, focal=readings[0].relative * float(work_sizes.max()), fix_focal=fixed)
+    return sfm, f"EXIF {readings[0].source}, {'fixed' if fixed else 'refined'}", readings
+
+
+def _fit_key(model, px: float) -> Tuple[int, int]:
+    """How well a model fits its matches: (views registered, observations within ``px`` pixels)."""
+    return model.num_registered, observations_explained(model, px)
+
+
+def _exif_model(readings, features, matches, sizes: np.ndarray, settings: FrontendSettings, progress):
+    """The model at the EXIF focal that fits the matches, ``(model, focal source phrase, focal known)``:
+    known where a confirmed EXIF focal was used (held or, for ``exif_focal="refine"``, refined from), so
+    the verdict does not profile it; not where the self-calibrated model or an unconfirmed reading won.
+
+    Every reading is reconstructed (at its focal, held for ``exif_focal="fix"``) and the one that fits
+    the matches best wins (:func:`_fit_key`). It is held fixed only when confirmed: the one reading the
+    tags allow, or one that explains clearly more than every rival reading (a rival explaining less
+    than ``settings.exif_focal_min_fit`` of it). An unconfirmed winner only starts a free-focal
+    reconstruction. Then the self-calibrated model replaces it where the EXIF focal fits the matches
+    clearly worse (:func:`_check_exif_focal`).
+
+    Convention: with fewer than 3 views registered at the winning reading no check is made (the focal
+    of two views is not observable) and the winner is returned as it is.
+    """
+    px = settings.sfm.focal_select_px
+    longer = float(np.max(sizes))
+    fixed = settings.exif_focal == "fix"
+    tried = []
+    for reading in readings:
+        sfm = dataclasses.replace(settings.sfm, focal=reading.relative * longer, fix_focal=fixed)
+        model = sparse_model(features, matches, sizes, sfm, progress)
+        tried.append((_fit_key(model, px), reading, model))
+    tried.sort(key=lambda t: t[0], reverse=True)
+    (key, reading, model), rivals = tried[0], tried[1:]
+    confirmed = all(r_key[0] < key[0] or r_key[1] < settings.exif_focal_min_fit * key[1] for r_key, _, _ in rivals)
+    how = "fixed" if fixed else "refined"
+    source = f"EXIF {reading.source}, {how}"
+    if rivals:
+        scores = ", ".join(f"{r.relative:.3f} explains {k[1]}" for k, r, _ in rivals)
+        say(progress, f"front end: EXIF reading {reading.relative:.3f} x longer side explains {key[1]} observations "
+            f"within {px:g} px ({scores})")
+        source = f"EXIF {reading.source} (best of {len(tried)} readings: {key[1]} observations; {scores}), {how}"
+        if fixed and not confirmed:
+            say(progress, "front end: the EXIF readings fit the matches about equally: the best one is not held "
+                "fixed but refined")
+            sfm = dataclasses.replace(settings.sfm, focal=reading.relative * longer, fix_focal=False)
+            model = sparse_model(features, matches, sizes, sfm, progress)
+            source = (f"EXIF {reading.source} (best of {len(tried)} readings, not confirmed: {key[1]} observations; "
+                      f"{scores}), refined")
+    if model.num_registered < 3:
+        return model, source, confirmed
+    model, source = _check_exif_focal(model, source, features, matches, sizes, settings, progress)
+    return model, source, confirmed and source.startswith("EXIF")
 
 
 def sparse_model(features, matches, sizes: np.ndarray, sfm: SfmSettings, progress=None):
@@ -137,12 +190,14 @@ def run_classical(paths, images, own_sizes: np.ndarray, hashes, settings: Fronte
         say(progress, f"front end: poses at {work_sizes[0][0]}x{work_sizes[0][1]} (photos {own_sizes[0][0]}x{own_sizes[0][1]}; "
             f"--pose-image-side {settings.pose_image_side})")
     features, matches = features_and_matches(work, settings, seconds, progress)
-    sfm, focal_source = _focal_settings(paths, work_sizes, own_sizes, settings, progress)
+    sfm, focal_source, readings = _focal_settings(paths, work_sizes, own_sizes, settings, progress)
     t0 = time.perf_counter()
-    model = sparse_model(features, matches, work_sizes, sfm, progress)
-    from_exif = settings.sfm.focal is None and sfm.focal is not None
-    if from_exif and model.num_registered >= 3:
-        model, focal_source = _check_exif_focal(model, focal_source, features, matches, work_sizes, settings, progress)
+    # A given focal is known when held; an EXIF focal where the matches confirmed it (_exif_model).
+    focal_known = sfm.focal is not None and sfm.fix_focal
+    if readings:
+        model, focal_source, focal_known = _exif_model(readings, features, matches, work_sizes, settings, progress)
+    else:
+        model = sparse_model(features, matches, work_sizes, sfm, progress)
     seconds["sfm"] = time.perf_counter() - t0
     names = [Path(p).name for p in paths]
     say(progress, f"front end: registered {model.num_registered}/{len(paths)} views, {len(model.points)} points, "
@@ -173,7 +228,6 @@ def run_classical(paths, images, own_sizes: np.ndarray, hashes, settings: Fronte
             "out with --views, use --backend mast3r with a checkpoint, or pass --allow-partial to continue without them.",
         )
     t0 = time.perf_counter()
-    focal_known = sfm.focal is not None and (sfm.fix_focal or from_exif)
     verdict = assess_feature_model(model, work_sizes, focal_known=focal_known, settings=settings.reliability)
     model = verdict.pop("model")
     # Where the focal came from, then what the verdict did with it (a rival basin, the camera prior).

@@ -37,19 +37,10 @@ def _write_images(folder: Path, count: int, size=(WIDTH, HEIGHT)) -> list:
 
 
 def _orbit_c2w(count: int) -> np.ndarray:
-    """OpenCV camera-to-world of ``count`` cameras on an arc, looking at the origin from about 4 units."""
-    poses = []
-    for angle in np.linspace(-0.4, 0.4, count):
-        centre = np.array([4 * np.sin(angle), 0.3 * angle, -4 * np.cos(angle)])
-        forward = -centre / np.linalg.norm(centre)
-        right = np.cross([0.0, 1.0, 0.0], forward)
-        right /= np.linalg.norm(right)
-        down = np.cross(forward, right)
-        c2w = np.eye(4)
-        c2w[:3, :3] = np.stack([right, down, forward], axis=1)
-        c2w[:3, 3] = centre
-        poses.append(c2w)
-    return np.stack(poses)
+    """OpenCV camera-to-world of ``count`` cameras on a 46-degree arc, looking at the origin from 4 units."""
+    from conftest import camera_ring
+
+    return camera_ring(count, radius=4.0, spread_deg=46.0, wobble=0.3)
 
 
 def _write_transforms(folder: Path, camera_model: str, coefficients: np.ndarray, count: int = 4) -> np.ndarray:

@@ -136,19 +136,25 @@ def _exif_model(readings, features, matches, sizes: np.ndarray, settings: Fronte
 
 
 def sparse_model(features, matches, sizes: np.ndarray, sfm: SfmSettings, progress=None):
-    """Poses of the views: pycolmap's incremental mapper from ``sfm.mapper_min_views`` views on (all
-    photos of one size), else the sparse-view builder (:func:`~sparsepose_method.frontend.sfm.reconstruct_sparse`);
-    where the mapper leaves some of up to ``sfm.builder_fallback_max_views`` views out, the builder
-    too, keeping the model that registers more views."""
-    from sparsepose_method.frontend.colmap_model import map_incremental
+    """Poses of the views: pycolmap's mappers from ``sfm.mapper_min_views`` views on (all photos of one
+    size; ``sfm.mappers`` in turn until one registers every view), else the sparse-view builder
+    (:func:`~sparsepose_method.frontend.sfm.reconstruct_sparse`); where the mappers leave some of up to
+    ``sfm.builder_fallback_max_views`` views out, the builder too, keeping the model that registers more
+    views. The model's ``pair_inliers`` are the verified matches of every matched pair."""
+    from sparsepose_method.frontend.colmap_model import map_with_pycolmap
 
     n = len(features)
     if n < sfm.mapper_min_views or not (sizes == sizes[0]).all():
         return reconstruct_sparse(features, matches, sizes, sfm)
-    model = map_incremental(features, matches, sizes, focal_px=sfm.focal, fix_focal=sfm.fix_focal,
-                            focal_guess=sfm.focal_guess, seed=sfm.seed)
+    model, mapper, tried = map_with_pycolmap(
+        features, matches, sizes, focal_px=sfm.focal, fix_focal=sfm.fix_focal, focal_guess=sfm.focal_guess, seed=sfm.seed,
+        mappers=tuple(sfm.mappers), init_min_tri_angle_deg=sfm.mapper_init_min_tri_angle_deg,
+        init_min_num_inliers=sfm.mapper_init_min_num_inliers, relaxation=sfm.mapper_relaxation)
+    if len(tried) > 1:
+        say(progress, "front end: pycolmap mappers tried: " + ", ".join(f"{name} {k}/{n} views" for name, k in tried)
+            + f"; keeping the {mapper} one")
     if model.num_registered < n and n <= sfm.builder_fallback_max_views:
-        say(progress, f"front end: the incremental mapper placed {model.num_registered}/{n} views; trying the sparse-view builder")
+        say(progress, f"front end: the {mapper} mapper placed {model.num_registered}/{n} views; trying the sparse-view builder")
         built = reconstruct_sparse(features, matches, sizes, sfm)
         if built.num_registered > model.num_registered:
             return built
@@ -168,6 +174,21 @@ def _check_exif_focal(model, focal_source: str, features, matches, sizes, settin
          f"within {px:g} px as self-calibrated (focal {free.focal_relative:.3f} x longer side); cropped or edited "
          "photos? Using the self-calibrated focal")
     return free, f"self-calibrated ({focal_source} explained {share:.0%} as many observations)"
+
+
+def verified_pairs_text(names, pair_inliers: Dict[Tuple[int, int], int], views=(), limit: int = 12) -> str:
+    """The verified matches of the pairs that touch ``views`` (every pair when ``views`` is empty), most
+    first, as ``a-b: 310, a-c: 0 (and 4 more pairs)``, for the registration error.
+
+    Convention: no pair at all gives ``"no pair was matched"``; pairs beyond ``limit`` are counted, not listed.
+    """
+    chosen = set(views)
+    rows = sorted(((k, i, j) for (i, j), k in pair_inliers.items() if not chosen or i in chosen or j in chosen),
+                  key=lambda row: (-row[0], row[1], row[2]))
+    if not rows:
+        return "no pair was matched"
+    text = ", ".join(f"{names[i]}-{names[j]}: {k}" for k, i, j in rows[:limit])
+    return text + (f" (and {len(rows) - limit} more pairs)" if len(rows) > limit else "")
 
 
 def _full_size(paths, images, own_sizes: np.ndarray, seconds: Dict[str, float]) -> List[np.ndarray]:
@@ -219,7 +240,7 @@ def run_classical(paths, images, own_sizes: np.ndarray, hashes, settings: Fronte
                                   quality=quality)
     failed = [n for n, r in zip(names, model.registered) if not r]
     if model.num_registered < 2 or (failed and not settings.allow_partial):
-        overlaps = ", ".join(f"{names[i]}-{names[j]}: {k}" for (i, j), k in model.pair_inliers.items())
+        overlaps = verified_pairs_text(names, model.pair_inliers, [i for i, r in enumerate(model.registered) if not r])
         raise SparsePoseInputError(
             f"The front end could not register {', '.join(failed)} ({model.num_registered} of {len(names)} views "
             f"placed; verified matches per pair: {overlaps}). These images share too little content with the others "

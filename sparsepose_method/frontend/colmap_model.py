@@ -4,13 +4,14 @@
   re-adjusted by pycolmap's Ceres bundle adjustment, where many small adjustments of one model are
   needed (the focal profile of :mod:`.reliability`: ~0.05 s each for three views, the numpy LM of
   :func:`~sparsepose_method.frontend.sfm.bundle_adjust` ~0.1-0.3 s).
-- :func:`map_incremental`: pycolmap's incremental mapper on our keypoints and matches (4+ views).
+- :func:`map_with_pycolmap`: pycolmap's incremental mapper, and GLOMAP's global one where it fails, on our
+  keypoints and matches (4+ views); :func:`map_incremental` the incremental one alone.
 """
 
 from __future__ import annotations
 
 import dataclasses
-from typing import Optional, Tuple
+from typing import List, Optional, Tuple
 
 import numpy as np
 
@@ -99,63 +100,134 @@ def adjusted_at_focal(model: SparseModel, sizes: np.ndarray, focal_px: float) ->
 # ------------------------------------------------------------------------------- incremental mapping
 
 
-def map_incremental(
+MAPPERS = ("incremental", "relaxed", "global")
+"""pycolmap's mappers :func:`map_with_pycolmap` can run: COLMAP's incremental one; the same with its
+initial-pair thresholds divided by ``relaxation``; GLOMAP's global one (rotation averaging then global
+positioning), which needs no initial pair."""
+
+
+def map_with_pycolmap(
     features, matches, sizes: np.ndarray, focal_px: Optional[float] = None, fix_focal: bool = False,
-    focal_guess: float = 1.2, seed: int = 0,
-) -> SparseModel:
-    """Poses, one shared focal and points of ``N`` views by pycolmap's incremental mapper (its own
-    two-view verification, registration order, triangulation and Ceres bundle adjustment) from our
-    keypoints and putative matches.
+    focal_guess: float = 1.2, seed: int = 0, mappers: Tuple[str, ...] = ("incremental",),
+    init_min_tri_angle_deg: float = 16.0, init_min_num_inliers: int = 100, relaxation: float = 4.0,
+) -> Tuple[SparseModel, str, List[Tuple[str, int]]]:
+    """Poses, one shared focal and points of ``N`` views by pycolmap from our keypoints and putative
+    matches (its own two-view verification, then each of ``mappers`` in turn until one registers every
+    view), which mapper gave the model, and ``(mapper, views registered)`` of each one tried.
 
     Args:
         features: ``N`` :class:`~sparsepose_method.frontend.features.ImageFeatures`; matches
             ``{(i, j): (M, 2)}``; sizes ``(N, 2)`` (all equal: one camera is shared).
         focal_px: known focal (pixels), refined unless ``fix_focal``; else ``focal_guess`` x longer side
             (COLMAP's default prior), refined.
+        mappers: names from :data:`MAPPERS`, tried in order on the same verified matches.
+        init_min_tri_angle_deg, init_min_num_inliers: the incremental mapper's initial-pair thresholds
+            (COLMAP's defaults; it halves them once itself before giving up); ``relaxed`` divides both
+            by ``relaxation`` (> 1) first.
 
-    Returns the largest reconstruction as a :class:`SparseModel` (unregistered views: identity poses);
-    nothing registered when the mapper finds no initial pair.
+    Returns the model registering most views (the first mapper's on a tie; unregistered views: identity
+    poses; nothing registered when no mapper found a model), with ``pair_inliers`` the verified matches of
+    every matched pair, and the name of the mapper that made it.
+
+    Convention: an unknown mapper name or a relaxation of 1 or less raises ``ValueError``; a mapper that
+    raises (pycolmap reports some failures so) counts as registering nothing.
     """
     import tempfile
     from pathlib import Path
 
     import pycolmap
 
+    unknown = [m for m in mappers if m not in MAPPERS]
+    if unknown or not mappers:
+        raise ValueError(f"mappers must be a non-empty sequence of {MAPPERS}, got {tuple(mappers)}")
+    if not relaxation > 1:
+        raise ValueError(f"relaxation must be above 1 (it divides the initial-pair thresholds), got {relaxation}")
     n = len(features)
     width, height = (int(x) for x in sizes[0])
     focal = float(focal_px) if focal_px is not None else focal_guess * max(width, height)
+    best, best_name, tried = None, mappers[0], []
     with tempfile.TemporaryDirectory() as tmp:
         db_path = Path(tmp) / "database.db"
-        db = pycolmap.Database.open(str(db_path))
-        camera = pycolmap.Camera(model="SIMPLE_PINHOLE", width=width, height=height, params=[focal, width / 2.0, height / 2.0])
-        camera.has_prior_focal_length = focal_px is not None
-        camera_id = db.write_camera(camera)
-        sensor = pycolmap.sensor_t(type=pycolmap.SensorType.CAMERA, id=camera_id)
-        rig = pycolmap.Rig()
-        rig.add_ref_sensor(sensor)
-        rig_id = db.write_rig(rig)
-        image_ids = []
-        for k, feat in enumerate(features):
-            image_id = db.write_image(pycolmap.Image(name=f"{k}", camera_id=camera_id))
-            frame = pycolmap.Frame()
-            frame.rig_id = rig_id
-            frame.add_data_id(pycolmap.data_t(sensor_id=sensor, id=image_id))
-            db.write_frame(frame)
-            db.write_keypoints(image_id, feat.keypoints.astype(np.float32))
-            image_ids.append(image_id)
-        for (i, j), m in matches.items():
-            db.write_matches(image_ids[i], image_ids[j], np.asarray(m, dtype=np.uint32))
-        db.close()
+        image_ids = _write_database(db_path, features, matches, width, height, focal, focal_px is not None)
         pairs = Path(tmp) / "pairs.txt"
         pairs.write_text("".join(f"{i} {j}\n" for i, j in matches))
         pycolmap.verify_matches(str(db_path), str(pairs), pycolmap.TwoViewGeometryOptions())
-        options = pycolmap.IncrementalPipelineOptions()
-        options.num_threads = 1
-        options.random_seed = int(seed)
-        options.multiple_models = False
-        options.ba_refine_focal_length = not fix_focal
-        maps = pycolmap.incremental_mapping(str(db_path), tmp, str(Path(tmp) / "sparse"), options)
-    return _sparse_model_of(max(maps.values(), key=lambda r: r.num_reg_images()) if maps else None, n, sizes, focal)
+        db = pycolmap.Database.open(str(db_path))
+        verified = {(i, j): int(db.read_two_view_geometry(image_ids[i], image_ids[j]).inlier_matches.shape[0])
+                    if db.exists_two_view_geometry(image_ids[i], image_ids[j]) else 0 for i, j in matches}
+        db.close()
+        for name in mappers:
+            out = Path(tmp) / f"sparse-{name}"
+            out.mkdir()
+            try:
+                if name in ("incremental", "relaxed"):
+                    divide = relaxation if name == "relaxed" else 1.0
+                    options = pycolmap.IncrementalPipelineOptions()
+                    options.num_threads = 1
+                    options.random_seed = int(seed)
+                    options.multiple_models = False
+                    options.ba_refine_focal_length = not fix_focal
+                    options.mapper.init_min_tri_angle = float(init_min_tri_angle_deg) / divide
+                    # Not below 15: pairs with fewer verified matches are not kept by verification anyway.
+                    options.mapper.init_min_num_inliers = max(int(round(init_min_num_inliers / divide)), 15)
+                    maps = pycolmap.incremental_mapping(str(db_path), tmp, str(out), options)
+                else:
+                    options = pycolmap.GlobalPipelineOptions()
+                    options.num_threads = 1
+                    options.random_seed = int(seed)
+                    options.multiple_models = False
+                    options.mapper.num_threads = 1
+                    options.mapper.random_seed = int(seed)
+                    options.mapper.bundle_adjustment.refine_focal_length = not fix_focal
+                    options.mapper.bundle_adjustment.refine_extra_params = False  # SIMPLE_PINHOLE has none
+                    maps = pycolmap.global_mapping(str(db_path), tmp, str(out), options)
+            except Exception:  # noqa: BLE001 - pycolmap raises on some failures; another mapper may succeed
+                maps = {}
+            rec = max(maps.values(), key=lambda r: r.num_reg_images()) if maps else None
+            model = dataclasses.replace(_sparse_model_of(rec, n, sizes, focal), pair_inliers=dict(verified))
+            tried.append((name, model.num_registered))
+            if best is None or model.num_registered > best.num_registered:
+                best, best_name = model, name
+            if best.num_registered == n:
+                break
+    return best, best_name, tried
+
+
+def map_incremental(
+    features, matches, sizes: np.ndarray, focal_px: Optional[float] = None, fix_focal: bool = False,
+    focal_guess: float = 1.2, seed: int = 0,
+) -> SparseModel:
+    """pycolmap's incremental mapper alone (:func:`map_with_pycolmap` with its defaults): the largest
+    reconstruction as a :class:`SparseModel`, nothing registered when it finds no initial pair."""
+    return map_with_pycolmap(features, matches, sizes, focal_px, fix_focal, focal_guess, seed)[0]
+
+
+def _write_database(db_path, features, matches, width: int, height: int, focal: float, focal_known: bool):
+    """A COLMAP database at ``db_path`` with one shared SIMPLE_PINHOLE camera, one image per view (named
+    by its index) with its keypoints, and the putative matches; returns the views' image ids."""
+    import pycolmap
+
+    db = pycolmap.Database.open(str(db_path))
+    camera = pycolmap.Camera(model="SIMPLE_PINHOLE", width=width, height=height, params=[focal, width / 2.0, height / 2.0])
+    camera.has_prior_focal_length = focal_known
+    camera_id = db.write_camera(camera)
+    sensor = pycolmap.sensor_t(type=pycolmap.SensorType.CAMERA, id=camera_id)
+    rig = pycolmap.Rig()
+    rig.add_ref_sensor(sensor)
+    rig_id = db.write_rig(rig)
+    image_ids = []
+    for k, feat in enumerate(features):
+        image_id = db.write_image(pycolmap.Image(name=f"{k}", camera_id=camera_id))
+        frame = pycolmap.Frame()
+        frame.rig_id = rig_id
+        frame.add_data_id(pycolmap.data_t(sensor_id=sensor, id=image_id))
+        db.write_frame(frame)
+        db.write_keypoints(image_id, feat.keypoints.astype(np.float32))
+        image_ids.append(image_id)
+    for (i, j), m in matches.items():
+        db.write_matches(image_ids[i], image_ids[j], np.asarray(m, dtype=np.uint32))
+    db.close()
+    return image_ids
 
 
 def _sparse_model_of(rec, n: int, sizes: np.ndarray, focal: float) -> SparseModel:

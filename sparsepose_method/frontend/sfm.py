@@ -87,6 +87,22 @@ class SfmSettings:
     model registering more views is kept."""
     builder_fallback_max_views: int = 8
     """Largest number of views the builder is tried on after the mapper left views out."""
+    mappers: Tuple[str, ...] = ("incremental", "relaxed", "global")
+    """pycolmap's mappers tried in turn on 4+ views until one registers every view (the model registering
+    most is kept; :data:`~sparsepose_method.frontend.colmap_model.MAPPERS`): the incremental mapper; the
+    same with its initial-pair thresholds divided by ``mapper_relaxation``; GLOMAP's global mapper, which
+    needs no initial pair. A forward-facing capture whose pairs all have a small triangulation angle
+    ends the first with "No good initial image pair found". With the first made to fail (initial angle
+    89 degrees) on 6-24 views of fern and horns, spread out and consecutive, the relaxed mapper and the
+    global one both registered every view at RRA/RTA@5 100% with the focal within 4.2%; the relaxed one
+    took 0.3-3.2 s, the global one 0.7-5.9 s, so it comes second."""
+    mapper_init_min_tri_angle_deg: float = 16.0
+    """The incremental mapper's initial pair: smallest median triangulation angle (degrees; COLMAP's
+    default, which it halves once itself before giving up)."""
+    mapper_init_min_num_inliers: int = 100
+    """The incremental mapper's initial pair: fewest verified matches (COLMAP's default)."""
+    mapper_relaxation: float = 4.0
+    """The ``relaxed`` mapper divides both initial-pair thresholds by this (16 -> 4 degrees, 100 -> 25)."""
     start_workers: Optional[int] = None
     """Processes that reconstruct the focal starts side by side (forked; each start's result is the
     same as in one process). None: one per CPU this process may run on, at most one per start; 1: in

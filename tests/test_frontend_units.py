@@ -259,3 +259,22 @@ def test_sift_in_forked_processes_equals_one_process():
     for a, b in zip(serial, forked):
         np.testing.assert_array_equal(a.keypoints, b.keypoints)
         np.testing.assert_array_equal(a.descriptors, b.descriptors)
+
+
+def test_sift_is_capped_so_a_densely_textured_photo_costs_about_what_an_ordinary_one_does():
+    """Two of horns' views resampled to 706 x 529: SIFT (2x upsampled first octave) finds 4,400-4,600
+    features uncapped (1,700-1,800 at 504 px); the default cap keeps the pose stage's near 2,000."""
+    from sparsepose_method.frontend.classical import features_and_matches
+    from sparsepose_method.frontend.images import resize_rgb
+    from sparsepose_method.frontend.settings import FrontendSettings
+    from sparsepose_method.eval.splits import standard_split
+
+    gt = standard_split("horns", SHARED_DATA)
+    dense = [resize_rgb(load_rgb(p), (706, 529)) for p in gt.image_paths[:2]]
+    capped, matches = features_and_matches(dense, FrontendSettings(), {}, None)
+    uncapped, uncapped_matches = features_and_matches(dense, FrontendSettings(max_features=8192), {}, None)
+    assert all(len(f.keypoints) > 4000 for f in uncapped)
+    # pycolmap caps detections; a detection with two orientations is two features (measured 2,730-2,880)
+    assert all(len(f.keypoints) < 1.5 * FrontendSettings().max_features for f in capped)
+    # the largest scales are kept: two thirds of the matches of this wide pair remain (223 of 340)
+    assert len(matches[(0, 1)]) > 0.5 * len(uncapped_matches[(0, 1)])

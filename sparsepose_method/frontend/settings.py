@@ -34,8 +34,14 @@ class FrontendSettings:
     slower at their own defaults (``benchmarks/results/frontend_features.md``)."""
     learned_max_keypoints: int = 2048
     """Keypoints per image for ``aliked`` / ``disk``."""
-    max_features: int = 8192
-    """SIFT features per image."""
+    max_features: int = 2000
+    """SIFT detections per photo at the pose working size (pycolmap's cap: it keeps the largest scales, and
+    a detection with two orientations gives two features, so 2000 gave 2,360-2,950). Pose time otherwise
+    follows the texture: horns' and fern's standard views resampled to 706 x 529 gave 4,300-5,700 features
+    and 2.9-4.5x the pose time of their 504 px photos; capped, 0.46-0.56x of that, with RRA/RTA@5 100% and the
+    focal within 2.6% either way; the 504 px photos (1,500-1,800 features) are unchanged
+    (``benchmarks/results/frontend_feature_cap.md``). Truncating to exactly 2000 by scale was measured too and
+    left horns' focal 15% off (the finest features go first): not done."""
     retrieval_neighbours: int = 5
     """With more than ``retrieval_neighbours + 1`` photos, each is matched only with this many views it
     shares most descriptors with (plus a spanning tree keeping the pair graph connected), so matching

@@ -15,7 +15,6 @@ Writes ``benchmarks/results/frontend_feature_cap.csv`` and ``.md`` (command, CPU
 from __future__ import annotations
 
 import argparse
-import csv
 import datetime as dt
 import os
 import shlex
@@ -30,7 +29,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
-from frontend_poses import cpu_model, fmt, markdown_table  # noqa: E402
+from frontend_poses import cpu_model, fmt, markdown_table, write_results_csv  # noqa: E402
 
 from sparsepose_method.cameras import PosedViews  # noqa: E402
 from sparsepose_method.data.scene_readers import read_posed_views  # noqa: E402
@@ -117,13 +116,7 @@ def main() -> int:
     load_end = os.getloadavg()
     header = (f"command: {command}\nmachine: {cpu_model()}\ndate: {stamp}\n"
               f"load average (1 min) at start/end: {load_start[0]:.1f} / {load_end[0]:.1f} (other processes share the cores)\n")
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    with open(args.out.with_suffix(".csv"), "w", newline="") as handle:
-        for line in header.splitlines():
-            handle.write(f"# {line}\n")
-        writer = csv.DictWriter(handle, fieldnames=COLUMNS)
-        writer.writeheader()
-        writer.writerows(rows)
+    write_results_csv(args.out.with_suffix(".csv"), header, rows, COLUMNS)
     table = markdown_table(rows, COLUMNS, {"rra@5", "rta@5"}, text=("scene", "case", "registered", "keypoints_per_photo"))
     args.out.with_suffix(".md").write_text(
         "# Pose time and accuracy against the SIFT keypoint cap\n\n" + "\n".join(f"- {line}" for line in header.splitlines())

@@ -378,6 +378,17 @@ def markdown_table(rows, cols, pct=(), text=("scene", "method", "registered"), h
     return "\n".join(lines)
 
 
+def write_results_csv(path: Path, header: str, rows, fields) -> None:
+    """``rows`` (dicts) as CSV at ``path`` under ``header``'s lines as ``#`` comments (command, machine, date)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "w", newline="") as handle:
+        for line in header.splitlines():
+            handle.write(f"# {line}\n")
+        writer = csv.DictWriter(handle, fieldnames=fields)
+        writer.writeheader()
+        writer.writerows(rows)
+
+
 def fmt(x, pct=False):
     if x is None or (isinstance(x, float) and not np.isfinite(x)):
         return "-"
@@ -452,13 +463,7 @@ def main() -> int:
         f"command: {command}\nmachine: {cpu_model()}\ndate: {stamp}\n"
         f"load average (1 min) at start/end: {load_start[0]:.1f} / {load_end[0]:.1f} (other processes share the cores)\n"
     )
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    with open(args.out.with_suffix(".csv"), "w", newline="") as handle:
-        for line in header.splitlines():
-            handle.write(f"# {line}\n")
-        writer = csv.DictWriter(handle, fieldnames=list(rows[0]))
-        writer.writeheader()
-        writer.writerows(rows)
+    write_results_csv(args.out.with_suffix(".csv"), header, rows, list(rows[0]))
     cols = ["scene", "method", "registered", "ate_percent", "rra@5", "rta@5", "rra@15", "rta@15", "maa@30", "focal_error",
             "reliable", "pose_seconds", "pose_time_vs_pycolmap", "features_seconds", "sfm_seconds", "reliability_seconds",
             "fallback_seconds", "dense_seconds", "depth_within5", "depth_within5_conf", "depth_within5_medscale",

@@ -227,8 +227,9 @@ def run_classical(paths, images, own_sizes: np.ndarray, hashes, settings: Fronte
     # than silhouettes and is kept (with its unregistered views reported as before).
     if model.num_registered < len(paths) and model.num_registered <= 2 and settings.object_centric_fallback:
         t0 = time.perf_counter()
+        # An EXIF focal the tags left ambiguous was not confirmed by matches here: silhouettes estimate their own.
         found, message = register_object_centric(paths, work, features, matches, settings.object_centric,
-                                                 focal_px=sfm.focal)
+                                                 focal_px=sfm.focal if len(readings) <= 1 else None)
         seconds["object_centric"] = time.perf_counter() - t0
         seconds["poses"] = time.perf_counter() - t_start
         say(progress, f"front end: {message}")

@@ -94,8 +94,9 @@ class SfmSettings:
     needs no initial pair. A forward-facing capture whose pairs all have a small triangulation angle
     ends the first with "No good initial image pair found". With the first made to fail (initial angle
     89 degrees) on 6-24 views of fern and horns, spread out and consecutive, the relaxed mapper and the
-    global one both registered every view at RRA/RTA@5 100% with the focal within 4.2%; the relaxed one
-    took 0.3-3.2 s, the global one 0.7-5.9 s, so it comes second."""
+    global one both registered every view, RRA@5 100% (RTA@5 97-100%, as the defaults), the focal within
+    4.1% (relaxed) and 5.3% (global); the relaxed one took 0.35-5.2 s, the global one 0.59-7.0 s, so it
+    comes second (``benchmarks/results/frontend_mappers.md``)."""
     mapper_init_min_tri_angle_deg: float = 16.0
     """The incremental mapper's initial pair: smallest median triangulation angle (degrees; COLMAP's
     default, which it halves once itself before giving up)."""

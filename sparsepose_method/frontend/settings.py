@@ -54,8 +54,10 @@ class FrontendSettings:
     """Sparse-view SfM options (classical backend)."""
     exif_focal: Literal["fix", "refine", "ignore"] = "fix"
     """classical backend, when no focal is given (sfm.focal): use the focal length the photos' EXIF
-    records (all photos must agree within 1%): fix holds it in bundle adjustment, refine only starts from
-    it, ignore self-calibrates. fix, because three views constrain the focal weakly (the data's own
+    records (all photos must agree within 1%; read against the file's size, so a crop or resize is
+    accounted for, and where that leaves several readings the matches choose, ``frontend/exif.py``):
+    fix holds it in bundle adjustment where it is confirmed (else only starts from it), refine only
+    starts from it, ignore self-calibrates. fix, because three views constrain the focal weakly (the data's own
     optimum is 0.83 x the calibrated focal on DTU scan24); fern held at its calibrated focal: depth within
     5% on 50% of the reference points, self-calibrated 23%."""
     exif_focal_min_fit: float = 0.75
@@ -63,7 +65,10 @@ class FrontendSettings:
     observations within sfm.focal_select_px as the self-calibrated one; otherwise the self-calibrated
     model is used, with a message. For EXIF that no longer fits (cropped or edited photos) and for
     narrow fields of view where a fixed focal lands in a wrong solution (DTU scan24 at its calibrated focal
-    as 74 mm EXIF: 166 degrees off without this check; fern passes it)."""
+    as 74 mm EXIF: 166 degrees off without this check; fern passes it). Between several EXIF readings
+    of cropped photos, the best is confirmed (held) only where every other reading explains less than
+    this fraction of its observations (horns cropped to a square: the right reading 961, the stale 35 mm
+    one 886, so it is refined from, not held)."""
     reliability: ReliabilitySettings = field(default_factory=ReliabilitySettings)
     """Thresholds of the reliability verdict written to the prior's ``quality``."""
     dense: DenseSettings = field(default_factory=DenseSettings)

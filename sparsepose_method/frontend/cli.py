@@ -26,7 +26,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "refined by bundle adjustment unless --fix-focal")
     parser.add_argument("--fix-focal", action="store_true", help="hold --focal fixed")
     parser.add_argument("--exif-focal", choices=["fix", "refine", "ignore"], default="fix",
-                        help="without --focal: use the focal length in the photos' EXIF (held fixed, or only a start), "
+                        help="without --focal: use the focal length in the photos' EXIF (held fixed where the matches confirm it, or only a start), "
                         "or ignore it and self-calibrate")
     parser.add_argument("--pose-image-side", type=int, default=1000,
                         help="features, matching and poses on the photos resized to this longer side in pixels "

@@ -15,9 +15,7 @@ Writes ``benchmarks/results/frontend_feature_cap.csv`` and ``.md`` (command, CPU
 from __future__ import annotations
 
 import argparse
-import datetime as dt
 import os
-import shlex
 import sys
 import tempfile
 import time
@@ -29,7 +27,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
-from frontend_poses import cpu_model, fmt, markdown_table, write_results_csv  # noqa: E402
+from frontend_poses import fmt, markdown_table, run_header, write_results  # noqa: E402
 
 from sparsepose_method.cameras import PosedViews  # noqa: E402
 from sparsepose_method.data.scene_readers import read_posed_views  # noqa: E402
@@ -111,16 +109,9 @@ def main() -> int:
                     rows.append(row)
                     print(f"{scene} {case} cap {cap}: " + ", ".join(f"{k}={fmt(row[k])}" for k in COLUMNS[3:])
                           + f" ({time.perf_counter() - t0:.0f} s)", flush=True)
-    command = "python " + " ".join(shlex.quote(a) for a in sys.argv)
-    stamp = dt.datetime.now().astimezone().isoformat(timespec="seconds")
-    load_end = os.getloadavg()
-    header = (f"command: {command}\nmachine: {cpu_model()}\ndate: {stamp}\n"
-              f"load average (1 min) at start/end: {load_start[0]:.1f} / {load_end[0]:.1f} (other processes share the cores)\n")
-    write_results_csv(args.out.with_suffix(".csv"), header, rows, COLUMNS)
+    header = run_header(load_start)
     table = markdown_table(rows, COLUMNS, {"rra@5", "rta@5"}, text=("scene", "case", "registered", "keypoints_per_photo"))
-    args.out.with_suffix(".md").write_text(
-        "# Pose time and accuracy against the SIFT keypoint cap\n\n" + "\n".join(f"- {line}" for line in header.splitlines())
-        + "\n\n" + table + "\n")
+    write_results(args.out, "Pose time and accuracy against the SIFT keypoint cap", header, rows, COLUMNS, table)
     print(table)
     return 0
 

@@ -16,9 +16,7 @@ Writes ``benchmarks/results/frontend_mappers.csv`` and ``.md`` (command, CPU, da
 from __future__ import annotations
 
 import argparse
-import datetime as dt
 import os
-import shlex
 import sys
 import time
 from pathlib import Path
@@ -29,7 +27,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
-from frontend_poses import cpu_model, markdown_table, write_results_csv  # noqa: E402
+from frontend_poses import markdown_table, run_header, write_results  # noqa: E402
 
 from sparsepose_method.data.scene_readers import read_posed_views  # noqa: E402
 from sparsepose_method.eval.pose_metrics import focal_error, pose_metrics  # noqa: E402
@@ -91,16 +89,9 @@ def main() -> int:
                             np.median(focal_error(model.intrinsics[reg], gt.intrinsics[reg], sizes[reg], sizes[reg])))})
                     rows.append(row)
                     print(" ".join(f"{k}={row[k]}" for k in COLUMNS), flush=True)
-    command = "python " + " ".join(shlex.quote(a) for a in sys.argv)
-    stamp = dt.datetime.now().astimezone().isoformat(timespec="seconds")
-    load_end = os.getloadavg()
-    header = (f"command: {command}\nmachine: {cpu_model()}\ndate: {stamp}\n"
-              f"load average (1 min) at start/end: {load_start[0]:.1f} / {load_end[0]:.1f} (other processes share the cores)\n")
-    write_results_csv(args.out.with_suffix(".csv"), header, rows, COLUMNS)
+    header = run_header(load_start)
     table = markdown_table(rows, COLUMNS, {"rra@5", "rta@5"}, text=("scene", "subset", "views", "mapper", "registered"))
-    args.out.with_suffix(".md").write_text(
-        "# pycolmap's mappers on 4+ views, and their fallbacks\n\n" + "\n".join(f"- {line}" for line in header.splitlines())
-        + "\n\n" + table + "\n")
+    write_results(args.out, "pycolmap's mappers on 4+ views, and their fallbacks", header, rows, COLUMNS, table)
     print(table)
     return 0
 

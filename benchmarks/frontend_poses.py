@@ -378,6 +378,23 @@ def markdown_table(rows, cols, pct=(), text=("scene", "method", "registered"), h
     return "\n".join(lines)
 
 
+def run_header(load_start) -> str:
+    """The lines every results file starts with: command, machine, date, load average at start
+    (``load_start``, from ``os.getloadavg()``) and now."""
+    command = "python " + " ".join(shlex.quote(a) for a in sys.argv)
+    stamp = dt.datetime.now().astimezone().isoformat(timespec="seconds")
+    load_end = os.getloadavg()
+    return (f"command: {command}\nmachine: {cpu_model()}\ndate: {stamp}\n"
+            f"load average (1 min) at start/end: {load_start[0]:.1f} / {load_end[0]:.1f} (other processes share the cores)\n")
+
+
+def write_results(out: Path, title: str, header: str, rows, fields, table: str) -> None:
+    """``out``.csv (:func:`write_results_csv`) and ``out``.md: ``title``, the header as a list, ``table``."""
+    write_results_csv(out.with_suffix(".csv"), header, rows, fields)
+    out.with_suffix(".md").write_text(f"# {title}\n\n" + "\n".join(f"- {line}" for line in header.splitlines())
+                                      + "\n\n" + table + "\n")
+
+
 def write_results_csv(path: Path, header: str, rows, fields) -> None:
     """``rows`` (dicts) as CSV at ``path`` under ``header``'s lines as ``#`` comments (command, machine, date)."""
     path.parent.mkdir(parents=True, exist_ok=True)

@@ -192,6 +192,9 @@ METHODS: Dict[str, Callable] = {
         appearance_embedding=True,
         camera_refinement=True,
     ),
+    # Contracted space and piecewise sampling where the plan chose a box (object-centric): an object in a
+    # room, whose room lies outside the box around the prior's cloud.
+    "sparsepose-contracted": _sparsepose(scene_contraction=True, initial_sampler="piecewise"),
     # Every camera treated as a pinhole, lens distortion ignored (rays and depth prior alike).
     "sparsepose-pinhole": _sparsepose(dataparser_overrides={"lens_distortion": "ignore"}),
     "nerfacto": _nerfstudio("nerfacto"),

@@ -32,7 +32,7 @@ ROWS = (
     ("gt", "nerfacto", "nerfacto, lens used"),
     ("posefree", "sparsepose", "sparsepose, pose-free (front end's cameras)"),
 )
-COLUMNS = ("scene", "protocol", "variant", "iterations", "psnr", "ssim", "psnr_sampled", "sampled_minus_lens_used",
+COLUMNS = ("scene", "protocol", "variant", "iterations", "psnr", "ssim", "psnr_refined", "psnr_sampled", "sampled_minus_lens_used",
            "machine", "command")
 
 
@@ -56,6 +56,7 @@ def read_rows(scenes, budget: int):
             rows.append({
                 "scene": scene, "protocol": protocol, "variant": label, "iterations": final.get("iterations"),
                 "psnr": final.get("psnr"), "ssim": final.get("ssim"), "psnr_sampled": final.get("psnr_sampled"),
+                "psnr_refined": final.get("psnr_refined"),
                 "sampled_minus_lens_used": None if reference is None or is_reference else final["psnr_sampled"] - reference,
                 "machine": data.get("machine"), "command": data.get("command"),
             })
@@ -73,17 +74,20 @@ def main() -> None:
     lines = ["# Lens distortion used versus ignored (5-minute budget, 3 training views)", ""]
     for scene in scenes:
         lines.append(f"- {scene}: {SCENES[scene].note}")
-    lines += ["", "| scene | variant | iterations | PSNR | SSIM | PSNR, sampled pixels | vs lens used |", "|---|---|---|---|---|---|---|"]
+    lines += ["", "| scene | variant | iterations | PSNR | SSIM | PSNR, test-time refined | PSNR, sampled pixels | vs lens used |",
+              "|---|---|---|---|---|---|---|---|"]
     for row in rows:
         delta = "" if row["sampled_minus_lens_used"] is None else f"{row['sampled_minus_lens_used']:+.2f}"
         full = (f"{row['psnr']:.2f} | {row['ssim']:.4f}" if row["psnr"] is not None and row["ssim"] is not None
                 else "not run | not run")
-        lines.append(f"| {row['scene']} | {row['variant']} | {row['iterations']} | {full} | {row['psnr_sampled']:.2f} | {delta} |")
+        refined = "" if row["psnr_refined"] is None else f"{row['psnr_refined']:.2f}"
+        lines.append(f"| {row['scene']} | {row['variant']} | {row['iterations']} | {full} | {refined} | {row['psnr_sampled']:.2f} | {delta} |")
     machines = sorted({row["machine"] for row in rows if row["machine"]})
     commands = list(dict.fromkeys(row["command"] for row in rows if row["command"]))
     lines += ["", "PSNR / SSIM: every held-out view in full at 270x480; PSNR, sampled pixels: the same 8192 held-out "
               "pixels for every run (nerfacto is evaluated on those only: its full-image evaluation takes hours on "
-              "this CPU). Machine: " + "; ".join(machines) + ".",
+              "this CPU); test-time refined: the pose-free held-out cameras after 100 steps of photometric pose "
+              "refinement. Machine: " + "; ".join(machines) + ".",
               "Commands: " + "; ".join(f"`{c}`" for c in commands) + "; then `python benchmarks/camera_models.py`."]
     (OUT / "table.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))

@@ -1,10 +1,10 @@
 """Rendered held-out frames beside the photos, one strip per scene, to see what fails.
 
     python benchmarks/held_out_frames.py --protocol gt --scenes fox,beer_can \\
-        [--runs sparsepose_300s,sparsepose-pinhole_300s,nerfacto_300s] [--downscale 2]
+        [--runs sparsepose_300s,sparsepose-pinhole_300s,sparsepose-contracted_300s] [--downscale 2]
 
 For each scene, loads the checkpoints ``benchmarks/nvs.py`` kept for the given runs (the ignored
-``runs/`` folders of ``benchmarks/results/nvs/<protocol>/<scene>/<run>/``), renders every held-out
+``runs/`` folders of ``benchmarks/results/nvs/<protocol>/<scene>/<run>/``; the baselines keep none), renders every held-out
 camera at ``1 / downscale`` of the evaluation size, and writes
 ``benchmarks/results/nvs/<protocol>/<scene>/held_out_frames.png``: one column per held-out view, the
 photo in the first row and one row per run, labelled. A run without a checkpoint (or one that cannot be
@@ -24,7 +24,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 RESULTS = REPO / "benchmarks" / "results" / "nvs"
-DEFAULT_RUNS = "sparsepose_300s,sparsepose-pinhole_300s,nerfacto_300s,depth-nerfacto_300s,sparsepose_1200s"
+DEFAULT_RUNS = "sparsepose_300s,sparsepose-pinhole_300s,sparsepose-contracted_300s,sparsepose_1200s"
 
 
 def render_held_out(config: Path, downscale: int) -> Optional[dict]:
@@ -32,6 +32,7 @@ def render_held_out(config: Path, downscale: int) -> Optional[dict]:
     import torch
     from nerfstudio.utils.eval_utils import eval_setup
 
+    _alias_variant(config)
     _, pipeline, _, _ = eval_setup(config, test_mode="test")
     dataset = pipeline.datamanager.eval_dataset
     photos, renders = [], []
@@ -44,6 +45,17 @@ def render_held_out(config: Path, downscale: int) -> Optional[dict]:
         image = dataset[index]["image"][..., :3].numpy()
         photos.append(image[::downscale, ::downscale][: renders[-1].shape[0], : renders[-1].shape[1]])
     return {"photos": photos, "renders": renders}
+
+
+def _alias_variant(config: Path) -> None:
+    """nerfstudio's eval_setup looks the datamanager class up by the run's method name; a benchmark variant
+    (``sparsepose-pinhole``, ...) is sparsepose with other options, so it gets sparsepose's entry."""
+    import yaml
+    from nerfstudio.configs.method_configs import all_methods
+
+    name = yaml.load(Path(config).read_text(), Loader=yaml.Loader).method_name
+    if name not in all_methods and name.startswith("sparsepose"):
+        all_methods[name] = all_methods["sparsepose"]
 
 
 def labelled_row(images: List[np.ndarray], label: str) -> np.ndarray:

@@ -63,6 +63,13 @@ HARMLESS_WARNINGS: Tuple[HarmlessWarning, ...] = (
         "itself, so this also quiets it for anything else that scripts (sparsepose does not)",
     ),
     HarmlessWarning(
+        UserWarning,
+        "nerfstudio.utils.writer",
+        "Converting a tensor with requires_grad=True to a scalar may lead to unexpected behavior",
+        "nerfstudio's Trainer hands its loss dictionary (tensors still in the graph) to the writer, which takes "
+        "float() of each for the log; the value is the same, for every nerfstudio method, once per run",
+    ),
+    HarmlessWarning(
         FutureWarning,
         "nerfstudio.engine.trainer",
         "`torch.cuda.amp.GradScaler(args...)` is deprecated",

@@ -70,6 +70,20 @@ HARMLESS_WARNINGS: Tuple[HarmlessWarning, ...] = (
         "float() of each for the log; the value is the same, for every nerfstudio method, once per run",
     ),
     HarmlessWarning(
+        UserWarning,
+        "nerfstudio.cameras.camera_utils",
+        "To copy construct from a tensor",
+        "ns-render's interpolated trajectory builds its poses with torch.tensor() of a list of tensors; the "
+        "copy is the same, once per rendered path",
+    ),
+    HarmlessWarning(
+        FutureWarning,
+        "torchmetrics.utilities.prints",
+        "Importing `spectral_angle_mapper` from `torchmetrics.functional` was deprecated",
+        "torchmetrics' functional package announces a future move of one metric on import (nerfstudio's "
+        "evaluation imports the package); nothing here uses that metric",
+    ),
+    HarmlessWarning(
         FutureWarning,
         "nerfstudio.engine.trainer",
         "`torch.cuda.amp.GradScaler(args...)` is deprecated",

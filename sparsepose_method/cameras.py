@@ -55,12 +55,9 @@ class PosedViews:
 
         n = len(self.names)
         # Frozen: the defaults are filled in once here, so every reader of the views sees N entries.
-        if self.lens_models is None:
-            object.__setattr__(self, "lens_models", ["pinhole"] * n)
-        if self.distortion is None:
-            object.__setattr__(self, "distortion", np.zeros((n, 6)))
-        object.__setattr__(self, "lens_models", list(self.lens_models))
-        object.__setattr__(self, "distortion", np.asarray(self.distortion, dtype=np.float64))
+        object.__setattr__(self, "lens_models", ["pinhole"] * n if self.lens_models is None else list(self.lens_models))
+        distortion = np.zeros((n, 6)) if self.distortion is None else np.asarray(self.distortion, dtype=np.float64)
+        object.__setattr__(self, "distortion", distortion)
         checks = {
             "image_paths": len(self.image_paths) == n,
             "intrinsics (N, 3, 3)": self.intrinsics.shape == (n, 3, 3),

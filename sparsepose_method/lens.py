@@ -153,8 +153,9 @@ def pixel_centres(size: Tuple[int, int]) -> np.ndarray:
     return np.stack([xs, ys], axis=-1)
 
 
-def _remap(image: np.ndarray, positions: np.ndarray, nearest: bool = False) -> np.ndarray:
-    """Sample ``image`` at ``(H, W, 2)`` positions (project convention); outside or NaN -> 0."""
+def resample_at(image: np.ndarray, positions: np.ndarray, nearest: bool = False) -> np.ndarray:
+    """``image`` (``(H0, W0)`` or ``(H0, W0, C)``) sampled at ``(H, W, 2)`` positions (project convention),
+    bilinearly or at the nearest pixel; positions outside it or NaN give 0."""
     import cv2
 
     maps = np.nan_to_num(positions - 0.5, nan=-1e6).astype(np.float32)
@@ -168,15 +169,14 @@ def pinhole_view(image: np.ndarray, intrinsics: np.ndarray, model: str, coeffici
     height, width = image.shape[:2]
     grid = pixel_centres((width, height)).reshape(-1, 2)
     sources = distort_pixels(grid, intrinsics, model, coefficients).reshape(height, width, 2)
-    return _remap(image, sources)
+    return resample_at(image, sources)
 
 
-def photo_view(pinhole_map: np.ndarray, intrinsics: np.ndarray, model: str, coefficients: np.ndarray, nearest: bool = False) -> np.ndarray:
-    """A per-pixel map of the pinhole view (e.g. z-depth or confidence, ``(H, W)``) resampled on the
-    photo's pixels: the value at photo pixel ``(u, v)`` is the pinhole map's where the ray through
-    ``(u, v)`` meets it. Photo pixels whose ray has no pinhole position (outside it, or a fisheye ray
-    beyond 90 degrees) get 0."""
-    height, width = pinhole_map.shape[:2]
+def photo_pixels_in_pinhole_view(size: Tuple[int, int], intrinsics: np.ndarray, model: str, coefficients: np.ndarray) -> np.ndarray:
+    """``(H, W, 2)``: where the ray through each pixel centre of a ``(width, height)`` photo meets its
+    pinhole view (same intrinsics and size). With :func:`resample_at`, a map of the pinhole view (z-depth,
+    confidence) becomes a map on the photo's pixels; NaN where the ray has no pinhole position (a fisheye
+    ray beyond 90 degrees), so those pixels get 0."""
+    width, height = size
     grid = pixel_centres((width, height)).reshape(-1, 2)
-    positions = undistort_pixels(grid, intrinsics, model, coefficients).reshape(height, width, 2)
-    return _remap(np.ascontiguousarray(pinhole_map, dtype=np.float32), positions, nearest)
+    return undistort_pixels(grid, intrinsics, model, coefficients).reshape(height, width, 2)

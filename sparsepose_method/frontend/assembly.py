@@ -84,11 +84,11 @@ def assemble_prior(
     """Dense depth (unless given), fused cloud, normalization and near/far -> :class:`ScenePrior`.
 
     With a lens (``lens_models``, ``distortion`` ``(N, 6)``, :mod:`sparsepose_method.lens`) that is not a
-    pinhole, ``images`` are the photos as taken and ``intrinsics`` their pinhole part: the plane sweep and
-    the fusion run on each photo's pinhole view (same intrinsics and size), and the depth and confidence
-    maps are resampled onto the photo's pixels, so depth at ``(u, v)`` is the depth of the ray through the
-    real lens at ``(u, v)``; photo pixels whose ray leaves the pinhole view get NaN depth, confidence 0.
-    Given ``depths`` must be on the pinhole views then.
+    pinhole, ``intrinsics`` are the photos' pinhole part and ``images`` (and given ``depths``) the photos'
+    pinhole views (:func:`~sparsepose_method.lens.pinhole_view`, same intrinsics and size), on which the
+    plane sweep and the fusion run; the depth and confidence maps are then resampled onto the photos'
+    pixels, so depth at ``(u, v)`` is the depth of the ray through the real lens at ``(u, v)``; photo
+    pixels whose ray leaves the pinhole view get NaN depth, confidence 0.
     """
     from sparsepose_method import lens
 
@@ -96,8 +96,6 @@ def assemble_prior(
     lens_models = list(lens_models) if lens_models is not None else ["pinhole"] * n
     distortion = np.zeros((n, 6)) if distortion is None else np.asarray(distortion, dtype=np.float64)
     distorted = [lens.is_distorted(m, d) for m, d in zip(lens_models, distortion)]
-    images = [lens.pinhole_view(img, k, m, d) if bent else img
-              for img, k, m, d, bent in zip(images, intrinsics, lens_models, distortion, distorted)]
     sizes = np.array([(img.shape[1], img.shape[0]) for img in images])
     if depths is None:
         say(progress, f"front end: dense depth for {len(images)} views (plane sweep)")
@@ -153,10 +151,13 @@ def _on_photo_pixels(depths, confidences, intrinsics, lens_models, distortion, d
             out_depths.append(depth)
             out_confs.append(conf)
             continue
-        inverse = np.where(np.isfinite(depth) & (depth > 0), 1.0 / np.maximum(depth, 1e-12), 0.0)
-        inverse = lens.photo_view(inverse, k, model, coefficients)
-        known = lens.photo_view(np.isfinite(depth).astype(np.float32), k, model, coefficients, nearest=True) > 0
+        height, width = depth.shape
+        positions = lens.photo_pixels_in_pinhole_view((width, height), k, model, coefficients)
+        inverse = np.where(np.isfinite(depth) & (depth > 0), 1.0 / np.maximum(depth, 1e-12), 0.0).astype(np.float32)
+        inverse = lens.resample_at(inverse, positions)
+        known = lens.resample_at(np.isfinite(depth).astype(np.float32), positions, nearest=True) > 0
         known &= inverse > 0
         out_depths.append(np.where(known, 1.0 / np.maximum(inverse, 1e-12), np.nan).astype(np.float32))
-        out_confs.append(np.where(known, lens.photo_view(np.nan_to_num(conf), k, model, coefficients), 0.0).astype(np.float32))
+        confidence = lens.resample_at(np.nan_to_num(conf).astype(np.float32), positions)
+        out_confs.append(np.where(known, confidence, 0.0).astype(np.float32))
     return out_depths, out_confs

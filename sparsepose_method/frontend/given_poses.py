@@ -67,6 +67,6 @@ def run_given(paths, images, hashes, settings: FrontendSettings, progress, secon
     ]
     features, matches = features_and_matches(pinhole_images, settings, seconds, progress)
     points, _ = triangulate_with_poses(features, matches, sub.intrinsics, sub.cam_to_world)
-    return assemble_prior(paths, images, hashes, sub.intrinsics, sub.cam_to_world, points, settings, "given", seconds, (),
+    return assemble_prior(paths, pinhole_images, hashes, sub.intrinsics, sub.cam_to_world, points, settings, "given", seconds, (),
                           progress, quality={"pose_method": "dataset"}, lens_models=sub.lens_models,
                           distortion=sub.distortion)

@@ -60,6 +60,12 @@ SCENES = {
     "beer_can": Scene("beer_can", "beer_can_colmap", ("0000.jpg", "0011.jpg", "0023.jpg"), (68, 5, 17, 26), 480, "images",
                       "beer can (COLMAP sparse/0, SIMPLE_RADIAL lens) at 270x480; training 0000, 0011, 0023; "
                       "test 0068, 0005, 0017, 0026", scene_format="colmap"),
+    # 544x960 photos halved; steps of about 25 degrees; held out 6.5 degrees before 022, about midway in
+    # each gap (10.6 / 14 and 11 / 14 degrees), 7.3 degrees beyond 044 (viewing directions, COLMAP poses).
+    "wooden_bird": Scene("wooden_bird", "wooden_bird_colmap", ("022.jpg", "032.jpg", "044.jpg"), (15, 26, 38, 47), 480,
+                         "images",
+                         "wooden bird (COLMAP sparse/0, SIMPLE_PINHOLE) at 272x480; training 022, 032, 044; "
+                         "test 016, 027, 039, 048", scene_format="colmap"),
 }
 
 

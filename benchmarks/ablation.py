@@ -39,7 +39,8 @@ def main() -> None:
     scene = SCENES[args.scene]
     command = "python benchmarks/ablation.py " + " ".join(sys.argv[1:])
     settings = bench.BenchSettings(
-        data=scene.data, out=args.out, train_views=scene.train_views, test_views=scene.test_views,
+        data=scene.data, scene_format=scene.scene_format, out=args.out, train_views=scene.train_views,
+        test_views=scene.test_views,
         max_image_side=scene.max_image_side, iterations=args.iterations, rays_per_batch=args.rays,
         eval_points=args.eval_points, sampled_pixels=args.sampled_pixels, seed=args.seed,
     )

@@ -224,3 +224,31 @@ def test_sampled_psnr_table_includes_runs_evaluated_on_sampled_pixels_only():
     table = sampled_psnr_table(runs, ["sparsepose 5 min", "nerfacto 5 min"], ["horns", "lego", "temple"])
     assert "| sparsepose 5 min | 15.01 | not run | not run |" in table
     assert "| nerfacto 5 min | 11.50 | failed | not run |" in table
+
+
+def test_phone_capture_rows_mark_sampled_psnr_and_compare_with_the_ground_truth_row():
+    """Issue 28's rows: full-image PSNR, else the sampled-pixel PSNR marked; the goals use the ground-truth
+    row for the pose-free gap and the sampled pixels for nerfacto when it has no full evaluation."""
+    from sparsepose_method.eval.report import phone_goals_table, phone_methods, phone_table
+
+    def run(label, psnr=None, sampled=None, **extra):
+        return {"method": label, "status": "ok", "psnr": psnr, "psnr_sampled": sampled, "sampled_pixels": 8192,
+                "iterations": 500, **extra}
+
+    gt = [{"scene": "fox", "finals": [run("sparsepose 5 min", 20.5, 20.0), run("nerfacto 5 min", None, 16.0),
+                                      run("sparsepose-contracted 5 min", 21.0, 20.5)]}]
+    posefree = [{"scene": "fox", "finals": [run("sparsepose 5 min", 18.5, 18.0, psnr_refined=19.5)]}]
+    methods = phone_methods(gt)
+    assert methods[-1] == "sparsepose-contracted 5 min"
+    table = phone_table(gt, methods, ("fox", "wooden_bird"))
+    assert "| fox | sparsepose 5 min | 20.50 | – | 20.00 | 500 |" in table
+    assert "| fox | nerfacto 5 min | 16.00ˢ | – | 16.00 | 500 |" in table
+    assert "| wooden_bird | – | not run |" in table
+    assert "| fox | sparsepose 5 min | 18.50 | – | 18.00 | 19.50 | 500 |" in phone_table(posefree, methods, ("fox",), refined=True)
+    goals = phone_goals_table(gt, posefree, ("fox", "beer_can"))
+    assert "| PSNR, ground-truth cameras, 5 min | fox | 20.50 dB | ≥ 20 dB | met |" in goals
+    assert ("| sparsepose minus nerfacto, ground-truth cameras, 5 min | fox | +4.00 dB (on 8192 sampled held-out "
+            "pixels) | ≥ 3 dB | met |") in goals
+    assert "| pose-free (as trained) minus ground-truth cameras, 5 min | fox | -2.00 dB | ≥ -1.5 dB | missed by 0.50 dB |" in goals
+    assert "| pose-free (after test-time pose refinement) minus ground-truth cameras, 5 min | fox | -1.00 dB | ≥ -1.5 dB | met |" in goals
+    assert "| PSNR, ground-truth cameras, 5 min | beer_can | not run |" in goals

@@ -300,10 +300,85 @@ EARLIER_POSEFREE = "posefree_centres"
 """Folder of the pose-free runs made with the earlier placement of the held-out cameras."""
 
 
-def load_protocol(root: Path, protocol: str) -> List[Dict]:
+def load_protocol(root: Path, protocol: str, scenes: Sequence[str] = STANDARD_SCENES) -> List[Dict]:
     """``load_bench`` dicts of ``root/<protocol>/<scene>/`` (benchmarks/nvs.py's layout), scenes that ran."""
     folder = Path(root) / protocol
-    return [load_bench(folder / scene) for scene in STANDARD_SCENES if (folder / scene / "final.json").exists()]
+    return [load_bench(folder / scene) for scene in scenes if (folder / scene / "final.json").exists()]
+
+
+PHONE_SCENES = ("fox", "beer_can", "wooden_bird")
+"""Issue 28's phone captures around an object in a room (``benchmarks/scenes.py``), reported apart from the
+five paper scenes."""
+SAMPLED_MARK = "ˢ"
+"""After a PSNR measured on the sampled held-out pixels only (the run had no full evaluation)."""
+
+
+def _psnr_or_sampled(final: Optional[Dict], suffix: str = "") -> str:
+    """Full-image PSNR, else the sampled-pixel PSNR marked with :data:`SAMPLED_MARK`, else as
+    :func:`_metric_cell`."""
+    cell = _metric_cell(final, "psnr" + suffix)
+    if cell == "–" and final and final.get("psnr_sampled" + suffix) is not None:
+        return _fmt(final["psnr_sampled" + suffix]) + SAMPLED_MARK
+    return cell
+
+
+def phone_methods(runs: Sequence[Dict], methods: Sequence[str] = RUN_ORDER) -> List[str]:
+    """``methods`` in order, then every other method (benchmark variants) the runs have, sorted."""
+    found = {f["method"] for r in runs for f in r["finals"]}
+    return list(methods) + sorted(found - set(methods))
+
+
+def phone_table(runs: Sequence[Dict], methods: Sequence[str], scenes: Sequence[str], refined: bool = False) -> str:
+    """One row per scene and method that ran: PSNR (full images, else the sampled pixels, marked), SSIM,
+    PSNR on the same sampled held-out pixels every run has (the equal-pixel comparison), with ``refined``
+    (pose-free) the PSNR after test-time pose refinement, and the iterations the budget gave; a scene
+    without any run gets one "not run" row. Conventions as in :func:`nvs_table`."""
+    by_scene = {r["scene"]: {f["method"]: f for f in r["finals"]} for r in runs}
+    columns = ["PSNR ↑", "SSIM ↑", "sampled PSNR ↑"] + (["refined PSNR ↑"] if refined else []) + ["iterations"]
+    lines = ["| scene | method | " + " | ".join(columns) + " |", "|" + "---|" * (2 + len(columns))]
+    for scene in scenes:
+        ran = [m for m in methods if m in by_scene.get(scene, {})]
+        if not ran:
+            lines.append(f"| {scene} | – | " + " | ".join([NOT_RUN] * len(columns)) + " |")
+        for method in ran:
+            final = by_scene[scene][method]
+            cells = [_psnr_or_sampled(final), _metric_cell(final, "ssim"), _metric_cell(final, "psnr_sampled")]
+            if refined:
+                cells.append(_psnr_or_sampled(final, "_refined"))
+            cells.append(str(final.get("iterations") or "–"))
+            lines.append(f"| {scene} | {method} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def phone_goals_table(gt: Sequence[Dict], posefree: Sequence[Dict], scenes: Sequence[str] = PHONE_SCENES) -> str:
+    """Issue 28's goals at 5 minutes, scene by scene: ground-truth PSNR >= 20 dB, >= 3 dB above nerfacto
+    (full images, else the same sampled pixels), pose-free (as trained and after test-time pose refinement)
+    within 1.5 dB of the ground-truth row."""
+    def finals(runs):
+        return {r["scene"]: {f["method"]: f for f in r["finals"] if f.get("status") == "ok"} for r in runs}
+
+    gt_runs, pf_runs = finals(gt), finals(posefree)
+    lines = ["| goal | scene | measured | goal | status |", "|---|---|---|---|---|"]
+
+    def row(goal: str, scene: str, value: Optional[float], target: float, signed: bool, basis: str = "") -> None:
+        if value is None:
+            lines.append(f"| {goal} | {scene} | {NOT_RUN} | ≥ {target:g} dB | {NOT_RUN} |")
+            return
+        status = "met" if value >= target else f"missed by {target - value:.2f} dB"
+        lines.append(f"| {goal} | {scene} | {value:{'+' if signed else ''}.2f} dB{basis} | ≥ {target:g} dB | {status} |")
+
+    ours = "sparsepose 5 min"
+    for scene in scenes:
+        gt_ours = gt_runs.get(scene, {}).get(ours, {})
+        row("PSNR, ground-truth cameras, 5 min", scene, gt_ours.get("psnr"), 20.0, signed=False)
+        gap, basis = equal_time_gap(gt_ours, gt_runs.get(scene, {}).get("nerfacto 5 min", {}))
+        row("sparsepose minus nerfacto, ground-truth cameras, 5 min", scene, gap, 3.0, signed=True, basis=basis)
+        pf_ours = pf_runs.get(scene, {}).get(ours, {})
+        for key, when in (("psnr", "as trained"), ("psnr_refined", "after test-time pose refinement")):
+            both = pf_ours.get(key) is not None and gt_ours.get("psnr") is not None
+            row(f"pose-free ({when}) minus ground-truth cameras, 5 min", scene,
+                pf_ours[key] - gt_ours["psnr"] if both else None, -1.5, signed=True)
+    return "\n".join(lines)
 
 
 def equal_time_gap(ours: Dict, other: Dict) -> tuple:
@@ -347,7 +422,8 @@ def protocol_report(
     root: Path, poses: Optional[Path] = None, ablation: Optional[Path] = None, remedies: Sequence[Path] = ()
 ) -> str:
     """The report of benchmarks/nvs.py's results under ``root``: pose-free (as trained and after test-time
-    pose refinement) and ground-truth-pose tables on the five scenes, the goals, poses, ablations, the
+    pose refinement) and ground-truth-pose tables on the five scenes, the goals, issue 28's phone captures
+    (``PHONE_SCENES``, both protocols, in their own section), poses, ablations, the
     quality changes tried (``remedies``: ``benchmarks/seeds.py`` JSONs, one section each, in order) and the
     published figures apart."""
     posefree, gt = load_protocol(root, "posefree"), load_protocol(root, "gt")
@@ -419,6 +495,32 @@ def protocol_report(
         "",
     ]
     sections += provenance(posefree + gt) + [""]
+    phone_gt, phone_posefree = load_protocol(root, "gt", PHONE_SCENES), load_protocol(root, "posefree", PHONE_SCENES)
+    if phone_gt or phone_posefree:
+        sections += [
+            "## Phone captures around an object in a room (issue 28)",
+            "",
+            "Fox, beer can and wooden bird (`benchmarks/scenes.py`: 3 training views about 25-50° apart, 4 held-out",
+            "views between and just beyond them, 270x480 / 272x480), apart from the five paper scenes above. PSNR is on",
+            "full held-out images where the run was evaluated on them, else on the 8192 sampled held-out pixels (marked",
+            f"{SAMPLED_MARK}: the baselines' `--final-eval sampled`, their full evaluation taking hours on this CPU); the",
+            "sampled-PSNR column is every run on the same pixels. Per scene: PSNR-vs-time plot",
+            "`nvs/<protocol>/<scene>/psnr_vs_time.png`, rendered held-out frames `held_out_frames.png`.",
+            "",
+            "### Ground-truth cameras",
+            "",
+            phone_table(phone_gt, phone_methods(phone_gt), PHONE_SCENES),
+            "",
+            "### Pose-free (front end's cameras; refined: after 100 steps of test-time pose refinement)",
+            "",
+            phone_table(phone_posefree, phone_methods(phone_posefree), PHONE_SCENES, refined=True),
+            "",
+            "### Goals (issue 28), scene by scene",
+            "",
+            phone_goals_table(phone_gt, phone_posefree),
+            "",
+        ]
+        sections += provenance(phone_posefree + phone_gt) + [""]
     if poses is not None or ablation is not None:
         rest = build_report(poses=poses, ablation=ablation).split("\n", 2)[2]  # without its title
         sections += [rest]

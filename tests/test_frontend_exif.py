@@ -208,16 +208,20 @@ def test_readings_follow_the_frame(tmp_path):
                                                           focal_relative_from_35mm(28, 48, 48)])
 
 
-def _horns_copies(folder: Path, edit) -> tuple:
+def _horns_copies(folder: Path, edit, rewrite_frame: bool = False) -> tuple:
     """horns' standard views, each edited by ``edit`` (a PIL image -> PIL image) and saved with its own
-    EXIF as it came from the camera (28 mm equivalent, 4032 x 3024 recorded)."""
+    EXIF as it came from the camera (28 mm equivalent, 4032 x 3024 recorded), or with
+    ``PixelX/YDimension`` rewritten to the edited size (``rewrite_frame``, as some editors do)."""
     split = standard_split("horns", SHARED_DATA)
     paths = []
     for source in split.image_paths:
         with Image.open(source) as img:
             exif = img.getexif()
             assert exif.get_ifd(EXIF_IFD).get(0xA002) == 4032, "horns' photos are expected to carry their EXIF"
-            edit(img).save(folder / source.name, exif=exif.tobytes())
+            edited = edit(img)
+            if rewrite_frame:
+                exif.get_ifd(EXIF_IFD)[0xA002], exif.get_ifd(EXIF_IFD)[0xA003] = edited.size
+            edited.save(folder / source.name, exif=exif.tobytes())
         paths.append(folder / source.name)
     return split, paths
 
@@ -267,3 +271,18 @@ def test_a_resized_set_has_its_exif_focal_scaled(tmp_path):
     np.testing.assert_allclose(plane.intrinsics[:, 0, 0], 3360 * 378 / 4032, rtol=1e-6)
     assert plane.quality["focal_source"] == "EXIF FocalLength 4 mm at 840 px/mm, scaled x0.09375, photo resized from 4032x3024, fixed"
     assert pose_metrics(plane.cam_to_world, split.cam_to_world)["rra@5"] == 1.0
+
+
+def test_a_crop_whose_editor_rewrote_the_frame_size_is_not_reliable(tmp_path):
+    """horns cropped to a square, and PixelX/YDimension rewritten to the crop: the EXIF now reads as an
+    uncropped 28 mm frame (0.915 x the side, 18% short) and nothing in the tags says otherwise. Held
+    fixed, that focal reprojects 89% of the observations a self-calibrated one does (right focals:
+    99-109% on the calibration set): the verdict must not call it reliable."""
+    from sparsepose_method.frontend.api import estimate_poses
+
+    split, paths = _horns_copies(tmp_path, lambda img: img.crop((63, 0, 441, 378)), rewrite_frame=True)
+    poses = estimate_poses(paths, FrontendSettings(backend="classical"), progress=None)
+    focal = float(poses.intrinsics[0, 0, 0])
+    assert abs(focal / float(split.intrinsics[0, 0, 0]) - 1) > 0.1  # the case is indeed wrong
+    assert not poses.quality["reliable"] and not poses.quality["focal_reliable"]
+    assert any("explains" in r and "self-calibrated" in r for r in poses.quality["reasons"]), poses.quality["reasons"]

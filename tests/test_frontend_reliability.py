@@ -247,3 +247,35 @@ def test_many_views_register_with_chosen_pairs():
     metrics = pose_metrics(model.cam_to_world, gt.cam_to_world)
     assert metrics["rra@5"] == 1.0 and metrics["rta@5"] >= 0.9
     assert abs(model.intrinsics[0, 0, 0] / gt.intrinsics[0, 0, 0] - 1) < 0.05
+
+
+@pytest.mark.parametrize("factor", [0.8, 1.25])
+def test_a_focal_held_wrong_is_not_reliable(factor):
+    """horns' standard views with a focal 20% short or 25% long given and held (--focal F --fix-focal):
+    the poses fit it (every pair's own rotation agrees), but it explains 79% / 94% of the observations
+    a self-calibrated focal explains, so the verdict says the held focal is contradicted."""
+    import dataclasses
+
+    from sparsepose_method.frontend.api import estimate_poses
+
+    gt = standard_split("horns", SHARED_DATA)
+    settings = FrontendSettings(backend="classical")
+    settings.sfm = dataclasses.replace(settings.sfm, focal=float(gt.intrinsics[0, 0, 0]) * factor, fix_focal=True)
+    poses = estimate_poses(gt.image_paths, settings, progress=None)
+    assert poses.intrinsics[0, 0, 0] == pytest.approx(gt.intrinsics[0, 0, 0] * factor)  # held as asked
+    assert not poses.quality["reliable"] and not poses.quality["focal_reliable"]
+    assert any("explains" in r and "held fixed" in r for r in poses.quality["reasons"]), poses.quality["reasons"]
+    assert poses.quality["evidence"]["held_focal_fit_ratio"] < 0.97
+
+
+def test_the_right_focal_held_stays_reliable():
+    import dataclasses
+
+    from sparsepose_method.frontend.api import estimate_poses
+
+    gt = standard_split("horns", SHARED_DATA)
+    settings = FrontendSettings(backend="classical")
+    settings.sfm = dataclasses.replace(settings.sfm, focal=float(gt.intrinsics[0, 0, 0]), fix_focal=True)
+    poses = estimate_poses(gt.image_paths, settings, progress=None)
+    assert poses.quality["reliable"], poses.quality["reasons"]
+    assert poses.quality["evidence"]["held_focal_fit_ratio"] >= 0.97

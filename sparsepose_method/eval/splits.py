@@ -17,6 +17,31 @@ SCENE_FOLDERS: Dict[str, str] = {
     "dtu_scan24": "dtu_scan24",
     "temple": "middlebury_temple",
 }
+"""The five scenes of the paper's tables."""
+
+CAPTURE_FOLDERS: Dict[str, str] = {
+    "fox": "fox_ngp",
+    "beer_can": "beer_can_colmap",
+    "wooden_bird": "wooden_bird_colmap",
+}
+"""The phone walks around an object (360 degrees, lens distortion read from their COLMAP model or
+transforms.json); their reference cameras are reconstructions on all frames, not truth."""
+
+CAPTURE_TRAIN_VIEWS: Dict[str, tuple] = {
+    "fox": ("0002.jpg", "0009.jpg", "0019.jpg"),
+    "beer_can": ("0000.jpg", "0011.jpg", "0023.jpg"),
+    "wooden_bird": ("022.jpg", "032.jpg", "044.jpg"),
+}
+"""The captures' 3-view splits (``shared/data/README.md``)."""
+
+
+def all_views(scene: str, data_root: Path) -> PosedViews:
+    """Every view of ``scene`` with its reference camera (a capture's COLMAP model where it has one,
+    with its lens, rather than the ``poses_bounds.npy`` beside it)."""
+    if scene in CAPTURE_FOLDERS:
+        folder = Path(data_root) / CAPTURE_FOLDERS[scene]
+        return read_posed_views(folder, "colmap" if (folder / "sparse").is_dir() else None)
+    return read_posed_views(Path(data_root) / SCENE_FOLDERS[scene])
 
 
 def llff_train_views(num_images: int, num_views: int = 3, test_every: int = 8) -> List[int]:
@@ -27,9 +52,11 @@ def llff_train_views(num_images: int, num_views: int = 3, test_every: int = 8) -
 
 
 def standard_split(scene: str, data_root: Path) -> PosedViews:
-    """Ground-truth cameras of the standard 3 training views of ``scene`` (fern, horns, lego, dtu_scan24, temple)."""
-    folder = Path(data_root) / SCENE_FOLDERS[scene]
-    views = read_posed_views(folder)
+    """Ground-truth cameras of the standard 3 training views of ``scene`` (fern, horns, lego, dtu_scan24,
+    temple, or one of the captures: fox, beer_can, wooden_bird)."""
+    views = all_views(scene, data_root)
+    if scene in CAPTURE_TRAIN_VIEWS:
+        return views.subset([views.index_of(name) for name in CAPTURE_TRAIN_VIEWS[scene]])
     if scene in ("fern", "horns"):
         return views.subset(llff_train_views(len(views)))
     if scene == "lego":

@@ -30,7 +30,7 @@ from sparsepose_method.frontend.scene_prior import (
 )
 from sparsepose_method.frontend.settings import FrontendSettings, Progress, say
 
-__all__ = ["FrontendSettings", "estimate_prior", "get_or_compute_prior", "resolve_backend", "limit_threads"]
+__all__ = ["FrontendSettings", "estimate_prior", "estimate_poses", "get_or_compute_prior", "resolve_backend", "limit_threads"]
 
 
 def resolve_backend(settings: FrontendSettings, progress: Optional[Progress] = None) -> str:
@@ -89,6 +89,27 @@ def estimate_prior(
         return _estimate_prior(image_paths, settings, progress)
 
 
+def estimate_poses(
+    image_paths: Sequence[Path], settings: Optional[FrontendSettings] = None, progress: Optional[Progress] = print,
+    num_threads: Optional[int] = 1,
+):
+    """The classical backend's cameras and verdict for ``image_paths``, without the dense stage
+    (:class:`~sparsepose_method.frontend.classical.ClassicalPoses`; its ``quality`` is what
+    :func:`estimate_prior` would write). For checking poses on many photo sets quickly; raises as
+    :func:`estimate_prior` does."""
+    from sparsepose_method.frontend.classical import classical_poses
+
+    settings = settings or FrontendSettings()
+    paths = [Path(p) for p in image_paths]
+    with limit_threads(num_threads):
+        t0 = time.perf_counter()
+        checked = check_input_images(paths, decode_side=settings.pose_image_side)
+        seconds = {"load": time.perf_counter() - t0}
+        poses = classical_poses(paths, checked["images"], checked["sizes"], settings, progress, seconds)
+    poses.seconds = seconds
+    return poses
+
+
 def _estimate_prior(image_paths, settings, progress) -> ScenePrior:
     settings = settings or FrontendSettings()
     if settings.pose_image_side < 64:
@@ -121,14 +142,15 @@ def _estimate_prior(image_paths, settings, progress) -> ScenePrior:
 # --------------------------------------------------------------------------------------------- cache
 
 
-CACHE_REVISION = 5
+CACHE_REVISION = 6
 """Part of every cache key: raised whenever the front end's result for the same photos and settings
 changes (2: a rival focal that fits as well makes the verdict unreliable; 3: the verdict records
 ``only_rival_focals``; 4: the given backend keeps a dataset's lens distortion; 5: SIFT capped at 2000
 detections per photo (photos with more, e.g. lego's and temple's, get other features), EXIF read against
 the file's size (a cropped photo's focal changes, ``focal_source`` names the reading), pycolmap's
-relaxed and global mappers tried where the incremental one leaves views out), so no earlier result is
-reused."""
+relaxed and global mappers tried where the incremental one leaves views out; 6: a held focal checked
+against a self-calibrated reconstruction, a radial lens term kept where the matches pin it), so no
+earlier result is reused."""
 
 
 def _cache_key(image_paths: Sequence[Path], settings: FrontendSettings) -> str:

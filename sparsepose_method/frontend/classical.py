@@ -15,11 +15,13 @@ from typing import Dict, List, Tuple
 
 import numpy as np
 
+from sparsepose_method import lens
 from sparsepose_method.errors import SparsePoseInputError
 from sparsepose_method.frontend.assembly import assemble_prior
 from sparsepose_method.frontend.features import extract_sift, match_pairs, retrieval_pairs
 from sparsepose_method.frontend.images import full_size_images, resize_rgb, scale_intrinsics, to_gray, working_size
 from sparsepose_method.frontend.object_centric import register_object_centric
+from sparsepose_method.frontend.radial import estimate_radial
 from sparsepose_method.frontend.reliability import assess_feature_model, join_focal_notes, silhouette_verdict
 from sparsepose_method.frontend.scene_prior import ScenePrior
 from sparsepose_method.frontend.settings import FrontendSettings, say
@@ -90,7 +92,8 @@ def _fit_key(model, px: float) -> Tuple[int, int]:
 
 
 def _exif_model(readings, features, matches, sizes: np.ndarray, settings: FrontendSettings, progress):
-    """The model at the EXIF focal that fits the matches, ``(model, focal source phrase, focal known)``:
+    """The model at the EXIF focal that fits the matches, ``(model, focal source phrase, focal known,
+    self-calibrated model or None)``:
     known where a confirmed EXIF focal was used (held or, for ``exif_focal="refine"``, refined from), so
     the verdict does not profile it; not where the self-calibrated model or an unconfirmed reading won.
 
@@ -130,9 +133,9 @@ def _exif_model(readings, features, matches, sizes: np.ndarray, settings: Fronte
             source = (f"EXIF {reading.source} (best of {len(tried)} readings, not confirmed: {key[1]} observations; "
                       f"{scores}), refined")
     if model.num_registered < 3:
-        return model, source, confirmed
-    model, source = _check_exif_focal(model, source, features, matches, sizes, settings, progress)
-    return model, source, confirmed and source.startswith("EXIF")
+        return model, source, confirmed, None
+    model, source, free = _check_exif_focal(model, source, features, matches, sizes, settings, progress)
+    return model, source, confirmed and source.startswith("EXIF"), free
 
 
 def sparse_model(features, matches, sizes: np.ndarray, sfm: SfmSettings, progress=None):
@@ -163,17 +166,18 @@ def sparse_model(features, matches, sizes: np.ndarray, sfm: SfmSettings, progres
 
 def _check_exif_focal(model, focal_source: str, features, matches, sizes, settings: FrontendSettings, progress):
     """The EXIF-focal model, or the self-calibrated one where the EXIF focal fits the matches clearly
-    worse (``settings.exif_focal_min_fit``), with the phrase saying which focal was used."""
+    worse (``settings.exif_focal_min_fit``), with the phrase saying which focal was used, and the
+    self-calibrated model where the EXIF one was kept (for the verdict's :func:`held_focal_check`), else None."""
     free = sparse_model(features, matches, sizes, settings.sfm)
     px = settings.sfm.focal_select_px
     fit, fit_free = observations_explained(model, px), observations_explained(free, px)
     if free.num_registered <= model.num_registered and fit >= settings.exif_focal_min_fit * fit_free:
-        return model, focal_source
+        return model, focal_source, free
     share = fit / max(fit_free, 1)
     say(progress, f"front end: at the EXIF focal the reconstruction reprojects {share:.0%} as many observations "
          f"within {px:g} px as self-calibrated (focal {free.focal_relative:.3f} x longer side); cropped or edited "
          "photos? Using the self-calibrated focal")
-    return free, f"self-calibrated ({focal_source} explained {share:.0%} as many observations)"
+    return free, f"self-calibrated ({focal_source} explained {share:.0%} as many observations)", None
 
 
 def verified_pairs_text(names, pair_inliers: Dict[Tuple[int, int], int], views=(), limit: int = 12) -> str:
@@ -200,10 +204,40 @@ def _full_size(paths, images, own_sizes: np.ndarray, seconds: Dict[str, float]) 
     return full
 
 
-def run_classical(paths, images, own_sizes: np.ndarray, hashes, settings: FrontendSettings, progress,
-                  seconds: Dict[str, float]) -> ScenePrior:
-    """Poses from ``images`` (decoded at the pose working size or larger; ``own_sizes`` ``(N, 2)`` are the
-    photos' own), then the dense prior on the photos at their own size."""
+@dataclasses.dataclass
+class ClassicalPoses:
+    """The cameras the classical backend placed, before the dense stage.
+
+    ``placed``: indices into the input photos of the views placed, in order; ``intrinsics`` ``(P, 3, 3)``
+    (pixels of the photos' own size) and ``cam_to_world`` ``(P, 4, 4)`` of those views; ``points``
+    ``(M, 3)`` the sparse points that set the depth ranges; ``unregistered``: names of the views left
+    out; ``quality``: the verdict record written to the prior (``reliable``, ``reasons``, ``focal_source``...);
+    ``seconds``: the stages' wall time, filled by :func:`~sparsepose_method.frontend.api.estimate_poses`;
+    ``lens_models`` ``(P,)`` and ``distortion`` ``(P, 6)``: the lens of each placed view
+    (:mod:`sparsepose_method.lens`; ``opencv`` with ``k1`` where :mod:`.radial` kept a radial term, else pinhole).
+    """
+
+    placed: np.ndarray
+    intrinsics: np.ndarray
+    cam_to_world: np.ndarray
+    points: np.ndarray
+    unregistered: List[str]
+    quality: Dict[str, object]
+    seconds: Dict[str, float] = dataclasses.field(default_factory=dict)
+    lens_models: List[str] = dataclasses.field(default_factory=list)
+    distortion: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros((0, 6)))
+
+
+def classical_poses(paths, images, own_sizes: np.ndarray, settings: FrontendSettings, progress,
+                    seconds: Dict[str, float]) -> ClassicalPoses:
+    """Poses, intrinsics and the reliability verdict from ``images`` (decoded at the pose working size or
+    larger; ``own_sizes`` ``(N, 2)`` are the photos' own): everything of the backend but the dense stage.
+    ``seconds`` gets ``features``, ``sfm``, ``reliability`` (or ``object_centric``) and ``poses`` (the
+    whole, counted from the load time already in ``seconds``).
+
+    Raises :class:`SparsePoseInputError` where fewer than two views are placed, or some are not and
+    ``settings.allow_partial`` is off.
+    """
     t_start = time.perf_counter() - seconds.get("load", 0.0)
     own_sizes = np.asarray(own_sizes, dtype=np.int64)
     work, work_sizes = working_images(images, own_sizes, settings.pose_image_side)
@@ -215,8 +249,9 @@ def run_classical(paths, images, own_sizes: np.ndarray, hashes, settings: Fronte
     t0 = time.perf_counter()
     # A given focal is known when held; an EXIF focal where the matches confirmed it (_exif_model).
     focal_known = sfm.focal is not None and sfm.fix_focal
+    free = None  # the self-calibrated model a held focal is checked against
     if readings:
-        model, focal_source, focal_known = _exif_model(readings, features, matches, work_sizes, settings, progress)
+        model, focal_source, focal_known, free = _exif_model(readings, features, matches, work_sizes, settings, progress)
     else:
         model = sparse_model(features, matches, work_sizes, sfm, progress)
     seconds["sfm"] = time.perf_counter() - t0
@@ -235,10 +270,8 @@ def run_classical(paths, images, own_sizes: np.ndarray, hashes, settings: Fronte
         say(progress, f"front end: {message}")
         if found is not None:
             quality = {"pose_method": "silhouettes", "focal_source": focal_source, **silhouette_verdict(focal_source)}
-            return assemble_prior(paths, _full_size(paths, images, own_sizes, seconds), hashes,
-                                  scale_intrinsics(found.intrinsics, work_sizes, own_sizes),
-                                  found.cam_to_world, found.points, settings, "classical", seconds, (), progress,
-                                  quality=quality)
+            return ClassicalPoses(np.arange(len(paths)), scale_intrinsics(found.intrinsics, work_sizes, own_sizes),
+                                  found.cam_to_world, found.points, [], quality)
     failed = [n for n, r in zip(names, model.registered) if not r]
     if model.num_registered < 2 or (failed and not settings.allow_partial):
         overlaps = verified_pairs_text(names, model.pair_inliers, [i for i, r in enumerate(model.registered) if not r])
@@ -250,12 +283,22 @@ def run_classical(paths, images, own_sizes: np.ndarray, hashes, settings: Fronte
             "out with --views, use --backend mast3r with a checkpoint, or pass --allow-partial to continue without them.",
         )
     t0 = time.perf_counter()
-    verdict = assess_feature_model(model, work_sizes, focal_known=focal_known, settings=settings.reliability)
+    # A held focal (given, or EXIF) is checked against the matches' own.
+    if focal_known and free is None and model.num_registered >= 3:
+        free = sparse_model(features, matches, work_sizes, dataclasses.replace(sfm, focal=None, fix_focal=False))
+    verdict = assess_feature_model(model, work_sizes, focal_known=focal_known, settings=settings.reliability, free_model=free)
     model = verdict.pop("model")
     # Where the focal came from, then what the verdict did with it (a rival basin, the camera prior).
     focal_source = join_focal_notes(focal_source, verdict.pop("focal_source", None))
     seconds["reliability"] = time.perf_counter() - t0
-    seconds["poses"] = time.perf_counter() - t_start  # image loading + checks, features, matching, SfM, verdict
+    t0 = time.perf_counter()
+    radial = estimate_radial(model, work_sizes, refine_focal=not focal_known, settings=settings.radial)
+    model = radial.pop("model")
+    say(progress, f"front end: radial lens term: {radial['why']}")
+    if radial["kept"]:
+        focal_source = join_focal_notes(focal_source, f"with a radial lens term ({radial['why']})")
+    seconds["radial"] = time.perf_counter() - t0
+    seconds["poses"] = time.perf_counter() - t_start  # image loading + checks, features, matching, SfM, verdict, lens
     keep = np.flatnonzero(model.registered)
     # Depth ranges from the most reliable points: tracks seen in 3+ views when there are enough, else
     # two-view points with a triangulation angle of 2 degrees or more (near-degenerate or wrong
@@ -269,9 +312,30 @@ def run_classical(paths, images, own_sizes: np.ndarray, hashes, settings: Fronte
             break
     intrinsics = scale_intrinsics(model.intrinsics, work_sizes, own_sizes)
     quality = {"pose_method": "features", "reprojection_error_px": float(model.reprojection_error_px),
-               "pose_image_size": [int(x) for x in work_sizes[0]], "focal_source": focal_source, **verdict}
+               "pose_image_size": [int(x) for x in work_sizes[0]], "focal_source": focal_source, **verdict,
+               "radial": {"kept": radial["kept"], "k1": round(radial["k1"], 5), "chi2_gain": round(radial["chi2_gain"], 2),
+                          "why": radial["why"]}}
+    distortion = np.zeros((len(keep), 6))
+    distortion[:, 0] = radial["k1"] if radial["kept"] else 0.0
+    lens_models = ["opencv" if radial["kept"] else "pinhole"] * len(keep)
+    return ClassicalPoses(keep, intrinsics[keep], model.cam_to_world[keep], points, failed, quality,
+                          lens_models=lens_models, distortion=distortion)
+
+
+def run_classical(paths, images, own_sizes: np.ndarray, hashes, settings: FrontendSettings, progress,
+                  seconds: Dict[str, float]) -> ScenePrior:
+    """:func:`classical_poses`, then the dense prior on the placed photos at their own size."""
+    own_sizes = np.asarray(own_sizes, dtype=np.int64)
+    poses = classical_poses(paths, images, own_sizes, settings, progress, seconds)
+    keep = poses.placed
+    photos = _full_size([paths[i] for i in keep], [images[i] for i in keep], own_sizes[keep], seconds)
+    lens_models = poses.lens_models or ["pinhole"] * len(keep)
+    distortion = poses.distortion if len(poses.distortion) == len(keep) else np.zeros((len(keep), 6))
+    # The dense stage sweeps the photos' pinhole views; assemble_prior puts depth back on the photos' pixels.
+    photos = [lens.pinhole_view(img, k, m, d) if lens.is_distorted(m, d) else img
+              for img, k, m, d in zip(photos, poses.intrinsics, lens_models, distortion)]
     return assemble_prior(
-        [paths[i] for i in keep], _full_size([paths[i] for i in keep], [images[i] for i in keep], own_sizes[keep], seconds),
-        [hashes[i] for i in keep], intrinsics[keep],
-        model.cam_to_world[keep], points, settings, "classical", seconds, failed, progress, quality=quality,
+        [paths[i] for i in keep], photos, [hashes[i] for i in keep], poses.intrinsics, poses.cam_to_world, poses.points,
+        settings, "classical", seconds, poses.unregistered, progress, quality=poses.quality, lens_models=lens_models,
+        distortion=distortion,
     )

@@ -18,17 +18,19 @@ import numpy as np
 from sparsepose_method.frontend.sfm import SparseModel, reprojection_errors
 
 
-def to_reconstruction(model: SparseModel, sizes: np.ndarray, focal_px: float):
+def to_reconstruction(model: SparseModel, sizes: np.ndarray, focal_px: float, radial: Optional[float] = None):
     """``(reconstruction, point_ids)``: one shared SIMPLE_PINHOLE camera of ``focal_px`` with the
-    principal point at the image centre (sizes ``(N, 2)``: all views must share the first view's
-    size, as the model's camera does), the registered views with their poses, every model point with
-    its track. ``point_ids[p]`` is the reconstruction's id of model point ``p``."""
+    principal point at the image centre (a SIMPLE_RADIAL one with coefficient ``radial`` where given;
+    sizes ``(N, 2)``: all views must share the first view's size, as the model's camera does), the
+    registered views with their poses, every model point with its track. ``point_ids[p]`` is the
+    reconstruction's id of model point ``p``."""
     import pycolmap
 
     width, height = (int(x) for x in sizes[0])
     rec = pycolmap.Reconstruction()
+    params = [float(focal_px), width / 2.0, height / 2.0] + ([] if radial is None else [float(radial)])
     rec.add_camera_with_trivial_rig(pycolmap.Camera(
-        model="SIMPLE_PINHOLE", width=width, height=height, params=[float(focal_px), width / 2.0, height / 2.0], camera_id=1))
+        model="SIMPLE_PINHOLE" if radial is None else "SIMPLE_RADIAL", width=width, height=height, params=params, camera_id=1))
     w2c = np.linalg.inv(model.cam_to_world)
     slot = np.zeros(len(model.obs_view), dtype=np.int64)  # index of each observation among its view's points2D
     for v in np.flatnonzero(model.registered):
@@ -47,15 +49,16 @@ def to_reconstruction(model: SparseModel, sizes: np.ndarray, focal_px: float):
     return rec, point_ids
 
 
-def adjust(rec, refine_focal: bool, loss_scale_px: float = 1.0, max_iterations: int = 50) -> None:
-    """pycolmap's global bundle adjustment of poses and points (and the focal when ``refine_focal``),
-    soft-L1 loss of scale ``loss_scale_px``, principal point held, one thread (in place)."""
+def adjust(rec, refine_focal: bool, loss_scale_px: float = 1.0, max_iterations: int = 50, refine_radial: bool = False) -> None:
+    """pycolmap's global bundle adjustment of poses and points (and the focal when ``refine_focal``, a
+    SIMPLE_RADIAL camera's coefficient when ``refine_radial``), soft-L1 loss of scale ``loss_scale_px``,
+    principal point held, one thread (in place)."""
     import pycolmap
 
     options = pycolmap.BundleAdjustmentOptions()
     options.refine_focal_length = bool(refine_focal)
     options.refine_principal_point = False
-    options.refine_extra_params = False
+    options.refine_extra_params = bool(refine_radial)
     options.print_summary = False
     options.ceres.loss_function_type = pycolmap.LossFunctionType.SOFT_L1
     options.ceres.loss_function_scale = float(loss_scale_px)
@@ -87,6 +90,32 @@ def soft_l1_cost(errors: np.ndarray, scale_px: float = 1.0) -> float:
     r""":math:`\frac{1}{2}\sum \delta^2 \, 2(\sqrt{1 + e^2/\delta^2} - 1)`, the cost :func:`adjust` minimizes."""
     d2 = float(scale_px) ** 2
     return float(0.5 * d2 * (2.0 * (np.sqrt(1.0 + errors**2 / d2) - 1.0)).sum())
+
+
+def radial_reprojection_errors(model: SparseModel, radial: float) -> np.ndarray:
+    """``(O,)`` pixel distances of ``model``'s observations from its points projected through a
+    SIMPLE_RADIAL lens (``u_d = u (1 + radial |u|^2)`` in normalized coordinates, COLMAP's and OpenCV's
+    ``k1``) with the model's pinhole intrinsics."""
+    w2c = np.linalg.inv(model.cam_to_world)[model.obs_view]
+    cam = np.einsum("oij,oj->oi", w2c[:, :3, :3], model.points[model.obs_point]) + w2c[:, :3, 3]
+    u = cam[:, :2] / np.maximum(cam[:, 2:3], 1e-12)
+    u = u * (1.0 + radial * (u**2).sum(axis=1, keepdims=True))
+    k = model.intrinsics[model.obs_view]
+    pixels = np.stack([k[:, 0, 0] * u[:, 0] + k[:, 0, 2], k[:, 1, 1] * u[:, 1] + k[:, 1, 2]], axis=1)
+    return np.linalg.norm(pixels - model.obs_uv, axis=1)
+
+
+def adjusted_with_radial(model: SparseModel, sizes: np.ndarray, refine_focal: bool) -> Tuple[SparseModel, float, float]:
+    """``model`` re-adjusted through a SIMPLE_RADIAL lens (coefficient free, started at 0; the focal free
+    when ``refine_focal``): ``(model with the new poses, points and focal, radial coefficient, soft-L1 cost)``.
+    The returned model's ``reprojection_error_px`` is measured through that lens."""
+    rec, ids = to_reconstruction(model, sizes, float(model.intrinsics[0, 0, 0]), radial=0.0)
+    adjust(rec, refine_focal=refine_focal, refine_radial=True)
+    radial = float(rec.camera(1).params[3])
+    out = read_back(model, rec, ids)
+    errors = radial_reprojection_errors(out, radial)
+    out = dataclasses.replace(out, reprojection_error_px=float(errors.mean()) if len(errors) else float("nan"))
+    return out, radial, soft_l1_cost(errors)
 
 
 def adjusted_at_focal(model: SparseModel, sizes: np.ndarray, focal_px: float) -> Tuple[SparseModel, float]:

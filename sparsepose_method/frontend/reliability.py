@@ -6,6 +6,7 @@ Map of this module:
   functions (tested alone).
 - :func:`focal_profile`: the model re-adjusted with its focal held at other values (pycolmap Ceres).
 - :func:`pair_rotation_disagreement_deg`: each pair's own two-view rotation against the joint model's.
+- :func:`held_focal_check`: whether the matches contradict a focal that was held (EXIF, or given).
 - :func:`assess_feature_model`: the evidence and verdict for a feature-matched model (may replace the
   focal by the camera prior when the matches do not pin it); :func:`silhouette_verdict` for poses placed
   from silhouettes.
@@ -64,6 +65,10 @@ class ReliabilitySettings:
     zooms (18 mm on APS-C is 27-29 mm)."""
     camera_prior_sigma: float = 0.47
     """Standard deviation of the prior in log focal (ln 1.6: 17-45 mm at one sigma)."""
+    held_focal_min_fit: float = 0.97
+    """A held focal (EXIF, given) that explains fewer than this fraction of the observations a
+    self-calibrated reconstruction explains is contradicted (:func:`held_focal_check`; calibration set:
+    right focals 0.99-1.09, wrong ones 0.77-0.95)."""
     rival_focal_ratio: float = 1.1
     """A focal start that converged at least this factor away from the chosen focal is a rival..."""
     rival_explained_fraction: float = 0.97
@@ -212,6 +217,42 @@ def focal_profile(model: SparseModel, sizes: np.ndarray, step: float) -> Dict[st
     return {"model": free, "chi2": chi2, "rotation_change_deg": turn, "half_width": half, "curvature": curvature}
 
 
+def held_focal_check(
+    held_model: SparseModel, free_model: SparseModel, settings: Optional["ReliabilitySettings"] = None, px: float = 0.5,
+) -> Dict[str, object]:
+    """Do the matches contradict the focal ``held_model`` was adjusted with held fixed (EXIF, or given)?
+
+    ``free_model`` is an independent reconstruction of the same matches with the focal self-calibrated.
+    The held focal is contradicted where it explains (reprojects within ``px`` pixels) fewer than
+    ``settings.held_focal_min_fit`` of the observations the free model explains.
+
+    Why observations and not the free focal's interval: three views' self-calibrated focal often sits
+    in the wrong one of several basins with a sharp curvature (horns' 3-view subsets: 0.93-0.96 x the
+    longer side, +-2-5%, against the calibrated 0.835), so a held focal outside that interval is not
+    wrong; and a free adjustment started at a wrong held focal stays near it (horns held 20% short moved
+    from 0.668 to 0.717). The count separates them on the calibration set
+    (``benchmarks/results/frontend_calibration.md``): held focals within 5% of the reference explained
+    0.99-1.09 of the free model's observations, focals 20-25% off or read from a crop's rewritten EXIF
+    0.77-0.95.
+
+    Returns ``{"contradicted": bool, "fit_ratio": held / free explained or None, "held_relative",
+    "free_relative": focal / longer side}``.
+
+    Convention: fewer than 3 views registered in either model, or fewer in the free model than in the
+    held one, is never a contradiction (``fit_ratio`` None).
+    """
+    from sparsepose_method.frontend.sfm import observations_explained
+
+    settings = settings or ReliabilitySettings()
+    out: Dict[str, object] = {"contradicted": False, "fit_ratio": None, "held_relative": float(held_model.focal_relative),
+                              "free_relative": float(free_model.focal_relative)}
+    if min(held_model.num_registered, free_model.num_registered) < 3 or free_model.num_registered < held_model.num_registered:
+        return out
+    ratio = observations_explained(held_model, px) / max(observations_explained(free_model, px), 1)
+    out.update(contradicted=bool(ratio < settings.held_focal_min_fit), fit_ratio=float(ratio))
+    return out
+
+
 def pair_rotation_disagreement_deg(
     model: SparseModel, sizes: np.ndarray, min_observations: int = 15, seed: int = 0
 ) -> Dict[Tuple[int, int], float]:
@@ -263,8 +304,13 @@ REMEDY_OVERLAP = "add photos between these views (neighbouring views at most ~30
 
 def assess_feature_model(
     model: SparseModel, sizes: np.ndarray, focal_known: bool, settings: Optional[ReliabilitySettings] = None,
+    free_model: Optional[SparseModel] = None,
 ) -> Dict[str, object]:
     """Evidence and verdict for a feature-matched model (``sizes`` ``(N, 2)`` at the pose working size).
+
+    ``free_model``: for a known (held) focal, the same matches reconstructed with the focal
+    self-calibrated, against which the held focal is checked (:func:`held_focal_check`); without it the
+    held focal is not checked.
 
     Returns ``{"model": the model to use, "reliable": bool, "reasons": [...], "remedies": [...],
     "focal_reliable": bool, "evidence": {...}}`` plus ``"focal_source"`` when the camera prior replaced
@@ -354,6 +400,19 @@ def assess_feature_model(
             else:
                 focal_source = (f"self-calibrated, not pinned by the matches (the {settings.camera_prior_f35_mm:g} mm camera "
                                 "prior does not move it: the data outweigh it)")
+    elif focal_known and free_model is not None:
+        check = held_focal_check(model, free_model, settings)
+        evidence["held_focal_relative"] = round(check["held_relative"], 4)
+        evidence["free_focal_relative"] = round(check["free_relative"], 4)
+        evidence["held_focal_fit_ratio"] = None if check["fit_ratio"] is None else round(check["fit_ratio"], 4)
+        if check["contradicted"]:
+            focal_reliable = False
+            reasons.append(f"the focal length held fixed ({check['held_relative']:.3f} x the longer side) explains "
+                           f"{100 * check['fit_ratio']:.0f}% of the observations a self-calibrated focal "
+                           f"({check['free_relative']:.3f}) explains (< {100 * settings.held_focal_min_fit:.0f}%): "
+                           "a wrong --focal, or EXIF of photos cropped after capture")
+            remedies.append("check the focal: --focal F (pixels of the photos) if you know it, or --exif-focal ignore "
+                            "if the photos were cropped")
     elif not focal_known:
         evidence["focal_interval_half_width"] = None
         focal_reliable = model.num_registered >= 3 and same_size

@@ -9,6 +9,7 @@ from typing import Callable, Dict, Literal, Optional
 
 from sparsepose_method.frontend.dense import DenseSettings
 from sparsepose_method.frontend.object_centric import ObjectCentricSettings
+from sparsepose_method.frontend.radial import RadialSettings
 from sparsepose_method.frontend.reliability import ReliabilitySettings
 from sparsepose_method.frontend.sfm import SfmSettings
 
@@ -69,6 +70,8 @@ class FrontendSettings:
     of cropped photos, the best is confirmed (held) only where every other reading explains less than
     this fraction of its observations (horns cropped to a square: the right reading 961, the stale 35 mm
     one 886, so it is refined from, not held)."""
+    radial: RadialSettings = field(default_factory=RadialSettings)
+    """classical backend: when a radial lens term (COLMAP's SIMPLE_RADIAL) is estimated and kept (:mod:`.radial`)."""
     reliability: ReliabilitySettings = field(default_factory=ReliabilitySettings)
     """Thresholds of the reliability verdict written to the prior's ``quality``."""
     dense: DenseSettings = field(default_factory=DenseSettings)

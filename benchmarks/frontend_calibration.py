@@ -295,13 +295,20 @@ def run_case(case: Case, data: Path) -> Dict[str, object]:
         focal_source=str(quality.get("focal_source", ""))[:160],
         pose_method=quality.get("pose_method"), seconds=round(seconds, 2),
         reasons=" | ".join(quality.get("reasons", []))[:300],
+        points_in_3_views=(quality.get("evidence") or {}).get("points_in_3_views"),
+        min_observations_per_view=min((quality.get("evidence") or {}).get("observations_per_view") or [0]),
+        pairs_checked=len((quality.get("evidence") or {}).get("pair_rotation_disagreement_deg") or {}),
+        held_focal_fit_ratio=(quality.get("evidence") or {}).get("held_focal_fit_ratio"),
+        profile_half_width=(quality.get("evidence") or {}).get("focal_profile_half_width"),
+        radial_k1=(quality.get("radial") or {}).get("k1") if (quality.get("radial") or {}).get("kept") else None,
     )
     return row
 
 
 COLUMNS = ["case", "scene", "views", "edit", "exif", "wrong_on_purpose", "verdict", "accurate", "registered", "rra5", "rta5",
            "rra15", "max_rotation_error_deg", "focal_error", "focal_half_width", "interval_contains", "focal_reliable",
-           "pose_method", "focal_source", "seconds", "reasons"]
+           "pose_method", "focal_source", "seconds", "reasons", "points_in_3_views", "min_observations_per_view",
+           "pairs_checked", "held_focal_fit_ratio", "profile_half_width", "radial_k1"]
 
 
 def read_rows(path: Path) -> List[Dict[str, str]]:
@@ -329,6 +336,10 @@ def summarize(rows: List[Dict[str, str]]) -> Dict[str, object]:
             out[(acc, verdict)] = sum(1 for r in rows if truth(r) == acc and r["verdict"] == verdict)
     stated = [r for r in rows if r["interval_contains"] in ("True", "False")]
     stated_reliable = [r for r in stated if r["verdict"] == "reliable"]
+    raw = [r for r in rows if r.get("profile_half_width") not in ("", None) and r["focal_error"] not in ("", None)]
+    out["profiles"] = len(raw)
+    out["profiles_contain"] = sum(abs(math.log1p(float(r["focal_error"]))) <= math.log1p(float(r["profile_half_width"])) + 1e-9
+                                  for r in raw)
     out["intervals"] = len(stated)
     out["intervals_contain"] = sum(r["interval_contains"] == "True" for r in stated)
     out["intervals_reliable"] = len(stated_reliable)
@@ -356,12 +367,16 @@ def write_markdown(rows: List[Dict[str, str]], path: Path, command: str, started
         f"of the accurate cases, {s[(True, 'reliable')]} of {s[(True, 'reliable')] + s[(True, 'unreliable')] + s[(True, 'error')]} "
         "were marked reliable.", "",
         "## Focal interval", "",
-        f"A focal interval (99% profile likelihood of the self-calibrated focal, `focal +-x%`) was measured on "
-        f"{s['intervals']} cases and contains the reference on {s['intervals_contain']} "
-        f"({100 * s['intervals_contain'] / max(s['intervals'], 1):.0f}%); the verdict states it (marks the focal "
-        f"pinned) on {s['intervals_reliable']}, where it contains the reference on {s['intervals_reliable_contain']} "
-        f"({100 * s['intervals_reliable_contain'] / max(s['intervals_reliable'], 1):.0f}%). Elsewhere the verdict says the "
-        "focal is not pinned and states no interval.", "",
+        f"The verdict states a focal interval (`focal +-x%` in its headline) only where it marks the result reliable "
+        f"with a self-calibrated focal: on {s['intervals_reliable']} cases, where it contains the reference on "
+        f"{s['intervals_reliable_contain']} ({100 * s['intervals_reliable_contain'] / max(s['intervals_reliable'], 1):.0f}%). "
+        "That interval is the 99% profile-likelihood half width combined in quadrature with a 2% error the profile "
+        "cannot see (`ReliabilitySettings.focal_model_error`: the lens, the principal point). The bare profile interval "
+        f"was measured on {s['profiles']} cases and contained the reference on {s['profiles_contain']} "
+        f"({100 * s['profiles_contain'] / max(s['profiles'], 1):.0f}%); with the 2% term on {s['intervals_contain']} of "
+        f"{s['intervals']}. So no interval is stated where the verdict is unreliable: it says the focal is not pinned, "
+        "or names the doubt, instead. A focal held from EXIF or given on the command line gets no interval either; "
+        "it is checked against a self-calibrated reconstruction of the same matches (`held_focal_fit_ratio`).", "",
         "## Cases", "",
     ]
     cols = ["case", "views", "verdict", "accurate", "registered", "rra5", "rta5", "max_rotation_error_deg", "focal_error",

@@ -1,6 +1,10 @@
 """Front-end benchmark: our classical backend vs plain pycolmap defaults on the 3-view standard splits.
 
-    python benchmarks/frontend_poses.py [--data ../shared/data] [--scenes fern lego dtu_scan24 temple]
+    python benchmarks/frontend_poses.py [--data ../shared/data] [--scenes fern horns ... wooden_bird]
+
+Default: all eight shared scenes (the paper's five, then the phone captures fox, beer_can, wooden_bird
+on their README's 3-view splits; their references are COLMAP on all frames, with a lens, so a pinhole
+focal a few percent off theirs can be right).
 
 Prints a table and writes ``benchmarks/results/frontend_poses.csv`` and ``.md`` (command, CPU model,
 date). Times are wall seconds on this machine; the baseline runs in the same command, so compare the
@@ -28,7 +32,7 @@ sys.path.insert(0, str(ROOT))
 
 from sparsepose_method.eval.depth_metrics import depth_accuracy, sample_depth  # noqa: E402
 from sparsepose_method.eval.pose_metrics import focal_error, pose_metrics  # noqa: E402
-from sparsepose_method.eval.splits import SCENE_FOLDERS, standard_split  # noqa: E402
+from sparsepose_method.eval.splits import SHARED_SCENES, scene_folder, standard_split  # noqa: E402
 from sparsepose_method.geometry import DegenerateAlignmentError, umeyama_sim3  # noqa: E402
 
 
@@ -421,7 +425,7 @@ def dense_seconds(seconds: dict):
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--data", type=Path, default=ROOT.parent / "shared" / "data")
-    parser.add_argument("--scenes", nargs="+", default=["fern", "horns", "lego", "dtu_scan24", "temple"])
+    parser.add_argument("--scenes", nargs="+", default=list(SHARED_SCENES))
     parser.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "frontend_poses")
     parser.add_argument("--depth-bias", action="store_true",
                         help="also diagnose the depth scale bias on fern and dtu_scan24 -> frontend_depth_bias.md")
@@ -441,7 +445,7 @@ def main() -> int:
             elif method == "ours_classical":
                 est, reg, seconds, prior = run_ours(gt)
             else:  # dense stage alone: ground-truth cameras through the given backend
-                est, reg, seconds, prior = run_ours(gt, "given", args.data / SCENE_FOLDERS[scene])
+                est, reg, seconds, prior = run_ours(gt, "given", scene_folder(scene, args.data))
             m = pose_metrics(est, gt.cam_to_world, reg)
             if method == "ours_given_gt_poses":  # poses are the ground truth here: no pose figures
                 m = {k: None for k in m}

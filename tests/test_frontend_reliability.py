@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -279,3 +280,47 @@ def test_the_right_focal_held_stays_reliable():
     poses = estimate_poses(gt.image_paths, settings, progress=None)
     assert poses.quality["reliable"], poses.quality["reasons"]
     assert poses.quality["evidence"]["held_focal_fit_ratio"] >= 0.97
+
+
+def test_views_chained_pair_by_pair_on_a_symmetric_object_are_not_reliable(tmp_path):
+    """The beer can's standard views (48-84 degrees apart around a rotationally symmetric can) cropped to
+    a square, with a camera's EXIF (33 mm equivalent, the uncropped 720 x 1280 frame): the focal comes
+    out right and every pair's own rotation agrees with the joint model, yet the rotations are up to
+    80 degrees off; only 2 points are seen by all three views. It used to be called reliable."""
+    from PIL import Image
+
+    from sparsepose_method.frontend.api import estimate_poses
+
+    gt = standard_split("beer_can", SHARED_DATA)
+    paths = []
+    for k, source in enumerate(gt.image_paths):
+        with Image.open(source) as img:
+            w, h = img.size
+            exif = Image.Exif()
+            exif.get_ifd(0x8769).update({0xA405: 33, 0xA002: w, 0xA003: h})
+            side = min(w, h)
+            img.crop(((w - side) // 2, (h - side) // 2, (w - side) // 2 + side, (h - side) // 2 + side)).save(
+                tmp_path / Path(source).name, quality=95, exif=exif.tobytes())
+        paths.append(tmp_path / Path(source).name)
+    poses = estimate_poses(paths, FrontendSettings(backend="classical", allow_partial=True), progress=None)
+    est = np.tile(np.eye(4), (3, 1, 1))
+    est[poses.placed] = poses.cam_to_world
+    registered = np.isin(np.arange(3), poses.placed)
+    assert pose_metrics(est, gt.cam_to_world, registered)["rra@15"] < 1.0  # the case is indeed wrong
+    assert not poses.quality["reliable"]
+    assert poses.quality["evidence"]["points_in_3_views"] < 30
+    assert any("seen by three or more views" in r for r in poses.quality["reasons"]), poses.quality["reasons"]
+
+
+def test_views_of_two_scenes_are_not_reliable():
+    """Two of fern's views and one of horns': whatever the matcher joins, the result is not reliable."""
+    from sparsepose_method.frontend.api import estimate_poses
+
+    fern, horns = standard_split("fern", SHARED_DATA), standard_split("horns", SHARED_DATA)
+    paths = list(fern.image_paths[:2]) + [horns.image_paths[0]]
+    try:
+        poses = estimate_poses(paths, FrontendSettings(backend="classical", allow_partial=True), progress=None)
+    except Exception as exc:  # a refusal with a message is an acceptable answer too
+        assert "could not register" in str(exc)
+        return
+    assert not poses.quality["reliable"], poses.quality

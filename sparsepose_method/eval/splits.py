@@ -35,13 +35,22 @@ CAPTURE_TRAIN_VIEWS: Dict[str, tuple] = {
 """The captures' 3-view splits (``shared/data/README.md``)."""
 
 
+SHARED_SCENES = tuple(SCENE_FOLDERS) + tuple(CAPTURE_FOLDERS)
+"""All eight shared scenes: the paper's five, then the three captures."""
+
+
+def scene_folder(scene: str, data_root: Path) -> Path:
+    """The folder of ``scene`` under the shared data root."""
+    return Path(data_root) / {**SCENE_FOLDERS, **CAPTURE_FOLDERS}[scene]
+
+
 def all_views(scene: str, data_root: Path) -> PosedViews:
     """Every view of ``scene`` with its reference camera (a capture's COLMAP model where it has one,
     with its lens, rather than the ``poses_bounds.npy`` beside it)."""
-    if scene in CAPTURE_FOLDERS:
-        folder = Path(data_root) / CAPTURE_FOLDERS[scene]
-        return read_posed_views(folder, "colmap" if (folder / "sparse").is_dir() else None)
-    return read_posed_views(Path(data_root) / SCENE_FOLDERS[scene])
+    folder = scene_folder(scene, data_root)
+    if scene in CAPTURE_FOLDERS and (folder / "sparse").is_dir():
+        return read_posed_views(folder, "colmap")
+    return read_posed_views(folder)
 
 
 def llff_train_views(num_images: int, num_views: int = 3, test_every: int = 8) -> List[int]:

@@ -42,8 +42,15 @@ class ReliabilitySettings:
     focal_step: float = 1.1
     """The focal profile holds the focal at the estimate divided and multiplied by this."""
     max_focal_half_width: float = 0.05
-    """The focal is pinned when the 99% profile-likelihood interval is within this relative half width
-    (the acceptance bound of 5%): fern 4.4%, horns 3.4% with self-calibration."""
+    """The focal is pinned when its stated interval (:func:`stated_half_width`) is within this relative
+    half width (the accuracy the verdict vouches for)."""
+    focal_model_error: float = 0.02
+    """Relative error of the focal that the profile cannot see, added in quadrature to its half width
+    (:func:`stated_half_width`): the profile assumes a pinhole with the principal point at the centre
+    and independent pixel noise, and a real lens breaks all three. On the calibration set
+    (``benchmarks/results/frontend_calibration.md``) the bare 99% profile interval contained the
+    reference on about half of the cases; on the cases the verdict otherwise marked reliable it fell
+    short by up to 1.9% (fox's 6 views: +2.0% against +-0.7%; its OpenCV lens bends the pinhole focal)."""
     max_rotation_per_focal_step_deg: float = 1.5
     """...and when a focal error of ``focal_step`` turns the median pair's relative rotation by at most
     this (standard 3 views: fern 0.6, horns 0.85, dtu_scan24 3.4-4.5 degrees, where the focal is 17%
@@ -59,6 +66,11 @@ class ReliabilitySettings:
     """Median triangulation angle below this: the baseline is too short for depth and focal."""
     min_views_per_observation: int = 30
     """A registered view with fewer observations than this is weakly placed."""
+    min_points_in_3_views: int = 30
+    """Fewest points tracked in three or more views. Without them each pair of views is placed on its
+    own matches and a wrong pair (a symmetric object, a wide step) fits as well as a right one: on the
+    calibration set the beer can cropped to a square, rotations 80 degrees off with every other check
+    passed, had 2; the accurate cases had 42-837."""
     camera_prior_f35_mm: float = 28.0
     """Camera prior used when the matches do not pin the focal: 28 mm full-frame equivalent (diagonal
     field of view 75 degrees), the main camera of most phones (24-28 mm) and the wide end of kit
@@ -69,8 +81,11 @@ class ReliabilitySettings:
     """A held focal (EXIF, given) that explains fewer than this fraction of the observations a
     self-calibrated reconstruction explains is contradicted (:func:`held_focal_check`; calibration set:
     right focals 0.99-1.09, wrong ones 0.77-0.95)."""
-    rival_focal_ratio: float = 1.1
-    """A focal start that converged at least this factor away from the chosen focal is a rival..."""
+    rival_focal_ratio: float = 1.05
+    """A focal start that converged at least this factor away from the chosen focal is a rival... (5%,
+    the accuracy the verdict vouches for: fern cropped to a square chose 1.197 x the side, 8% long, with
+    a start at 1.107, near the reference, explaining 99.5% as many observations; at 1.1 that start was
+    not a rival and the result was called reliable)"""
     rival_explained_fraction: float = 0.97
     """...when it explains at least this fraction of the chosen model's observations (fern: two starts
     at 0.82 and 0.95 x the longer side explain 1243 and 1259, 98.7%; which one wins has flipped between
@@ -124,6 +139,17 @@ def profile_half_width(log_steps: np.ndarray, chi2: np.ndarray, bound: float = C
     if not a > 0:
         return float("inf")
     return float(math.expm1(math.sqrt(bound / a)))
+
+
+def stated_half_width(profile_half_width: float, model_error: float) -> float:
+    r"""The focal interval the verdict states: the profile's relative half width and the error it cannot
+    see combined in quadrature in log space, :math:`e^{\sqrt{\ln(1+h)^2 + \ln(1+m)^2}} - 1`.
+
+    Convention: an unbounded profile (``inf``) stays unbounded; ``model_error`` 0 returns the profile's.
+    """
+    if not math.isfinite(profile_half_width):
+        return float("inf")
+    return float(math.expm1(math.hypot(math.log1p(profile_half_width), math.log1p(model_error))))
 
 
 def camera_prior_focal(
@@ -343,6 +369,19 @@ def assess_feature_model(
     if weak:
         reasons.append(f"views {weak} hold fewer than {settings.min_views_per_observation} observations")
         remedies.append(REMEDY_OVERLAP)
+    loop_points = int((np.bincount(model.obs_point, minlength=len(model.points)) >= 3).sum())
+    evidence["points_in_3_views"] = loop_points
+    if model.num_registered >= 3 and loop_points < settings.min_points_in_3_views:
+        reasons.append(f"only {loop_points} points are seen by three or more views (< {settings.min_points_in_3_views}): "
+                       "the views are chained pair by pair, so no view checks the others' poses")
+        remedies.append(REMEDY_OVERLAP)
+    missing = [int(v) for v in np.flatnonzero(~model.registered)]
+    if missing:
+        reasons.append(f"views {missing} could not be placed ({model.num_registered} of {len(model.registered)})")
+        remedies.append(REMEDY_OVERLAP)
+    if model.num_registered < 3:
+        # Two views are one relative pose: no third view, no loop, nothing to check it against.
+        reasons.append("only two views placed: their relative pose cannot be checked against a third view")
 
     focal_reliable = True
     same_size = bool((np.asarray(sizes) == np.asarray(sizes)[0]).all())
@@ -355,7 +394,7 @@ def assess_feature_model(
         explained = chosen_start_explained(model)  # rivals exist only where there were starts
         described = ", ".join(f"{m.focal_relative:.2f} explains {n}" for n, m in rivals)
         chosen = min([model] + [m for _, m in rivals], key=lambda m: abs(math.log(m.intrinsics[0, 0, 0] / prior_px)))
-        reasons.append(f"focal lengths far apart fit the matches about equally ({model.focal_relative:.2f} x the longer side "
+        reasons.append(f"focal lengths more than {100 * (settings.rival_focal_ratio - 1):.0f}% apart fit the matches about equally ({model.focal_relative:.2f} x the longer side "
                        f"explains {explained} observations, {described})")
         evidence["rival_focals_relative"] = [round(float(m.focal_relative), 4) for _, m in rivals]
         remedies.append(REMEDY_FOCAL)
@@ -366,7 +405,9 @@ def assess_feature_model(
     if not focal_known and model.num_registered >= 3 and same_size:
         profile = focal_profile(model, np.asarray(sizes), settings.focal_step)
         model = profile["model"]
-        evidence["focal_interval_half_width"] = round(profile["half_width"], 4) if math.isfinite(profile["half_width"]) else None
+        stated = stated_half_width(profile["half_width"], settings.focal_model_error)
+        evidence["focal_profile_half_width"] = round(profile["half_width"], 4) if math.isfinite(profile["half_width"]) else None
+        evidence["focal_interval_half_width"] = round(stated, 4) if math.isfinite(stated) else None
         evidence["focal_profile_chi2"] = [round(float(x), 2) for x in profile["chi2"]]
         # The typical pair (median), not the widest: with many views the widest pairs turn most.
         turns = [float(np.median(x)) if len(x) else 0.0 for x in profile["rotation_change_deg"]]
@@ -376,9 +417,9 @@ def assess_feature_model(
         evidence["focal_step"] = settings.focal_step
         turn = max(turns)
         step_pct = 100 * (settings.focal_step - 1)
-        if profile["half_width"] > settings.max_focal_half_width:
+        if stated > settings.max_focal_half_width:
             focal_reliable = False
-            width = "unbounded" if not math.isfinite(profile["half_width"]) else f"+-{100 * profile['half_width']:.0f}%"
+            width = "unbounded" if not math.isfinite(stated) else f"+-{100 * stated:.0f}%"
             reasons.append(f"the matches do not pin the focal length (99% interval {width}, > +-{100 * settings.max_focal_half_width:.0f}%)")
         if turn > settings.max_rotation_per_focal_step_deg:
             focal_reliable = False

@@ -243,7 +243,8 @@ def test_phone_capture_rows_mark_sampled_psnr_and_compare_with_the_ground_truth_
     table = phone_table(gt, methods, ("fox", "wooden_bird"))
     assert "| fox | sparsepose 5 min | 20.50 | – | 20.00 | 500 |" in table
     assert "| fox | nerfacto 5 min | 16.00ˢ | – | 16.00 | 500 |" in table
-    assert "| wooden_bird | – | not run |" in table
+    assert "| wooden_bird | sparsepose 20 min | not run | not run | not run | not run |" in table
+    assert "| fox | sparsepose 20 min | not run |" in table and "| wooden_bird | sparsepose-contracted" not in table
     assert "| fox | sparsepose 5 min | 18.50 | – | 18.00 | 19.50 | 500 |" in phone_table(posefree, methods, ("fox",), refined=True)
     goals = phone_goals_table(gt, posefree, ("fox", "beer_can"))
     assert "| PSNR, ground-truth cameras, 5 min | fox | 20.50 dB | ≥ 20 dB | met |" in goals

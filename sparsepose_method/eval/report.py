@@ -331,17 +331,18 @@ def phone_methods(runs: Sequence[Dict], methods: Sequence[str] = RUN_ORDER) -> L
 def phone_table(runs: Sequence[Dict], methods: Sequence[str], scenes: Sequence[str], refined: bool = False) -> str:
     """One row per scene and method that ran: PSNR (full images, else the sampled pixels, marked), SSIM,
     PSNR on the same sampled held-out pixels every run has (the equal-pixel comparison), with ``refined``
-    (pose-free) the PSNR after test-time pose refinement, and the iterations the budget gave; a scene
-    without any run gets one "not run" row. Conventions as in :func:`nvs_table`."""
+    (pose-free) the PSNR after test-time pose refinement, and the iterations the budget gave. The
+    standard runs (``RUN_ORDER``) get a row on every scene, "not run" where missing; other methods (benchmark
+    variants) only where they ran. Conventions as in :func:`nvs_table`."""
     by_scene = {r["scene"]: {f["method"]: f for f in r["finals"]} for r in runs}
     columns = ["PSNR ↑", "SSIM ↑", "sampled PSNR ↑"] + (["refined PSNR ↑"] if refined else []) + ["iterations"]
     lines = ["| scene | method | " + " | ".join(columns) + " |", "|" + "---|" * (2 + len(columns))]
     for scene in scenes:
-        ran = [m for m in methods if m in by_scene.get(scene, {})]
-        if not ran:
-            lines.append(f"| {scene} | – | " + " | ".join([NOT_RUN] * len(columns)) + " |")
-        for method in ran:
-            final = by_scene[scene][method]
+        for method in [m for m in methods if m in RUN_ORDER or m in by_scene.get(scene, {})]:
+            final = by_scene.get(scene, {}).get(method)
+            if final is None:
+                lines.append(f"| {scene} | {method} | " + " | ".join([NOT_RUN] * len(columns)) + " |")
+                continue
             cells = [_psnr_or_sampled(final), _metric_cell(final, "ssim"), _metric_cell(final, "psnr_sampled")]
             if refined:
                 cells.append(_psnr_or_sampled(final, "_refined"))

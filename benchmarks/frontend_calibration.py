@@ -238,7 +238,7 @@ def make_photos(case: Case, gt: PosedViews, folder: Path, prefix: str = "") -> T
 # -------------------------------------------------------------------------------------------- a run
 
 
-def run_case(case: Case, data: Path) -> Dict[str, object]:
+def run_case(case: Case, data: Path, radial: bool = True) -> Dict[str, object]:
     from sparsepose_method.frontend.api import FrontendSettings, estimate_poses
 
     views = all_views(case.scene, data)
@@ -255,6 +255,7 @@ def run_case(case: Case, data: Path) -> Dict[str, object]:
             more, _ = make_photos(Case("other", case.other_scene[0], case.other_scene[1]), extra, folder, prefix="z")
             paths += more
         settings = FrontendSettings(backend="classical", allow_partial=True)
+        settings.radial.enabled = radial
         if case.focal_factor is not None:
             # FrontendSettings' focal is in pixels of the photos as written.
             settings.sfm = dataclasses.replace(settings.sfm, focal=float(ref_k[0, 0, 0]) * case.focal_factor, fix_focal=True)
@@ -400,7 +401,8 @@ def write_markdown(rows: List[Dict[str, str]], path: Path, command: str, started
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--data", type=Path, default=ROOT.parent / "shared" / "data")
-    parser.add_argument("--only", default="", help="run only cases whose name contains this")
+    parser.add_argument("--only", default="", help="run only cases whose name contains one of these (comma-separated)")
+    parser.add_argument("--radial", choices=["on", "off"], default="on", help="the front end's radial lens term (A/B)")
     parser.add_argument("--fresh", action="store_true", help="start over (the CSV is moved aside, not deleted)")
     parser.add_argument("--out", type=Path, default=RESULTS / "frontend_calibration")
     args = parser.parse_args()
@@ -409,12 +411,13 @@ def main() -> None:
         csv_path.rename(csv_path.with_suffix(f".csv.{int(time.time())}.bak"))
     done = {r["case"] for r in read_rows(csv_path)}
     started = dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds")
-    cases = [c for c in build_cases(args.data) if args.only in c.name]
+    wanted = [w for w in args.only.split(",") if w] or [""]
+    cases = [c for c in build_cases(args.data) if any(w in c.name for w in wanted)]
     print(f"{len(cases)} cases, {len(done & {c.name for c in cases})} already done")
     for case in cases:
         if case.name in done:
             continue
-        row = run_case(case, args.data)
+        row = run_case(case, args.data, radial=args.radial == "on")
         append_row(csv_path, row)
         print(f"{row['case']:40s} {row['verdict']:10s} accurate={row['accurate']} focal={row.get('focal_error')} "
               f"+-{row.get('focal_half_width')} {row.get('seconds')} s  {row.get('reasons', '')[:100]}", flush=True)

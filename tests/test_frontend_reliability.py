@@ -41,6 +41,16 @@ def test_profile_half_width_inverts_a_quadratic_profile():
     assert profile_half_width(steps, -np.ones(2)) == math.inf
 
 
+def test_stated_half_width_adds_the_unseen_error_in_quadrature():
+    from sparsepose_method.frontend.reliability import stated_half_width
+
+    assert stated_half_width(0.03, 0.0) == pytest.approx(0.03)
+    expected = math.expm1(math.hypot(math.log1p(0.03), math.log1p(0.02)))
+    assert stated_half_width(0.03, 0.02) == pytest.approx(expected)
+    assert 0.03 < stated_half_width(0.03, 0.02) < 0.05
+    assert math.isinf(stated_half_width(float("inf"), 0.02))
+
+
 def test_focal_notes_join_in_order_and_skip_empty_ones():
     assert join_focal_notes("from EXIF", None, "", "camera prior moved it") == "from EXIF; camera prior moved it"
     assert join_focal_notes(None, "") == ""
@@ -324,3 +334,20 @@ def test_views_of_two_scenes_are_not_reliable():
         assert "could not register" in str(exc)
         return
     assert not poses.quality["reliable"], poses.quality
+
+
+def test_held_focal_check_compares_observations_explained():
+    import dataclasses
+
+    from sparsepose_method.frontend.reliability import held_focal_check
+    from test_frontend_radial import _views_through_lens
+
+    free = _views_through_lens(0.0)
+    same = held_focal_check(free, free)
+    assert same["fit_ratio"] == pytest.approx(1.0) and not same["contradicted"]
+    wrong = dataclasses.replace(free, intrinsics=free.intrinsics * np.array([0.8, 0.8, 1.0])[:, None], focal_relative=free.focal_relative * 0.8)
+    check = held_focal_check(wrong, free)
+    assert check["contradicted"] and check["fit_ratio"] < 0.5
+    assert check["held_relative"] == pytest.approx(free.focal_relative * 0.8)
+    two = dataclasses.replace(wrong, registered=np.array([True, True, False]))
+    assert held_focal_check(two, free) == {**check, "contradicted": False, "fit_ratio": None}

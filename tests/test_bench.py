@@ -253,3 +253,34 @@ def test_phone_capture_rows_mark_sampled_psnr_and_compare_with_the_ground_truth_
     assert "| pose-free (as trained) minus ground-truth cameras, 5 min | fox | -2.00 dB | ≥ -1.5 dB | missed by 0.50 dB |" in goals
     assert "| pose-free (after test-time pose refinement) minus ground-truth cameras, 5 min | fox | -1.00 dB | ≥ -1.5 dB | met |" in goals
     assert "| PSNR, ground-truth cameras, 5 min | beer_can | not run |" in goals
+
+
+def test_depth_error_against_a_prior_larger_than_the_training_images():
+    """The prior at the photos' size and the cameras downscaled (the phone captures: 960 px prior, 480 px
+    training): the prior's pixels are read at the camera's pixels scaled to the map, so a model that
+    renders the prior exactly has no error (before, the prior's pixel indices were used as camera pixels)."""
+    import numpy as np
+    import torch
+    from nerfstudio.cameras.cameras import Cameras
+
+    from sparsepose_method.eval.progress import depth_error_against_prior
+
+    height, width = 12, 8
+    cameras = Cameras(camera_to_worlds=torch.eye(4)[None, :3], fx=10.0, fy=10.0, cx=width / 2, cy=height / 2,
+                      width=width, height=height)
+    rows = (np.arange(2 * height, dtype=np.float32) + 0.5) / (2 * height)
+    prior = np.repeat((1.0 + rows)[:, None], 2 * width, axis=1)  # z-depth 1 + row / height, at twice the size
+
+    class PriorModel:
+        """Renders z = 1 + v / height at the camera pixel row v its ray goes through."""
+        device = torch.device("cpu")
+
+        def __call__(self, bundle):
+            d = bundle.directions
+            v = height / 2 + 10.0 * d[:, 1] / d[:, 2]  # OpenGL camera: pixel rows go down -y, it looks along -z
+            z = 1.0 + v / height
+            norms = bundle.metadata.get("directions_norm") if bundle.metadata else None
+            return {"expected_depth": z[:, None] * (norms if norms is not None else 1.0)}
+
+    error = depth_error_against_prior(PriorModel(), cameras, [prior], num_rays=256)
+    assert error is not None and error < 1e-4

@@ -70,7 +70,9 @@ def depth_error_against_prior(
     Args:
         model: a nerfstudio model whose outputs include ``expected_depth`` (or ``depth``) ray distances.
         cameras: the training ``Cameras`` (``N``), in the same frame as ``depth_maps``.
-        depth_maps: ``N`` float ``(H_i, W_i)`` prior z-depths, NaN where unknown.
+        depth_maps: ``N`` float ``(H_i, W_i)`` prior z-depths, NaN where unknown; a map at another size
+            than its camera (the prior at the photos' size, training downscaled) is read at the camera's
+            pixels scaled to the map.
 
     Returns:
         ``median(|z_rendered - z_prior| / z_prior)`` over valid pixels, or None when none is valid. The
@@ -84,7 +86,9 @@ def depth_error_against_prior(
         if len(valid) == 0:
             continue
         pick = valid[generator.integers(0, len(valid), size=min(per_image, len(valid)))]
-        coords.append(pick + 0.5)
+        # Map pixel centres to the camera's pixels (the prior may be at the photos' full size).
+        scale = np.array([float(cameras.height[i]) / depth.shape[0], float(cameras.width[i]) / depth.shape[1]])
+        coords.append((pick + 0.5) * scale)
         cams.append(np.full(len(pick), i))
         priors.append(depth[pick[:, 0], pick[:, 1]])
     if not coords:

@@ -427,6 +427,29 @@ def main() -> None:
     command = "python benchmarks/frontend_calibration.py" + "".join(f" {shlex.quote(a)}" for a in sys.argv[1:])
     text = write_markdown(rows, md_path, command, started)
     print(text.split("## Cases")[0])
+    main_csv = RESULTS / "frontend_calibration.csv"
+    if args.radial == "off" and main_csv.exists() and csv_path != main_csv:
+        print(write_radial_comparison(read_rows(main_csv), rows, md_path.with_name(md_path.stem + "_comparison.md"), command))
+
+
+def write_radial_comparison(with_radial: List[Dict[str, str]], without: List[Dict[str, str]], path: Path, command: str) -> str:
+    """Per case run both ways: where the radial term was kept, its coefficient, the focal error and
+    the verdict with and without it."""
+    by_case = {r["case"]: r for r in with_radial}
+    lines = ["# The radial lens term, on and off (issue 26)", "", "```", f"command: {command}", f"machine: {cpu_model()}",
+             "```", "", "The cases of the calibration set where the radial term was kept "
+             "(`benchmarks/results/frontend_calibration.csv`), run again with `--radial off`.", "",
+             "| case | k1 kept | focal error, radial on | off | verdict on | off | accurate on | off |", "|---|---|---|---|---|---|---|---|"]
+    for r in without:
+        on = by_case.get(r["case"])
+        if on is None or not on.get("radial_k1"):
+            continue
+        fmt = lambda v: "-" if v in ("", None) else f"{100 * float(v):+.2f}%"  # noqa: E731
+        lines.append(f"| {r['case']} | {float(on['radial_k1']):+.4f} | {fmt(on['focal_error'])} | {fmt(r['focal_error'])} | "
+                     f"{on['verdict']} | {r['verdict']} | {on['accurate']} | {r['accurate']} |")
+    text = "\n".join(lines) + "\n"
+    path.write_text(text)
+    return text
 
 
 if __name__ == "__main__":

@@ -390,7 +390,7 @@ def write_markdown(rows: List[Dict[str, str]], path: Path, command: str, started
             if c in ("rra5", "rta5") and v not in ("", None):
                 v = f"{100 * float(v):.0f}%"
             elif c in ("focal_error", "focal_half_width") and v not in ("", None):
-                v = f"{100 * float(v):+.1f}%" if c == "focal_error" else f"{100 * float(v):.1f}%"
+                v = f"{100 * float(v):+.1f}%" if c == "focal_error" else (f"{100 * float(v):.1f}%" if float(v) <= 10 else "> 1000%")
             cells.append(str(v).replace("|", "/"))
         lines.append("| " + " | ".join(cells) + " |")
     text = "\n".join(lines) + "\n"

@@ -85,3 +85,31 @@ def test_two_views_are_not_estimated():
     model.registered[2] = False
     result = estimate_radial(model, np.tile(SIZE, (3, 1)), refine_focal=False)
     assert not result["kept"] and "not estimated" in result["why"]
+
+
+def test_a_kept_radial_term_goes_into_the_prior_and_back(tmp_path):
+    """fox's six views spread over the calibration set's span (instant-ngp's fox: an OpenCV lens): the
+    matches pin a radial term, and the prior carries it per view (lens ``opencv``, ``k1`` first in
+    nerfstudio's order), through save and load, with depth on the photos' own pixels."""
+    from sparsepose_method.eval.splits import all_views
+    from sparsepose_method.frontend.api import FrontendSettings, estimate_prior
+    from sparsepose_method.frontend.dense import DenseSettings
+    from sparsepose_method.frontend.scene_prior import load_prior, save_prior
+
+    from conftest import SHARED_DATA
+
+    views = all_views("fox", SHARED_DATA)
+    names = ["0001.jpg", "0004.jpg", "0007.jpg", "0012.jpg", "0017.jpg", "0021.jpg"]  # the calibration set's fox/six
+    paths = [views.image_paths[views.index_of(n)] for n in names]
+    settings = FrontendSettings(backend="classical", dense=DenseSettings(max_side=64, num_depths=8))
+    prior = estimate_prior(paths, settings, progress=None)
+    radial = prior.quality["radial"]
+    assert radial["kept"], radial["why"]
+    assert prior.lens_models == ["opencv"] * 6
+    np.testing.assert_allclose(prior.distortion[:, 0], radial["k1"], atol=1e-5)  # quality rounds to 5 decimals
+    assert not prior.distortion[:, 1:].any()
+    assert prior.depths[0].shape[:2] == tuple(prior.image_sizes()[0][::-1])  # on the photos' own pixels
+    save_prior(prior, tmp_path / "prior")
+    again = load_prior(tmp_path / "prior")
+    assert again.lens_models == prior.lens_models
+    np.testing.assert_allclose(again.distortion, prior.distortion)

@@ -419,7 +419,7 @@ def assess_feature_model(
         step_pct = 100 * (settings.focal_step - 1)
         if stated > settings.max_focal_half_width:
             focal_reliable = False
-            width = "unbounded" if not math.isfinite(stated) else f"+-{100 * stated:.0f}%"
+            width = "unbounded" if not stated <= 10.0 else f"+-{100 * stated:.0f}%"  # beyond 1000%: no bound to speak of
             reasons.append(f"the matches do not pin the focal length (99% interval {width}, > +-{100 * settings.max_focal_half_width:.0f}%)")
         if turn > settings.max_rotation_per_focal_step_deg:
             focal_reliable = False

@@ -8,7 +8,9 @@ three phone captures) and from variants made of them on the fly in a temporary f
 
 - view sets: the standard 3-view split, other 3-view sets at a short and a wide baseline, 4 and 6
   spread-out views;
-- photos cropped (centre square; 75% of the longer side, off centre) and resized to half;
+- photos cropped (centre square; 75% of the longer side, off centre) and resized to half; the phone
+  captures' and DTU's frames also resized to 720 px on the longer side (a common download and export
+  size; between 512 and 800 px SIFT upsamples them), every view set;
 - EXIF as a camera writes it (``FocalLengthIn35mmFilm`` from the reference focal, rounded to a whole
   millimetre as cameras do, and ``PixelX/YDimension``) on scenes that have none, then stripped, kept
   stale after a crop, rewritten by an editor after a crop (``PixelX/YDimension`` = the crop), or
@@ -67,7 +69,8 @@ class Case:
     scene: str
     views: Tuple[str, ...]
     edit: str = "none"
-    """``none``, ``crop-square`` (centred), ``crop-band`` (75% of the longer side, off centre), ``resize-half``."""
+    """``none``, ``crop-square`` (centred), ``crop-band`` (75% of the longer side, off centre), ``resize-half``,
+    ``resize-720`` (720 px on the longer side)."""
     exif: str = "as-is"
     """``as-is`` (the files' own), ``strip``, ``synthetic`` (a camera's EXIF from the reference focal,
     written before the edit, so it is stale after a crop and kept after a resize), ``rewritten`` (as
@@ -129,6 +132,10 @@ def build_cases(data: Path) -> List[Case]:
         cases.append(Case(f"{scene}/crop-square", scene, std, "crop-square", tags=["crop"]))
         cases.append(Case(f"{scene}/crop-band", scene, std, "crop-band", tags=["crop"]))
         cases.append(Case(f"{scene}/resize-half", scene, std, "resize-half", tags=["resize"]))
+    for scene in ("dtu_scan24", "fox", "beer_can", "wooden_bird"):
+        for set_name, names in sets[scene].items():
+            if len(set(names)) >= 3:
+                cases.append(Case(f"{scene}/{set_name}-720", scene, names, "resize-720", tags=["resize", "views"]))
     # EXIF: a camera's tags on scenes that have none (lego and temple are renders / a lab rig: no camera EXIF).
     for scene in ("fern", "dtu_scan24", "fox", "beer_can", "wooden_bird"):
         std = sets[scene]["standard"]
@@ -217,8 +224,9 @@ def make_photos(case: Case, gt: PosedViews, folder: Path, prefix: str = "") -> T
             image = image.crop(box)
             K[0, 2] -= box[0]
             K[1, 2] -= box[1]
-        elif case.edit == "resize-half":
-            new = (size[0] // 2, size[1] // 2)
+        elif case.edit.startswith("resize"):
+            scale = 0.5 if case.edit == "resize-half" else 720 / max(size)
+            new = (int(round(size[0] * scale)), int(round(size[1] * scale)))
             image = image.resize(new, Image.LANCZOS)
             K[:2] *= np.array([[new[0] / size[0]], [new[1] / size[1]]])
         if exif is not None and case.exif == "rewritten":
@@ -302,14 +310,28 @@ def run_case(case: Case, data: Path, radial: bool = True) -> Dict[str, object]:
         held_focal_fit_ratio=(quality.get("evidence") or {}).get("held_focal_fit_ratio"),
         profile_half_width=(quality.get("evidence") or {}).get("focal_profile_half_width"),
         radial_k1=(quality.get("radial") or {}).get("k1") if (quality.get("radial") or {}).get("kept") else None,
+        **focal_start_stats((quality.get("evidence") or {}).get("focal_starts"), (quality.get("evidence") or {}).get("chosen_start_focal_relative")),
     )
     return row
+
+
+def focal_start_stats(starts: Optional[List[List[float]]], chosen: Optional[float]) -> Dict[str, object]:
+    """From the verdict's ``focal_starts`` (``[[focal / longer side, observations explained], ...]``):
+    how many starts ended within 2% of the chosen focal, and the best fraction of the chosen start's
+    observations that a start ending more than 5% away explains (empty without starts)."""
+    if not starts or chosen is None:
+        return {"starts_agreeing": None, "far_start_best_fraction": None}
+    best = max((n for f, n in starts if abs(f - chosen) <= 1e-4), default=None)
+    agreeing = sum(abs(math.log(f / chosen)) <= math.log(1.02) for f, _ in starts)
+    far = [n for f, n in starts if abs(math.log(f / chosen)) >= math.log(1.05)]
+    return {"starts_agreeing": f"{agreeing}/{len(starts)}", "far_start_best_fraction": round(max(far) / best, 4) if far and best else None}
 
 
 COLUMNS = ["case", "scene", "views", "edit", "exif", "wrong_on_purpose", "verdict", "accurate", "registered", "rra5", "rta5",
            "rra15", "max_rotation_error_deg", "focal_error", "focal_half_width", "interval_contains", "focal_reliable",
            "pose_method", "focal_source", "seconds", "reasons", "points_in_3_views", "min_observations_per_view",
-           "pairs_checked", "held_focal_fit_ratio", "profile_half_width", "radial_k1"]
+           "pairs_checked", "held_focal_fit_ratio", "profile_half_width", "radial_k1", "starts_agreeing",
+           "far_start_best_fraction"]
 
 
 def read_rows(path: Path) -> List[Dict[str, str]]:

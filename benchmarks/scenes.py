@@ -57,9 +57,13 @@ SCENES = {
     "fox": Scene("fox", "fox_ngp", ("0002.jpg", "0009.jpg", "0019.jpg"), (0, 4, 10, 16), 480, "images",
                  "instant-ngp fox (transforms.json, OPENCV lens) at 270x480; training 0002, 0009, 0019; "
                  "test 0001, 0005, 0014, 0022"),
-    "beer_can": Scene("beer_can", "beer_can_colmap", ("0000.jpg", "0011.jpg", "0023.jpg"), (68, 5, 17, 26), 480, "images",
-                      "beer can (COLMAP sparse/0, SIMPLE_RADIAL lens) at 270x480; training 0000, 0011, 0023; "
-                      "test 0068, 0005, 0017, 0026", scene_format="colmap"),
+    # Train and test inside frames 0014-0034, where the reference cameras are consistent
+    # (sparsepose_method.eval.splits.REFERENCE_SEGMENTS): steps of about 25 degrees; held out 8 degrees
+    # before 0017, in each gap (6.5 degrees after 0017, 9.4 before 0023), 10 degrees beyond 0023.
+    "beer_can": Scene("beer_can", "beer_can_colmap", ("0017.jpg", "0020.jpg", "0023.jpg"), (16, 18, 22, 24), 480, "images",
+                      "beer can (COLMAP sparse/0, SIMPLE_RADIAL lens) at 270x480; training 0017, 0020, 0023; "
+                      "test 0016, 0018, 0022, 0024 (inside 0014-0034, where the reference is consistent)",
+                      scene_format="colmap"),
     # 544x960 photos halved; steps of about 25 degrees; held out 6.5 degrees before 022, about midway in
     # each gap (10.6 / 14 and 11 / 14 degrees), 7.3 degrees beyond 044 (viewing directions, COLMAP poses).
     "wooden_bird": Scene("wooden_bird", "wooden_bird_colmap", ("022.jpg", "032.jpg", "044.jpg"), (15, 26, 38, 47), 480,

@@ -12,7 +12,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from sparsepose_method.eval.pose_metrics import focal_error, pose_metrics
-from sparsepose_method.eval.splits import standard_split
+from sparsepose_method.eval.splits import all_views, standard_split
 from sparsepose_method.frontend.classical import features_and_matches, sparse_model
 from sparsepose_method.frontend.features import ImageFeatures, retrieval_pairs
 from sparsepose_method.frontend.sfm import SparseModel
@@ -292,34 +292,47 @@ def test_the_right_focal_held_stays_reliable():
     assert poses.quality["evidence"]["held_focal_fit_ratio"] >= 0.97
 
 
-def test_views_chained_pair_by_pair_on_a_symmetric_object_are_not_reliable(tmp_path):
-    """The beer can's standard views (48-84 degrees apart around a rotationally symmetric can) cropped to
-    a square, with a camera's EXIF (33 mm equivalent, the uncropped 720 x 1280 frame): the focal comes
-    out right and every pair's own rotation agrees with the joint model, yet the rotations are up to
-    80 degrees off; only 2 points are seen by all three views. It used to be called reliable."""
+def test_views_chained_pair_by_pair_are_not_reliable(tmp_path):
+    """Frames 0000, 0011 and 0023 of the beer can (the README's split, 48-84 degrees apart around a
+    rotationally symmetric can) cropped to a square, with a camera's EXIF (33 mm equivalent, the
+    uncropped 720 x 1280 frame): each pair is placed on its own matches and only 2 points are seen by
+    all three views, so no view checks the other two. It used to be called reliable. (The reference
+    cannot say whether these poses are right: its cameras break between 0013 and 0014, between these
+    frames, ``splits.REFERENCE_SEGMENTS``.)"""
     from PIL import Image
 
+    from sparsepose_method.eval.splits import scene_folder
     from sparsepose_method.frontend.api import estimate_poses
 
-    gt = standard_split("beer_can", SHARED_DATA)
     paths = []
-    for k, source in enumerate(gt.image_paths):
-        with Image.open(source) as img:
+    for name in ("0000.jpg", "0011.jpg", "0023.jpg"):
+        with Image.open(scene_folder("beer_can", SHARED_DATA) / "images" / name) as img:
             w, h = img.size
             exif = Image.Exif()
             exif.get_ifd(0x8769).update({0xA405: 33, 0xA002: w, 0xA003: h})
             side = min(w, h)
             img.crop(((w - side) // 2, (h - side) // 2, (w - side) // 2 + side, (h - side) // 2 + side)).save(
-                tmp_path / Path(source).name, quality=95, exif=exif.tobytes())
-        paths.append(tmp_path / Path(source).name)
+                tmp_path / name, quality=95, exif=exif.tobytes())
+        paths.append(tmp_path / name)
     poses = estimate_poses(paths, FrontendSettings(backend="classical", allow_partial=True), progress=None)
-    est = np.tile(np.eye(4), (3, 1, 1))
-    est[poses.placed] = poses.cam_to_world
-    registered = np.isin(np.arange(3), poses.placed)
-    assert pose_metrics(est, gt.cam_to_world, registered)["rra@15"] < 1.0  # the case is indeed wrong
+    assert len(poses.placed) == 3
     assert not poses.quality["reliable"]
     assert poses.quality["evidence"]["points_in_3_views"] < 30
     assert any("seen by three or more views" in r for r in poses.quality["reasons"]), poses.quality["reasons"]
+
+
+def test_the_beer_can_reference_is_read_only_where_it_is_consistent():
+    """The beer can's COLMAP cameras turn by about 170 degrees between neighbouring video frames at
+    three places (0013/0014 first); all_views keeps the consistent part, so no benchmark compares poses
+    across a break: no step between neighbouring frames there exceeds 15 degrees (median 9)."""
+    from sparsepose_method.geometry import rotation_angle_deg
+
+    views = all_views("beer_can", SHARED_DATA)
+    assert views.names[0] == "0014.jpg" and views.names[-1] == "0034.jpg"
+    c2w = views.cam_to_world
+    steps = [float(rotation_angle_deg(c2w[i][:3, :3].T @ c2w[i + 1][:3, :3])) for i in range(len(views) - 1)]
+    assert max(steps) < 15.0, steps
+    assert set(standard_split("beer_can", SHARED_DATA).names) <= set(views.names)
 
 
 def test_views_of_two_scenes_are_not_reliable():

@@ -29,10 +29,23 @@ transforms.json); their reference cameras are reconstructions on all frames, not
 
 CAPTURE_TRAIN_VIEWS: Dict[str, tuple] = {
     "fox": ("0002.jpg", "0009.jpg", "0019.jpg"),
-    "beer_can": ("0000.jpg", "0011.jpg", "0023.jpg"),
+    "beer_can": ("0017.jpg", "0020.jpg", "0023.jpg"),
     "wooden_bird": ("022.jpg", "032.jpg", "044.jpg"),
 }
-"""The captures' 3-view splits (``shared/data/README.md``)."""
+"""The captures' 3-view splits: ``shared/data/README.md``'s, except the beer can's (see
+:data:`REFERENCE_SEGMENTS`): its README split 0000, 0011, 0023 straddles a break in the reference;
+0017, 0020, 0023 are about 25 degrees apart in the consistent part, like the other captures' steps."""
+
+REFERENCE_SEGMENTS: Dict[str, tuple] = {
+    "beer_can": ("0014.jpg", "0034.jpg"),
+}
+"""First and last frame of the part of a capture whose reference cameras agree with one another.
+The beer can's COLMAP model turns its camera by 173.6, 170.4 and 166.8 degrees between the frames
+0013/0014, 0034/0035 and 0052/0053, which are next to each other in the video and show nearly the
+same view (median step 9.3 degrees; the classical front end on frames 0006-0021 finds 7.1 degrees
+for 0013 -> 0014 and every other step within 0.3 degrees of the reference's): the model is four
+pieces placed about 170 degrees apart, and poses compared across a break are wrong by that much.
+:func:`all_views` keeps the longest consistent piece, 0014-0034 (176 degrees of the walk)."""
 
 
 SHARED_SCENES = tuple(SCENE_FOLDERS) + tuple(CAPTURE_FOLDERS)
@@ -46,11 +59,17 @@ def scene_folder(scene: str, data_root: Path) -> Path:
 
 def all_views(scene: str, data_root: Path) -> PosedViews:
     """Every view of ``scene`` with its reference camera (a capture's COLMAP model where it has one,
-    with its lens, rather than the ``poses_bounds.npy`` beside it)."""
+    with its lens, rather than the ``poses_bounds.npy`` beside it), within its consistent part
+    (:data:`REFERENCE_SEGMENTS`) where the reference has breaks."""
     folder = scene_folder(scene, data_root)
     if scene in CAPTURE_FOLDERS and (folder / "sparse").is_dir():
-        return read_posed_views(folder, "colmap")
-    return read_posed_views(folder)
+        views = read_posed_views(folder, "colmap")
+    else:
+        views = read_posed_views(folder)
+    if scene in REFERENCE_SEGMENTS:
+        first, last = (views.index_of(name) for name in REFERENCE_SEGMENTS[scene])
+        views = views.subset(list(range(first, last + 1)))
+    return views
 
 
 def llff_train_views(num_images: int, num_views: int = 3, test_every: int = 8) -> List[int]:

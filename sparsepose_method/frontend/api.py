@@ -142,15 +142,15 @@ def _estimate_prior(image_paths, settings, progress) -> ScenePrior:
 # --------------------------------------------------------------------------------------------- cache
 
 
-CACHE_REVISION = 6
+CACHE_REVISION = 7
 """Part of every cache key: raised whenever the front end's result for the same photos and settings
 changes (2: a rival focal that fits as well makes the verdict unreliable; 3: the verdict records
 ``only_rival_focals``; 4: the given backend keeps a dataset's lens distortion; 5: SIFT capped at 2000
 detections per photo (photos with more, e.g. lego's and temple's, get other features), EXIF read against
 the file's size (a cropped photo's focal changes, ``focal_source`` names the reading), pycolmap's
 relaxed and global mappers tried where the incremental one leaves views out; 6: a held focal checked
-against a self-calibrated reconstruction, a radial lens term kept where the matches pin it), so no
-earlier result is reused."""
+against a self-calibrated reconstruction, a radial lens term kept where the matches pin it; 7: the
+verdict's evidence lists where every focal start ended), so no earlier result is reused."""
 
 
 def _cache_key(image_paths: Sequence[Path], settings: FrontendSettings) -> str:

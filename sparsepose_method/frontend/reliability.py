@@ -68,9 +68,11 @@ class ReliabilitySettings:
     """A registered view with fewer observations than this is weakly placed."""
     min_points_in_3_views: int = 30
     """Fewest points tracked in three or more views. Without them each pair of views is placed on its
-    own matches and a wrong pair (a symmetric object, a wide step) fits as well as a right one: on the
-    calibration set the beer can cropped to a square, rotations 80 degrees off with every other check
-    passed, had 2; the accurate cases had 42-837."""
+    own matches and a wrong pair (a symmetric object, a wide step) fits as well as a right one, with no
+    third view to contradict it: the beer can's frames 0000, 0011, 0023 cropped to a square, 48-84
+    degrees apart around the can, had 2 with every other check passed (its reference cannot tell
+    whether they were right: it breaks between those frames); the accurate cases of the calibration
+    set had 42 or more."""
     camera_prior_f35_mm: float = 28.0
     """Camera prior used when the matches do not pin the focal: 28 mm full-frame equivalent (diagonal
     field of view 75 degrees), the main camera of most phones (24-28 mm) and the wide end of kit
@@ -388,6 +390,10 @@ def assess_feature_model(
     diag = float(np.hypot(*np.asarray(sizes)[0]))
     prior_px = settings.camera_prior_f35_mm / FULL_FRAME_DIAGONAL_MM * diag
     rival_note: Optional[str] = None
+    if model.focal_starts:
+        # Where each focal start ended and how much it explained: whether the starts agree on one focal.
+        evidence["focal_starts"] = sorted([round(float(m.focal_relative), 4), int(n)] for n, m in model.focal_starts)
+        evidence["chosen_start_focal_relative"] = round(float(model.focal_relative), 4)
     rivals = [] if focal_known else rival_focal_models(model, settings.rival_focal_ratio, settings.rival_explained_fraction)
     if rivals:
         focal_reliable = False

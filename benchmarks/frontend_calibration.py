@@ -225,8 +225,10 @@ def make_photos(case: Case, gt: PosedViews, folder: Path, prefix: str = "") -> T
             K[0, 2] -= box[0]
             K[1, 2] -= box[1]
         elif case.edit.startswith("resize"):
-            scale = 0.5 if case.edit == "resize-half" else 720 / max(size)
-            new = (int(round(size[0] * scale)), int(round(size[1] * scale)))
+            if case.edit == "resize-half":
+                new = (size[0] // 2, size[1] // 2)
+            else:
+                new = (int(round(size[0] * 720 / max(size))), int(round(size[1] * 720 / max(size))))
             image = image.resize(new, Image.LANCZOS)
             K[:2] *= np.array([[new[0] / size[0]], [new[1] / size[1]]])
         if exif is not None and case.exif == "rewritten":

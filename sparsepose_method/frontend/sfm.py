@@ -19,7 +19,6 @@ mappers handle badly:
 from __future__ import annotations
 
 import math
-
 from dataclasses import dataclass, field
 from typing import Dict, List, Optional, Sequence, Tuple
 

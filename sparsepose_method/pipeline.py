@@ -42,6 +42,10 @@ class SparsePosePipelineConfig(VanillaPipelineConfig):
     steps and the iteration count (at most --max-num-iterations) set so that every schedule spans the
     budget. Held-out evaluations and the front end come on top. On a CPU the default is a budget (see
     README, "CPU defaults"); None: exactly --max-num-iterations."""
+    schedule_stretch: float = 1.0
+    """With a time budget: the schedules (learning rates, frequency annealing, the L_U/L_M halves) span
+    this many times the iterations the budget allows, and training stops after those iterations, as
+    the first part of a longer run would."""
     machine_defaults: tyro.conf.Suppress[Dict[str, Any]] = field(default_factory=dict)
     """The registered defaults this config started from ({"time_budget_s", "max_num_iterations",
     "description"}), so that start-up can tell the options a user set from the defaults."""
@@ -192,9 +196,11 @@ class SparsePosePipeline(VanillaPipeline):
         if choice.budget_s is None:
             return None
         announce = (lambda line: CONSOLE.print(f"sparsepose: {line}", markup=False, highlight=False)) if trainer.local_rank == 0 else None
-        budget = TrainingTimeBudget(trainer, choice.budget_s, choice.max_iterations, announce=announce)
+        budget = TrainingTimeBudget(trainer, choice.budget_s, choice.max_iterations, announce=announce,
+                                    schedule_stretch=self.config.schedule_stretch)
         model = getattr(self.model, "module", self.model)
         if trainer._start_step > 0 and getattr(model, "total_steps", 0) > 0:
-            # A resumed budgeted run keeps the T it measured (in the checkpoint) instead of measuring again.
-            budget.resume(model.total_steps)
+            # A resumed budgeted run keeps the T it measured (in the checkpoint: the schedules' length)
+            # instead of measuring again.
+            budget.resume(int(round(model.total_steps / self.config.schedule_stretch)))
         return budget

@@ -139,16 +139,18 @@ def _same_on_every_rank(total_steps: int) -> int:
     return int(value.item())
 
 
-def apply_total_steps(trainer, total_steps: int) -> None:
-    """Schedule everything over ``total_steps``: the optimizers' schedulers (``max_steps``), the
-    model's own schedules (``set_total_steps`` where it has one), ``trainer.config.max_num_iterations``
-    (what config.yml records) and the console's "% Done" and ETA (nerfstudio's writer reads its
-    ``GLOBAL_BUFFER["max_iter"]``, set once from the iteration cap at start-up)."""
+def apply_total_steps(trainer, total_steps: int, schedule_steps: Optional[int] = None) -> None:
+    """Schedule everything over ``schedule_steps`` (default ``total_steps``): the optimizers' schedulers
+    (``max_steps``) and the model's own schedules (``set_total_steps`` where it has one); and set
+    ``trainer.config.max_num_iterations`` (what config.yml records) and the console's "% Done" and ETA
+    (nerfstudio's writer reads its ``GLOBAL_BUFFER["max_iter"]``, set once from the iteration cap at
+    start-up) to ``total_steps``, the steps that will run."""
     from nerfstudio.utils import writer
 
     trainer.config.max_num_iterations = int(total_steps)
     if "max_iter" in writer.GLOBAL_BUFFER:
         writer.GLOBAL_BUFFER["max_iter"] = int(total_steps)
+    total_steps = int(total_steps if schedule_steps is None else schedule_steps)
     # nerfstudio's schedulers read max_steps from their config object at every step, and the trainer's
     # Optimizers holds those same objects.
     for group in trainer.optimizers.config.values():
@@ -170,15 +172,21 @@ class TrainingTimeBudget:
         budget_s: training seconds.
         max_iterations: the most T may be (the trainer's loop must run at least this long).
         announce: called with one line when T is set.
+        schedule_stretch: the schedules span this many times T (the run still stops after T steps):
+            above 1, a short budget trains as the first part of a longer run would.
 
     ``listeners`` (callables of T) run whenever T is set, e.g. a progress recorder that spaces its
     evaluations over T. ``total_steps`` is None until measured; ``seconds_per_step`` likewise.
     """
 
     def __init__(
-        self, trainer, budget_s: float, max_iterations: int, announce: Optional[Callable[[str], None]] = None
+        self, trainer, budget_s: float, max_iterations: int, announce: Optional[Callable[[str], None]] = None,
+        schedule_stretch: float = 1.0,
     ) -> None:
+        if not schedule_stretch >= 1.0:
+            raise ValueError(f"schedule_stretch must be at least 1, got {schedule_stretch}")
         self.trainer = trainer
+        self.schedule_stretch = float(schedule_stretch)
         self.budget_s = float(budget_s)
         self.max_iterations = int(max_iterations)
         self.announce = announce
@@ -236,7 +244,10 @@ class TrainingTimeBudget:
         stop there."""
         self.total_steps = int(total_steps)
         self._corrections_left = []
-        apply_total_steps(self.trainer, self.total_steps)
+        self._apply()
+
+    def _apply(self) -> None:
+        apply_total_steps(self.trainer, self.total_steps, int(round(self.total_steps * self.schedule_stretch)))
 
     def set_total_steps_from_measurement(self, seconds_per_step: float) -> int:
         """Set T from ``seconds_per_step`` and the time spent so far; apply it and tell the listeners."""
@@ -246,7 +257,7 @@ class TrainingTimeBudget:
             self.budget_s, self.train_seconds, steps_done, self.seconds_per_step, self.max_iterations
         )
         self.total_steps = _same_on_every_rank(total_steps)
-        apply_total_steps(self.trainer, self.total_steps)
+        self._apply()
         for listener in self.listeners:
             listener(self.total_steps)
         if self.announce is not None:

@@ -202,6 +202,20 @@ def test_resumed_budget_keeps_its_t(monkeypatch):
     assert _run(trainer, 1000) == 120 and budget.total_steps == 120  # no new measurement
 
 
+def test_stretched_schedules_span_a_multiple_of_t_and_stop_at_t(monkeypatch):
+    clock = _FakeClock()
+    monkeypatch.setattr(training_budget.time, "perf_counter", clock)
+    trainer, scheduler, model = _fake_trainer(clock, seconds_per_step=0.5, slow_first=1.0)
+    budget = TrainingTimeBudget(trainer, budget_s=100.0, max_iterations=30_000, schedule_stretch=4.0)
+    ran = _run(trainer, 30_000)
+    assert ran == budget.total_steps == trainer.config.max_num_iterations == 190  # as unstretched
+    assert scheduler.max_steps == model.total == 760
+    budget.resume(120)
+    assert model.total == scheduler.max_steps == 480 and budget.total_steps == 120
+    with pytest.raises(ValueError, match="at least 1"):
+        TrainingTimeBudget(trainer, budget_s=1.0, max_iterations=10, schedule_stretch=0.5)
+
+
 # ------------------------------------------------------------------------------------ CPU defaults
 
 

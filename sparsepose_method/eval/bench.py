@@ -120,12 +120,20 @@ def baseline_lpips(policy: str):
 
 def _sparsepose(
     datamanager_overrides: Optional[Dict[str, object]] = None, dataparser_overrides: Optional[Dict[str, object]] = None,
-    **model_overrides,
+    pipeline_overrides: Optional[Dict[str, object]] = None, lr_decay_share: float = 1.0, **model_overrides,
 ) -> Callable:
+    """``lr_decay_share``: each learning rate ends where this share of its decay would put it (1: at
+    its ``lr_final``)."""
+
     def build():
         from sparsepose_method.method_configs import sparsepose_config
 
         config = sparsepose_config()
+        for group in config.optimizers.values():
+            start, end = group["optimizer"].lr, group["scheduler"].lr_final
+            group["scheduler"].lr_final = start * (end / start) ** lr_decay_share
+        for key, value in (pipeline_overrides or {}).items():
+            setattr(config.pipeline, key, value)
         for key, value in (dataparser_overrides or {}).items():
             setattr(config.pipeline.datamanager.dataparser, key, value)
         for key, value in model_overrides.items():
@@ -197,6 +205,13 @@ METHODS: Dict[str, Callable] = {
     "sparsepose-contracted": _sparsepose(scene_contraction=True, initial_sampler="piecewise"),
     # Every camera treated as a pinhole, lens distortion ignored (rays and depth prior alike).
     "sparsepose-pinhole": _sparsepose(dataparser_overrides={"lens_distortion": "ignore"}),
+    # Schedules (learning rates, annealing, L_U/L_M) spanning 4x the budget's steps: a 5-minute run
+    # trains as the first quarter of a 20-minute one.
+    "sparsepose-stretched": _sparsepose(pipeline_overrides={"schedule_stretch": 4.0}),
+    # Its parts: the learning rates ending where a quarter of their decay puts them, and the frequency
+    # annealing at the end half done (stretched, L_U stays on and L_M never starts).
+    "sparsepose-slow-lr": _sparsepose(lr_decay_share=0.25),
+    "sparsepose-slow-annealing": _sparsepose(annealing_fraction=2.0),
     "nerfacto": _nerfstudio("nerfacto"),
     "depth-nerfacto": _nerfstudio("depth-nerfacto"),
 }

@@ -232,14 +232,16 @@ def guided_matches(
     h2 = torch.cat([torch.from_numpy(feat2.keypoints.astype(np.float32)), torch.ones(len(feat2.keypoints), 1)], dim=1)
     l2 = h1 @ fm.T  # epipolar lines in image 2 of the keypoints of image 1, (K, 3)
     l1 = h2 @ fm  # and in image 1 of those of image 2, (L, 3)
-    alg = (l2 @ h2.T).abs()
     inv_n2 = 1.0 / l2[:, :2].norm(dim=1).clamp(min=1e-12)
     inv_n1 = 1.0 / l1[:, :2].norm(dim=1).clamp(min=1e-12)
-    allowed = alg * torch.maximum(inv_n2[:, None], inv_n1[None, :]) <= max_epipolar_px
+    # (K, L) matrices are computed in place where possible: their memory traffic is most of the time.
+    distance = torch.maximum(inv_n2[:, None], inv_n1[None, :]).mul_((l2 @ h2.T).abs_())
+    off_band = ~(distance <= max_epipolar_px)
+    del distance
     a = torch.from_numpy(feat1.descriptors)
     b = torch.from_numpy(feat2.descriptors)
-    # Similarity instead of distance (monotone for unit vectors); 3 marks pairs off the epipolar band.
-    sim = torch.where(allowed, a @ b.T, torch.full((len(a), len(b)), -3.0))
+    # Similarity instead of distance (monotone for unit vectors); -3 marks pairs off the epipolar band.
+    sim = (a @ b.T).masked_fill_(off_band, -3.0)
     top2, idx2 = sim.topk(2, dim=1)
     best2 = torch.sqrt(torch.clamp(2.0 - 2.0 * top2, min=0.0))
     forward = idx2[:, 0]

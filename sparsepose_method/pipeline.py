@@ -21,7 +21,7 @@ from torch.nn.parallel import DistributedDataParallel as DDP
 from sparsepose_method.nerfstudio_compat import make_checkpoint_saving_atomic
 from sparsepose_method.eval.progress import TrainingProgress, log_spaced_steps
 from sparsepose_method.data.scene_plan import ScenePlan, apply_plan, frustum_corners, make_plan, scene_facts
-from sparsepose_method.training_budget import TrainingTimeBudget, resolve_budget
+from sparsepose_method.training_budget import SCHEDULE_MIN_STEPS, TrainingTimeBudget, resolve_budget
 
 PLAN_FILE = "plan.json"
 
@@ -46,6 +46,10 @@ class SparsePosePipelineConfig(VanillaPipelineConfig):
     """With a time budget: the schedules (learning rates, frequency annealing, the L_U/L_M halves) span
     this many times the iterations the budget allows, and training stops after those iterations, as
     the first part of a longer run would."""
+    schedule_min_steps: int = SCHEDULE_MIN_STEPS
+    """With a time budget: the schedules span at least this many steps; a budget that allows fewer stops
+    partway through them (see ``training_budget.SCHEDULE_MIN_STEPS`` for why; 0: every schedule ends
+    with the budget)."""
     machine_defaults: tyro.conf.Suppress[Dict[str, Any]] = field(default_factory=dict)
     """The registered defaults this config started from ({"time_budget_s", "max_num_iterations",
     "description"}), so that start-up can tell the options a user set from the defaults."""
@@ -197,10 +201,12 @@ class SparsePosePipeline(VanillaPipeline):
             return None
         announce = (lambda line: CONSOLE.print(f"sparsepose: {line}", markup=False, highlight=False)) if trainer.local_rank == 0 else None
         budget = TrainingTimeBudget(trainer, choice.budget_s, choice.max_iterations, announce=announce,
-                                    schedule_stretch=self.config.schedule_stretch)
+                                    schedule_stretch=self.config.schedule_stretch,
+                                    schedule_min_steps=self.config.schedule_min_steps)
         model = getattr(self.model, "module", self.model)
         if trainer._start_step > 0 and getattr(model, "total_steps", 0) > 0:
-            # A resumed budgeted run keeps the T it measured (in the checkpoint: the schedules' length)
-            # instead of measuring again.
-            budget.resume(int(round(model.total_steps / self.config.schedule_stretch)))
+            # A resumed budgeted run keeps the T it measured (in the checkpoint) instead of measuring
+            # again; a checkpoint from before run_total_steps existed scheduled over T itself.
+            run_steps = int(getattr(model, "run_total_steps", torch.tensor(0)).item())
+            budget.resume(run_steps if run_steps > 0 else model.total_steps)
         return budget

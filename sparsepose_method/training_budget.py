@@ -1,8 +1,10 @@
 """Wall-time training budgets: how many iterations fit, measured on the run itself.
 
 A budget replaces a fixed iteration count: training runs a few steps, measures the time per step,
-and sets the total T that fills the budget (set again twice from the pace since). Everything scheduled over T then spans the budget: the
-learning-rate decays, and in sparsepose the frequency annealing, the L_U first half and the L_M ramp.
+and sets the total T that fills the budget (set again twice from the pace since). Everything scheduled
+then spans the budget's T, or at least :data:`SCHEDULE_MIN_STEPS` where the pipeline asks for it (a
+short budget then trains as the first part of a longer run): the learning-rate decays, and in
+sparsepose the frequency annealing, the L_U first half and the L_M ramp.
 
 - :func:`resolve_budget` decides between a budget and a fixed count from the options (pure);
 - :func:`iterations_for_budget` is the arithmetic (pure);
@@ -37,6 +39,31 @@ CORRECT_AT_FRACTIONS = (0.2, 0.75)
 the first steps ran ~10-25% slower than the run's average (300-s budgets ended at 276 s on fern and
 230 s on horns) and a 1200-s run on horns ran 6% over (its second half was slower). Each correction
 moves the schedules by a few percent of their length at most."""
+
+
+SCHEDULE_MIN_STEPS = 1500
+"""The schedules of a budgeted run span at least this many steps: a budget that allows fewer trains as
+the first part of a run this long and stops after its own T. Why (``benchmarks/results/nvs_schedule``,
+5-minute budgets on a 2-core CPU, 300-550 steps): laid over so few steps, the learning rates decayed
+to their end values and the annealing finished before the field had fitted the training views (the
+fox's RGB loss at its end was above what it had been at a third of the run). Trained as the first
+quarter of a 4x longer schedule, the phone captures gained over seeds (fox +2.9 dB on 3 of 3 seeds,
+wooden bird +1.5 on 2 of 2, beer can +2.8 on 2 of 3) and the five paper scenes +0.2 on average on
+one seed (-0.4 to +0.7). 1500 is about the steps of the 20-minute runs, whose schedules it leaves as
+they were; a GPU's 5000 iterations are not budgeted by default."""
+
+
+def schedule_length(run_steps: int, stretch: float = 1.0, min_steps: int = 0) -> int:
+    """Steps the schedules span for a run that trains ``run_steps``.
+
+    Returns ``max(round(run_steps * stretch), min_steps, run_steps)``.
+
+    Convention: ``stretch`` below 1 raises (schedules never end before training does); ``min_steps``
+    at or below the stretched length changes nothing.
+    """
+    if not stretch >= 1.0:
+        raise ValueError(f"the schedule stretch must be at least 1, got {stretch}")
+    return int(max(round(int(run_steps) * float(stretch)), int(min_steps), int(run_steps)))
 
 
 @dataclass(frozen=True)
@@ -150,16 +177,16 @@ def apply_total_steps(trainer, total_steps: int, schedule_steps: Optional[int] =
     trainer.config.max_num_iterations = int(total_steps)
     if "max_iter" in writer.GLOBAL_BUFFER:
         writer.GLOBAL_BUFFER["max_iter"] = int(total_steps)
-    total_steps = int(total_steps if schedule_steps is None else schedule_steps)
+    schedule_steps = int(total_steps if schedule_steps is None else schedule_steps)
     # nerfstudio's schedulers read max_steps from their config object at every step, and the trainer's
     # Optimizers holds those same objects.
     for group in trainer.optimizers.config.values():
         scheduler = group.get("scheduler") if isinstance(group, dict) else None
         if scheduler is not None and hasattr(scheduler, "max_steps"):
-            scheduler.max_steps = int(total_steps)
+            scheduler.max_steps = schedule_steps
     model = getattr(trainer.pipeline.model, "module", trainer.pipeline.model)
     if hasattr(model, "set_total_steps"):
-        model.set_total_steps(int(total_steps))
+        model.set_total_steps(schedule_steps, run_steps=int(total_steps))
 
 
 class TrainingTimeBudget:
@@ -172,8 +199,8 @@ class TrainingTimeBudget:
         budget_s: training seconds.
         max_iterations: the most T may be (the trainer's loop must run at least this long).
         announce: called with one line when T is set.
-        schedule_stretch: the schedules span this many times T (the run still stops after T steps):
-            above 1, a short budget trains as the first part of a longer run would.
+        schedule_stretch, schedule_min_steps: the schedules span :func:`schedule_length` steps (the
+            run still stops after T): a short budget trains as the first part of a longer run would.
 
     ``listeners`` (callables of T) run whenever T is set, e.g. a progress recorder that spaces its
     evaluations over T. ``total_steps`` is None until measured; ``seconds_per_step`` likewise.
@@ -181,12 +208,13 @@ class TrainingTimeBudget:
 
     def __init__(
         self, trainer, budget_s: float, max_iterations: int, announce: Optional[Callable[[str], None]] = None,
-        schedule_stretch: float = 1.0,
+        schedule_stretch: float = 1.0, schedule_min_steps: int = 0,
     ) -> None:
-        if not schedule_stretch >= 1.0:
-            raise ValueError(f"schedule_stretch must be at least 1, got {schedule_stretch}")
+        schedule_length(1, schedule_stretch)  # refuses a stretch below 1 before training starts
         self.trainer = trainer
         self.schedule_stretch = float(schedule_stretch)
+        self.schedule_min_steps = int(schedule_min_steps)
+        self.schedule_steps: Optional[int] = None
         self.budget_s = float(budget_s)
         self.max_iterations = int(max_iterations)
         self.announce = announce
@@ -247,7 +275,8 @@ class TrainingTimeBudget:
         self._apply()
 
     def _apply(self) -> None:
-        apply_total_steps(self.trainer, self.total_steps, int(round(self.total_steps * self.schedule_stretch)))
+        self.schedule_steps = schedule_length(self.total_steps, self.schedule_stretch, self.schedule_min_steps)
+        apply_total_steps(self.trainer, self.total_steps, self.schedule_steps)
 
     def set_total_steps_from_measurement(self, seconds_per_step: float) -> int:
         """Set T from ``seconds_per_step`` and the time spent so far; apply it and tell the listeners."""
@@ -264,8 +293,11 @@ class TrainingTimeBudget:
             capped = " (capped by --max-num-iterations)" if self.total_steps >= self.max_iterations else ""
             settings_done = len(CORRECT_AT_FRACTIONS) - len(self._corrections_left)
             again = f" (set again from the pace since, {settings_done} of {len(CORRECT_AT_FRACTIONS)})" if settings_done else ""
+            longer = (f"; the schedules span {self.schedule_steps} (at least {self.schedule_min_steps}: "
+                      "a short budget trains as the first part of a longer run)"
+                      if self.schedule_steps > self.total_steps else "")
             self.announce(
                 f"time budget {self.budget_s:g} s at {self.seconds_per_step:.3f} s per step: "
-                f"{self.total_steps} iterations{capped}{again}"
+                f"{self.total_steps} iterations{capped}{again}{longer}"
             )
         return self.total_steps

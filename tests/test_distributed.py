@@ -52,6 +52,7 @@ def _worker(rank: int, port: int, data: str, out: str, results, budget_s=None) -
         "band_weights": model.field.position_encoding.band_weights.tolist(),
         "train_step": int(model.train_step),
         "total_steps": int(model.schedule_total_steps),
+        "run_steps": int(model.run_total_steps),
     }
     dist.barrier()
     dist.destroy_process_group()
@@ -73,6 +74,6 @@ def test_two_process_budget_stops_every_rank_at_rank_zeros_count(fern_dir: Path,
     results = manager.dict()
     mp.spawn(_worker, args=(_free_port(), str(fern_dir), str(tmp_path), results, 5.0), nprocs=2, join=True)
     a, b = results[0], results[1]
-    assert a["total_steps"] == b["total_steps"] > 25
-    assert a["train_step"] == b["train_step"] == a["total_steps"] - 1
+    assert a["run_steps"] == b["run_steps"] > 25 and a["total_steps"] == b["total_steps"] >= a["run_steps"]
+    assert a["train_step"] == b["train_step"] == a["run_steps"] - 1
     assert a["checksum"] == pytest.approx(b["checksum"], rel=1e-6)

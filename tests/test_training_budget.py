@@ -18,6 +18,7 @@ from sparsepose_method.training_budget import (
     TrainingTimeBudget,
     iterations_for_budget,
     resolve_budget,
+    schedule_length,
 )
 
 MEASURED = MEASURE_FROM_STEP + MEASURE_STEPS
@@ -89,8 +90,12 @@ class _FakeClock:
 def _fake_trainer(clock, seconds_per_step, slow_first=0.0, later=None):
     """``later``: (from_step, seconds) - the steps get cheaper or dearer from that step on."""
     scheduler = ExponentialDecaySchedulerConfig(lr_final=1e-4, max_steps=30_000)
-    model = SimpleNamespace(total=None)
-    model.set_total_steps = lambda total: setattr(model, "total", total)
+    model = SimpleNamespace(total=None, run=None)
+
+    def set_total_steps(total, run_steps=None):
+        model.total, model.run = total, run_steps
+
+    model.set_total_steps = set_total_steps
     trainer = SimpleNamespace(
         _start_step=0,
         stop_training=False,
@@ -202,18 +207,45 @@ def test_resumed_budget_keeps_its_t(monkeypatch):
     assert _run(trainer, 1000) == 120 and budget.total_steps == 120  # no new measurement
 
 
+def test_schedule_length_is_the_stretched_run_or_the_floor_never_shorter_than_the_run():
+    assert schedule_length(190) == 190
+    assert schedule_length(190, stretch=4.0) == 760
+    assert schedule_length(190, min_steps=1500) == 1500 and schedule_length(2000, min_steps=1500) == 2000
+    assert schedule_length(400, stretch=4.0, min_steps=1500) == 1600
+    with pytest.raises(ValueError, match="at least 1"):
+        schedule_length(10, stretch=0.5)
+
+
 def test_stretched_schedules_span_a_multiple_of_t_and_stop_at_t(monkeypatch):
     clock = _FakeClock()
     monkeypatch.setattr(training_budget.time, "perf_counter", clock)
     trainer, scheduler, model = _fake_trainer(clock, seconds_per_step=0.5, slow_first=1.0)
     budget = TrainingTimeBudget(trainer, budget_s=100.0, max_iterations=30_000, schedule_stretch=4.0)
     ran = _run(trainer, 30_000)
-    assert ran == budget.total_steps == trainer.config.max_num_iterations == 190  # as unstretched
-    assert scheduler.max_steps == model.total == 760
+    assert ran == budget.total_steps == trainer.config.max_num_iterations == model.run == 190  # as unstretched
+    assert scheduler.max_steps == model.total == budget.schedule_steps == 760
     budget.resume(120)
-    assert model.total == scheduler.max_steps == 480 and budget.total_steps == 120
+    assert model.total == scheduler.max_steps == 480 and budget.total_steps == model.run == 120
     with pytest.raises(ValueError, match="at least 1"):
         TrainingTimeBudget(trainer, budget_s=1.0, max_iterations=10, schedule_stretch=0.5)
+
+
+def test_a_budget_of_few_steps_trains_the_first_part_of_the_floors_schedules(monkeypatch):
+    clock = _FakeClock()
+    monkeypatch.setattr(training_budget.time, "perf_counter", clock)
+    trainer, scheduler, model = _fake_trainer(clock, seconds_per_step=0.5, slow_first=1.0)
+    lines = []
+    budget = TrainingTimeBudget(trainer, budget_s=100.0, max_iterations=30_000, announce=lines.append,
+                                schedule_min_steps=1500)
+    assert _run(trainer, 30_000) == budget.total_steps == model.run == 190
+    assert scheduler.max_steps == model.total == 1500
+    assert "190 iterations; the schedules span 1500 (at least 1500" in lines[0]
+    # A budget that allows more steps than the floor schedules over its own T.
+    clock = _FakeClock()
+    monkeypatch.setattr(training_budget.time, "perf_counter", clock)
+    trainer, scheduler, model = _fake_trainer(clock, seconds_per_step=0.01)
+    budget = TrainingTimeBudget(trainer, budget_s=100.0, max_iterations=30_000, schedule_min_steps=1500)
+    assert _run(trainer, 30_000) == budget.total_steps == scheduler.max_steps == model.total > 1500
 
 
 # ------------------------------------------------------------------------------------ CPU defaults
@@ -256,6 +288,7 @@ def test_tiny_budgeted_run_spans_its_schedules(tmp_path, fern_dir, capsys):
 
     config = tiny_trainer_config(fern_dir, tmp_path, steps=100_000)
     config.pipeline.time_budget_s = 8.0
+    config.pipeline.schedule_min_steps = 0  # every schedule ends with the budget (the floor: test above)
     config.pipeline.progress_eval_points = 3
     config.steps_per_save = 10**9
     trainer = train(config)

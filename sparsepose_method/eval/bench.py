@@ -205,13 +205,15 @@ METHODS: Dict[str, Callable] = {
     "sparsepose-contracted": _sparsepose(scene_contraction=True, initial_sampler="piecewise"),
     # Every camera treated as a pinhole, lens distortion ignored (rays and depth prior alike).
     "sparsepose-pinhole": _sparsepose(dataparser_overrides={"lens_distortion": "ignore"}),
+    # Every schedule ending with the budget however few steps it allows (before SCHEDULE_MIN_STEPS).
+    "sparsepose-no-schedule-floor": _sparsepose(pipeline_overrides={"schedule_min_steps": 0}),
     # Schedules (learning rates, annealing, L_U/L_M) spanning 4x the budget's steps: a 5-minute run
-    # trains as the first quarter of a 20-minute one.
-    "sparsepose-stretched": _sparsepose(pipeline_overrides={"schedule_stretch": 4.0}),
-    # Its parts: the learning rates ending where a quarter of their decay puts them, and the frequency
-    # annealing at the end half done (stretched, L_U stays on and L_M never starts).
-    "sparsepose-slow-lr": _sparsepose(lr_decay_share=0.25),
-    "sparsepose-slow-annealing": _sparsepose(annealing_fraction=2.0),
+    # trains as the first quarter of a 20-minute one (the study behind SCHEDULE_MIN_STEPS).
+    "sparsepose-stretched": _sparsepose(pipeline_overrides={"schedule_stretch": 4.0, "schedule_min_steps": 0}),
+    # Its parts, each alone: the learning rates ending where a quarter of their decay puts them, and the
+    # frequency annealing half done at the end (stretched, L_U also stays on and L_M never starts).
+    "sparsepose-slow-lr": _sparsepose(pipeline_overrides={"schedule_min_steps": 0}, lr_decay_share=0.25),
+    "sparsepose-slow-annealing": _sparsepose(pipeline_overrides={"schedule_min_steps": 0}, annealing_fraction=2.0),
     "nerfacto": _nerfstudio("nerfacto"),
     "depth-nerfacto": _nerfstudio("depth-nerfacto"),
 }

@@ -227,6 +227,9 @@ class SparsePoseModel(Model):
         # Schedule state lives in buffers so checkpoints carry it to ns-render / ns-eval / viewer / resume.
         total = self.config.schedule_steps if self.config.schedule_steps is not None else 0
         self.register_buffer("schedule_total_steps", torch.tensor(int(total), dtype=torch.long))
+        # The steps a time budget trains (T; 0 = not a budget), fewer than the schedules' where a short
+        # budget trains as the first part of a longer run: a resumed run stops where it would have.
+        self.register_buffer("run_total_steps", torch.tensor(0, dtype=torch.long))
         self.register_buffer("train_step", torch.tensor(0, dtype=torch.long))
 
         contraction = SceneContraction(order=float("inf")) if self.option("scene_contraction") else None
@@ -308,9 +311,10 @@ class SparsePoseModel(Model):
         """T of the schedules (0 = no schedule: every schedule at its end value)."""
         return int(self.schedule_total_steps.item())
 
-    def set_total_steps(self, total_steps: int) -> None:
-        """Set T of the schedules (a time budget measures it once training has started); an explicit
-        ``schedule_steps`` wins."""
+    def set_total_steps(self, total_steps: int, run_steps: Optional[int] = None) -> None:
+        """Set T of the schedules (a time budget measures it once training has started) and the steps
+        the run trains (``run_steps``, default T); an explicit ``schedule_steps`` wins over T."""
+        self.run_total_steps.fill_(int(total_steps if run_steps is None else run_steps))
         if self.config.schedule_steps is not None:
             return
         self.schedule_total_steps.fill_(int(total_steps))

@@ -82,7 +82,7 @@ def main() -> None:
     (args.root / "table.md").write_text(
         f"# Variants at {args.budget:g} s of training ({args.protocol} cameras), paired by seed\n\n"
         f"command: `python benchmarks/budget_variants.py --root {args.root.resolve().relative_to(REPO) if args.root.resolve().is_relative_to(REPO) else args.root}"
-        f" --protocol {args.protocol} --budget {args.budget:g}`\n\n"
+        f" --protocol {args.protocol} --budget {args.budget:g} --reference {args.reference}`\n\n"
         "PSNR on the same 8192 sampled held-out pixels (`benchmarks/nvs.py --final-eval sampled`); each pair ran "
         "side by side, one per core. Rule: better on a scene = higher on every paired seed (at least two).\n\n"
         + text + "\n")

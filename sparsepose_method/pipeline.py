@@ -40,7 +40,7 @@ class SparsePosePipelineConfig(VanillaPipelineConfig):
     time_budget_s: Optional[float] = None
     """Train for this many seconds instead of a fixed count: the time per step is measured over the first
     steps and the iteration count (at most --max-num-iterations) set so that every schedule spans the
-    budget. Held-out evaluations and the front end come on top. On a CPU the default is a budget (see
+    budget (or ``schedule_min_steps``, where the budget allows fewer). Held-out evaluations and the front end come on top. On a CPU the default is a budget (see
     README, "CPU defaults"); None: exactly --max-num-iterations."""
     schedule_stretch: float = 1.0
     """With a time budget: the schedules (learning rates, frequency annealing, the L_U/L_M halves) span
@@ -207,6 +207,6 @@ class SparsePosePipeline(VanillaPipeline):
         if trainer._start_step > 0 and getattr(model, "total_steps", 0) > 0:
             # A resumed budgeted run keeps the T it measured (in the checkpoint) instead of measuring
             # again; a checkpoint from before run_total_steps existed scheduled over T itself.
-            run_steps = int(getattr(model, "run_total_steps", torch.tensor(0)).item())
+            run_steps = int(model.run_total_steps.item())
             budget.resume(run_steps if run_steps > 0 else model.total_steps)
         return budget

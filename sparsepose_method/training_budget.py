@@ -293,9 +293,10 @@ class TrainingTimeBudget:
             capped = " (capped by --max-num-iterations)" if self.total_steps >= self.max_iterations else ""
             settings_done = len(CORRECT_AT_FRACTIONS) - len(self._corrections_left)
             again = f" (set again from the pace since, {settings_done} of {len(CORRECT_AT_FRACTIONS)})" if settings_done else ""
-            longer = (f"; the schedules span {self.schedule_steps} (at least {self.schedule_min_steps}: "
-                      "a short budget trains as the first part of a longer run)"
-                      if self.schedule_steps > self.total_steps else "")
+            why = (f"at least {self.schedule_min_steps}" if self.schedule_steps == self.schedule_min_steps
+                   else f"{self.schedule_stretch:g}x the iterations")
+            longer = (f"; the schedules span {self.schedule_steps} ({why}: a short budget trains as the first "
+                      "part of a longer run)" if self.schedule_steps > self.total_steps else "")
             self.announce(
                 f"time budget {self.budget_s:g} s at {self.seconds_per_step:.3f} s per step: "
                 f"{self.total_steps} iterations{capped}{again}{longer}"

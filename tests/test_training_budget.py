@@ -220,9 +220,12 @@ def test_stretched_schedules_span_a_multiple_of_t_and_stop_at_t(monkeypatch):
     clock = _FakeClock()
     monkeypatch.setattr(training_budget.time, "perf_counter", clock)
     trainer, scheduler, model = _fake_trainer(clock, seconds_per_step=0.5, slow_first=1.0)
-    budget = TrainingTimeBudget(trainer, budget_s=100.0, max_iterations=30_000, schedule_stretch=4.0)
+    lines = []
+    budget = TrainingTimeBudget(trainer, budget_s=100.0, max_iterations=30_000, announce=lines.append,
+                                schedule_stretch=4.0)
     ran = _run(trainer, 30_000)
     assert ran == budget.total_steps == trainer.config.max_num_iterations == model.run == 190  # as unstretched
+    assert "190 iterations; the schedules span 760 (4x the iterations" in lines[0]
     assert scheduler.max_steps == model.total == budget.schedule_steps == 760
     budget.resume(120)
     assert model.total == scheduler.max_steps == 480 and budget.total_steps == model.run == 120

@@ -129,9 +129,10 @@ def _sparsepose(
         from sparsepose_method.method_configs import sparsepose_config
 
         config = sparsepose_config()
-        for group in config.optimizers.values():
-            start, end = group["optimizer"].lr, group["scheduler"].lr_final
-            group["scheduler"].lr_final = start * (end / start) ** lr_decay_share
+        if lr_decay_share != 1.0:
+            for group in config.optimizers.values():
+                start, end = group["optimizer"].lr, group["scheduler"].lr_final
+                group["scheduler"].lr_final = start * (end / start) ** lr_decay_share
         for key, value in (pipeline_overrides or {}).items():
             setattr(config.pipeline, key, value)
         for key, value in (dataparser_overrides or {}).items():

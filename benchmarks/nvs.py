@@ -32,11 +32,13 @@ import sys
 from pathlib import Path
 from typing import Dict, List, Tuple
 
+import numpy as np
+
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 sys.path.insert(0, str(REPO / "benchmarks"))
 
-from scenes import SCENES  # noqa: E402
+from scenes import SCENES, SHARED  # noqa: E402
 from sparsepose_method.eval import bench  # noqa: E402
 from sparsepose_method.eval.progress import PROGRESS_COLUMNS, read_progress  # noqa: E402
 
@@ -93,7 +95,20 @@ def settings_for(scene_name: str, protocol: str, seconds: float, args, out: Path
         final_full_eval=args.final_eval == "full",
         refine_test_steps=args.refine_steps if posefree else 0,
         seed=args.seed,
+        frontend_focal=reference_focal(scene) if posefree and args.known_focal else None,
     )
+
+
+def reference_focal(scene) -> float:
+    """The median reference focal length of ``scene``'s standard training views, in pixels of its photos
+    (the files the pose-free protocol gives the front end)."""
+    from sparsepose_method.eval.splits import standard_split
+    from sparsepose_method.image_files import image_size
+
+    views = standard_split(scene.name, SHARED)
+    path = Path(views.image_paths[0])
+    photo = next(p for p in sorted(scene.photos_dir.iterdir()) if p.stem == path.stem)
+    return float(np.median(views.intrinsics[:, 0, 0])) * image_size(photo)[0] / image_size(path)[0]
 
 
 def run_one(scene: str, protocol: str, method: str, seconds: float, args, command: str) -> Dict:
@@ -161,6 +176,9 @@ def main() -> None:
                              "hours on a CPU (nerfacto renders ~350 rays/s here)")
     parser.add_argument("--max-iterations", type=int, default=10**6, help="cap of the budget's iteration count")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--known-focal", action="store_true",
+                        help="posefree: give the front end the reference focal of the training views, held fixed "
+                             "(poses with known intrinsics; use another --out)")
     parser.add_argument("--force", action="store_true", help="rerun runs that already have results")
     parser.add_argument("--out", type=Path, default=None, help="results folder (default benchmarks/results/nvs)")
     args = parser.parse_args()

@@ -169,6 +169,20 @@ def test_dataparser_passes_exif_focal_to_the_front_end():
         assert parser._frontend_settings().exif_focal == mode
 
 
+def test_dataparser_passes_a_known_focal_to_the_front_end():
+    from sparsepose_method.data.dataparser import SparsePoseDataParserConfig
+
+    held = SparsePoseDataParserConfig(data=SHARED_DATA / "fern_llff", focal=420.0, fix_focal=True).setup()._frontend_settings()
+    assert (held.sfm.focal, held.sfm.fix_focal) == (420.0, True)
+    started = SparsePoseDataParserConfig(data=SHARED_DATA / "fern_llff", focal=420.0).setup()._frontend_settings()
+    assert (started.sfm.focal, started.sfm.fix_focal) == (420.0, False)
+    assert SparsePoseDataParserConfig(data=SHARED_DATA / "fern_llff").setup()._frontend_settings().sfm.focal is None
+    with pytest.raises(SparsePoseInputError, match="--fix-focal needs --focal"):
+        SparsePoseDataParserConfig(data=SHARED_DATA / "fern_llff", fix_focal=True).setup()._frontend_settings()
+    with pytest.raises(SparsePoseInputError, match="positive number of pixels"):
+        SparsePoseDataParserConfig(data=SHARED_DATA / "fern_llff", focal=-3.0).setup()._frontend_settings()
+
+
 # ------------------------------------------------------------------------ EXIF against the file's size
 
 

@@ -64,6 +64,12 @@ class SparsePoseDataParserConfig(DataParserConfig):
     exif_focal: Literal["fix", "refine", "ignore"] = "fix"
     """classical front end: use the focal length recorded in the photos' EXIF (when all agree), held fixed
     or refined, or ignore it and self-calibrate."""
+    focal: Optional[float] = None
+    """Photo folders, classical front end: the photos' focal length in pixels of their own size (shared by
+    all views), as ``sparsepose-estimate --focal``: from a calibration or a lens you know. It starts the
+    bundle adjustment and wins over EXIF; None: EXIF or self-calibration (exif_focal)."""
+    fix_focal: bool = False
+    """With --focal: hold it fixed in bundle adjustment (else it is refined from there)."""
     features: Literal["sift", "aliked", "disk"] = "sift"
     """Photo folders: the front end's local features (SIFT, or ALIKED / DISK with LightGlue)."""
     pose_image_side: int = 1000
@@ -207,6 +213,16 @@ class SparsePoseDataParser(DataParser):
             features=self.config.features,
             given_lens=self.config.lens_distortion,
         )
+        if self.config.fix_focal and self.config.focal is None:
+            raise SparsePoseInputError("--fix-focal needs --focal.",
+                                       "Pass the photos' focal length in pixels with --focal, or drop --fix-focal.")
+        if self.config.focal is not None:
+            if not self.config.focal > 0:
+                raise SparsePoseInputError(
+                    f"--focal must be a positive number of pixels, got {self.config.focal}.",
+                    "Pass the focal length in pixels of the photos at their own size (e.g. 0.8 x the longer side).")
+            settings.sfm.focal = float(self.config.focal)
+            settings.sfm.fix_focal = bool(self.config.fix_focal)
         for key, value in overrides.items():
             setattr(settings, key, value)
         return settings

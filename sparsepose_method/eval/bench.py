@@ -255,6 +255,9 @@ class BenchSettings:
     without sparsepose's datamanager get no refined row."""
     seed: int = 0
     """Seeds Python's, NumPy's and torch's generators before each method, and sparsepose's ray sampler."""
+    frontend_focal: Optional[float] = None
+    """Pose-free protocol: the front end is given this focal length (pixels of the photos) and holds it
+    (``--focal F --fix-focal``): poses with known intrinsics. None: EXIF or self-calibration."""
     model_overrides: Dict[str, object] = field(default_factory=dict)
     """Applied to every sparsepose variant (e.g. a smaller hash table on a CPU)."""
 
@@ -294,6 +297,8 @@ def configure(method: str, settings: BenchSettings):
         test_poses_from=settings.test_poses_from,
         max_image_side=settings.max_image_side,
     )
+    if settings.frontend_focal is not None:
+        options.update(focal=settings.frontend_focal, fix_focal=True)
     datamanager.dataparser = BaselineDataParserConfig(**options, depth_npy_dir=depth_dir)
     if hasattr(datamanager, "data"):
         datamanager.data = None

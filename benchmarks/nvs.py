@@ -2,6 +2,7 @@
 
     python benchmarks/nvs.py --protocol posefree|gt --scenes fern,horns,lego,dtu_scan24,temple \\
         [--runs sparsepose@300,nerfacto@300,depth-nerfacto@300,sparsepose@1200] [--refine-steps 100] [--force]
+        [--known-focal] [--features sift|aliked|disk] [--out FOLDER]
 
 Each run is one method with one training-time budget (``--pipeline.time-budget-s``: the iteration count
 comes from the measured time per step, so every schedule spans the budget; the baselines get the same
@@ -9,7 +10,8 @@ budget mechanism for their learning-rate schedules). Protocols: ``gt`` trains on
 (depth prior estimated on them); ``posefree`` trains on the front end's poses from the photos, held-out
 cameras by Sim(3) alignment of the estimated training cameras to ground truth, reported as trained and
 after ``--refine-steps`` of test-time pose refinement (sparsepose only: the baselines' datamanager has
-no refinement). Evaluation: all test views at the standard size (``benchmarks/scenes.py``), PSNR /
+no refinement). Pose-free diagnostics: ``--known-focal`` gives the front end the reference focal of the
+training views, held fixed; ``--features`` its local features (write them to another ``--out``). Evaluation: all test views at the standard size (``benchmarks/scenes.py``), PSNR /
 SSIM / LPIPS (LPIPS where its weights can be had); with ``--final-eval sampled`` only PSNR on the same
 ``--sampled-pixels`` held-out pixels every run draws (``psnr_sampled``), which the report uses for the
 equal-time goals where a full evaluation is missing.
@@ -96,6 +98,7 @@ def settings_for(scene_name: str, protocol: str, seconds: float, args, out: Path
         refine_test_steps=args.refine_steps if posefree else 0,
         seed=args.seed,
         frontend_focal=reference_focal(scene) if posefree and args.known_focal else None,
+        frontend_features=args.features,
     )
 
 
@@ -179,6 +182,8 @@ def main() -> None:
     parser.add_argument("--known-focal", action="store_true",
                         help="posefree: give the front end the reference focal of the training views, held fixed "
                              "(poses with known intrinsics; use another --out)")
+    parser.add_argument("--features", choices=["sift", "aliked", "disk"], default="sift",
+                        help="posefree: the front end's local features (use another --out for aliked / disk)")
     parser.add_argument("--force", action="store_true", help="rerun runs that already have results")
     parser.add_argument("--out", type=Path, default=None, help="results folder (default benchmarks/results/nvs)")
     args = parser.parse_args()

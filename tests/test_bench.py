@@ -284,3 +284,17 @@ def test_depth_error_against_a_prior_larger_than_the_training_images():
 
     error = depth_error_against_prior(PriorModel(), cameras, [prior], num_rays=256)
     assert error is not None and error < 1e-4
+
+
+def test_the_pose_free_front_end_options_reach_every_methods_dataparser(fern_dir: Path, tmp_path: Path):
+    """nvs.py's --known-focal and --features: the focal (held) and the features go to the front end of
+    sparsepose and of the baselines alike; left unset, the front end self-calibrates with SIFT."""
+    given = bench.BenchSettings(data=fern_dir / "images_8", out=tmp_path, scene_format="images", test_poses_from=fern_dir,
+                                frontend_focal=407.5, frontend_features="aliked")
+    for method in ("sparsepose", "nerfacto"):
+        parser = bench.configure(method, given).pipeline.datamanager.dataparser
+        assert (parser.focal, parser.fix_focal, parser.features) == (407.5, True, "aliked")
+        settings = parser.setup()._frontend_settings()
+        assert (settings.sfm.focal, settings.sfm.fix_focal, settings.features) == (407.5, True, "aliked")
+    default = bench.configure("sparsepose", bench.BenchSettings(data=fern_dir, out=tmp_path)).pipeline.datamanager.dataparser
+    assert (default.focal, default.fix_focal, default.features) == (None, False, "sift")

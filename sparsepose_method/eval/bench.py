@@ -258,6 +258,8 @@ class BenchSettings:
     frontend_focal: Optional[float] = None
     """Pose-free protocol: the front end is given this focal length (pixels of the photos) and holds it
     (``--focal F --fix-focal``): poses with known intrinsics. None: EXIF or self-calibration."""
+    frontend_features: str = "sift"
+    """Pose-free protocol: the front end's local features (``sift``, ``aliked`` or ``disk``)."""
     model_overrides: Dict[str, object] = field(default_factory=dict)
     """Applied to every sparsepose variant (e.g. a smaller hash table on a CPU)."""
 
@@ -299,6 +301,7 @@ def configure(method: str, settings: BenchSettings):
     )
     if settings.frontend_focal is not None:
         options.update(focal=settings.frontend_focal, fix_focal=True)
+    options.update(features=settings.frontend_features)
     datamanager.dataparser = BaselineDataParserConfig(**options, depth_npy_dir=depth_dir)
     if hasattr(datamanager, "data"):
         datamanager.data = None

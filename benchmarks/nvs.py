@@ -11,8 +11,8 @@ budget mechanism for their learning-rate schedules). Protocols: ``gt`` trains on
 cameras by Sim(3) alignment of the estimated training cameras to ground truth, reported as trained and
 after ``--refine-steps`` of test-time pose refinement (sparsepose only: the baselines' datamanager has
 no refinement). Pose-free diagnostics: ``--known-focal`` gives the front end the reference focal of the
-training views, held fixed; ``--features`` its local features (write them to another ``--out``). Evaluation: all test views at the standard size (``benchmarks/scenes.py``), PSNR /
-SSIM / LPIPS (LPIPS where its weights can be had); with ``--final-eval sampled`` only PSNR on the same
+training views, held fixed; ``--features`` its local features (write them to another ``--out``).
+Evaluation: all test views at the standard size (``benchmarks/scenes.py``), PSNR / SSIM / LPIPS (LPIPS where its weights can be had); with ``--final-eval sampled`` only PSNR on the same
 ``--sampled-pixels`` held-out pixels every run draws (``psnr_sampled``), which the report uses for the
 equal-time goals where a full evaluation is missing.
 

@@ -40,8 +40,9 @@ class SparsePosePipelineConfig(VanillaPipelineConfig):
     time_budget_s: Optional[float] = None
     """Train for this many seconds instead of a fixed count: the time per step is measured over the first
     steps and the iteration count (at most --max-num-iterations) set so that every schedule spans the
-    budget (or ``schedule_min_steps``, where the budget allows fewer). Held-out evaluations and the front end come on top. On a CPU the default is a budget (see
-    README, "CPU defaults"); None: exactly --max-num-iterations."""
+    budget (or ``schedule_min_steps``, where the budget allows fewer). Held-out evaluations and the front
+    end come on top. On a CPU the default is a budget (see README, "CPU defaults"); None: exactly
+    --max-num-iterations."""
     schedule_stretch: float = 1.0
     """With a time budget: the schedules (learning rates, frequency annealing, the L_U/L_M halves) span
     this many times the iterations the budget allows, and training stops after those iterations, as

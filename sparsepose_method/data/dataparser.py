@@ -203,6 +203,7 @@ class SparsePoseDataParser(DataParser):
 
     def _frontend_settings(self, **overrides):
         from sparsepose_method.frontend.api import FrontendSettings
+        from sparsepose_method.frontend.settings import set_known_focal
 
         settings = FrontendSettings(
             backend=self.config.frontend_backend,
@@ -213,16 +214,7 @@ class SparsePoseDataParser(DataParser):
             features=self.config.features,
             given_lens=self.config.lens_distortion,
         )
-        if self.config.fix_focal and self.config.focal is None:
-            raise SparsePoseInputError("--fix-focal needs --focal.",
-                                       "Pass the photos' focal length in pixels with --focal, or drop --fix-focal.")
-        if self.config.focal is not None:
-            if not self.config.focal > 0:
-                raise SparsePoseInputError(
-                    f"--focal must be a positive number of pixels, got {self.config.focal}.",
-                    "Pass the focal length in pixels of the photos at their own size (e.g. 0.8 x the longer side).")
-            settings.sfm.focal = float(self.config.focal)
-            settings.sfm.fix_focal = bool(self.config.fix_focal)
+        set_known_focal(settings, self.config.focal, self.config.fix_focal)
         for key, value in overrides.items():
             setattr(settings, key, value)
         return settings

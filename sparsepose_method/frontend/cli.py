@@ -49,6 +49,7 @@ def estimate_entrypoint(argv: Optional[List[str]] = None) -> int:
     from sparsepose_method.frontend.images import resolve_views
     from sparsepose_method.frontend.reliability import describe
     from sparsepose_method.frontend.scene_prior import save_prior
+    from sparsepose_method.frontend.settings import set_known_focal
 
     if args.output.exists():
         raise SparsePoseInputError(
@@ -63,14 +64,7 @@ def estimate_entrypoint(argv: Optional[List[str]] = None) -> int:
     if args.pose_image_side < 64:
         raise SparsePoseInputError(f"--pose-image-side must be at least 64 pixels, got {args.pose_image_side}.",
                                    "Use about 1000 (the default); smaller sizes lose the detail features need.")
-    if args.fix_focal and args.focal is None:
-        raise SparsePoseInputError("--fix-focal needs --focal.", "Pass the focal length in pixels with --focal, or drop --fix-focal.")
-    if args.focal is not None:
-        if not args.focal > 0:
-            raise SparsePoseInputError(f"--focal must be a positive number of pixels, got {args.focal}.",
-                                       "Pass the focal length in pixels of the images as given (e.g. 0.8 x the longer side).")
-        settings.sfm.focal = float(args.focal)
-        settings.sfm.fix_focal = bool(args.fix_focal)
+    set_known_focal(settings, args.focal, args.fix_focal)
     start = time.perf_counter()
     paths = resolve_views(args.images_dir, args.views)
     prior = estimate_prior(paths, settings, progress=lambda m: print(m, flush=True))

@@ -103,6 +103,27 @@ class FrontendSettings:
         return dataclasses.asdict(self)
 
 
+def set_known_focal(settings: FrontendSettings, focal: Optional[float], fix_focal: bool) -> None:
+    """Give the classical backend a known focal length in pixels of the photos at their own size
+    (``--focal``), held fixed in bundle adjustment with ``fix_focal`` (``--fix-focal``), else refined from it.
+
+    Convention: ``focal=None`` with ``fix_focal`` off leaves the focal to EXIF or self-calibration.
+    Raises :class:`~sparsepose_method.errors.SparsePoseInputError` for ``fix_focal`` without a focal and
+    for a focal that is not a positive number.
+    """
+    from sparsepose_method.errors import SparsePoseInputError
+
+    if fix_focal and focal is None:
+        raise SparsePoseInputError("--fix-focal needs --focal.", "Pass the focal length in pixels with --focal, or drop --fix-focal.")
+    if focal is None:
+        return
+    if not focal > 0:
+        raise SparsePoseInputError(f"--focal must be a positive number of pixels, got {focal}.",
+                                   "Pass the focal length in pixels of the images as given (e.g. 0.8 x the longer side).")
+    settings.sfm.focal = float(focal)
+    settings.sfm.fix_focal = bool(fix_focal)
+
+
 def say(progress: Optional[Progress], message: str) -> None:
     if progress is not None:
         progress(message)

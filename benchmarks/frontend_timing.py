@@ -1,6 +1,6 @@
 """Pose time of the classical front end against the number of views, forward-facing and around an object.
 
-    python benchmarks/frontend_timing.py [--data ../shared/data] [--views 3 12 24] [--scenes horns fox wooden_bird]
+    python benchmarks/frontend_timing.py [--data ../shared/data] [--views 3 12 24] [--scenes horns fox wooden_bird] [--repeats 3]
 
 For each scene and view count, that many views spread evenly over the scene's frames (horns: its
 LLFF training views, every 8th held out; the captures: their frames in order over the first half of
@@ -8,7 +8,12 @@ the walk, so neighbours overlap), poses only (:func:`~sparsepose_method.frontend
 loading, SIFT, matching, SfM, verdict, lens term; no dense stage), one thread, with the
 registration, RRA/RTA@5 and focal error against the reference. Also horns' standard 3 views resampled
 to 706 px on the longer side (more texture per photo: 4,300+ SIFT features uncapped) to check that time
-does not follow the texture.
+does not follow the texture, and to 800 px, the largest size SIFT still upsamples (the costliest
+working size: above it SIFT starts at the photo's own resolution, and photos above
+``pose_image_side`` are shrunk to it).
+
+Each case runs ``--repeats`` times in this process; the table gives the median pose time and the
+range, so one slow run on a shared machine does not decide a target.
 
 Targets (issue 26): 3 views <= 4 s, 12 views <= 30 s, 24 views <= 90 s of poses on this CPU.
 Writes ``benchmarks/results/frontend_timing.csv`` and ``.md``.
@@ -63,6 +68,16 @@ def resampled(gt, side: int, folder: Path):
     return paths, np.array(intrinsics)
 
 
+def run_repeated(label: str, scene: str, gt, paths, ref_k, repeats: int) -> dict:
+    """:func:`run` ``repeats`` times: the median run's row, with the fastest and slowest pose time."""
+    rows = [run(label, scene, gt, paths, ref_k) for _ in range(max(1, repeats))]
+    rows.sort(key=lambda r: r["pose_seconds"])
+    row = dict(rows[len(rows) // 2])
+    row["runs"] = len(rows)
+    row["pose_seconds_range"] = f"{rows[0]['pose_seconds']}-{rows[-1]['pose_seconds']}"
+    return row
+
+
 def run(label: str, scene: str, gt, paths, ref_k) -> dict:
     from sparsepose_method.frontend.api import FrontendSettings, estimate_poses
 
@@ -92,21 +107,24 @@ def main() -> None:
     parser.add_argument("--views", type=int, nargs="+", default=[3, 12, 24])
     parser.add_argument("--scenes", nargs="+", default=["horns", "fox", "wooden_bird"])
     parser.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "frontend_timing")
+    parser.add_argument("--repeats", type=int, default=3, help="runs per case (the median is reported)")
     args = parser.parse_args()
     started = dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds")
     rows = []
     for scene in args.scenes:
         for count in args.views:
             gt = spread_views(scene, args.data, count)
-            rows.append(run(f"{scene}/{count}", scene, gt, list(gt.image_paths), gt.intrinsics))
+            rows.append(run_repeated(f"{scene}/{count}", scene, gt, list(gt.image_paths), gt.intrinsics, args.repeats))
             print(rows[-1], flush=True)
     if "horns" in args.scenes:
         gt = standard_split("horns", args.data)
-        with tempfile.TemporaryDirectory() as tmp:
-            paths, k = resampled(gt, 706, Path(tmp))
-            rows.append(run("horns/3 at 706 px (dense texture)", "horns", gt, paths, k))
-        print(rows[-1], flush=True)
-    cols = ["case", "views", "registered", "rra5", "rta5", "focal_error", "reliable", "pose_seconds", "target_seconds", "met",
+        for side, what in ((706, "dense texture"), (800, "largest upsampled size")):
+            with tempfile.TemporaryDirectory() as tmp:
+                paths, k = resampled(gt, side, Path(tmp))
+                rows.append(run_repeated(f"horns/3 at {side} px ({what})", "horns", gt, paths, k, args.repeats))
+            print(rows[-1], flush=True)
+    cols = ["case", "views", "registered", "rra5", "rta5", "focal_error", "reliable", "pose_seconds", "pose_seconds_range", "runs",
+            "target_seconds", "met",
             "features_seconds", "sfm_seconds", "reliability_seconds", "radial_seconds", "note"]
     with open(args.out.with_suffix(".csv"), "w", newline="") as handle:
         writer = csv.DictWriter(handle, fieldnames=cols, extrasaction="ignore")
@@ -115,7 +133,9 @@ def main() -> None:
     command = "python benchmarks/frontend_timing.py" + "".join(f" {shlex.quote(a)}" for a in sys.argv[1:])
     lines = ["# Front-end pose time against the number of views (issue 26)", "", "```", f"command: {command}",
              f"machine: {cpu_model()}", f"date: {started}", "```", "",
-             "Poses only (no dense stage), one thread; targets 3 views <= 4 s, 12 <= 30 s, 24 <= 90 s.", "",
+             "Poses only (no dense stage), one thread; targets 3 views <= 4 s, 12 <= 30 s, 24 <= 90 s. "
+             "`pose_seconds` is the median of `runs` runs (the other stages' seconds are that run's), "
+             "`pose_seconds_range` the fastest and slowest; `met` reads the median.", "",
              "| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
     lines += ["| " + " | ".join("" if r.get(c) is None else str(r.get(c)) for c in cols) + " |" for r in rows]
     text = "\n".join(lines) + "\n"

@@ -86,3 +86,15 @@ def test_unknown_mappers_and_relaxations_are_rejected(horns_six):
         map_with_pycolmap(features, matches, np.asarray(gt.image_sizes), mappers=("glomap",))
     with pytest.raises(ValueError, match="relaxation must be above 1"):
         map_with_pycolmap(features, matches, np.asarray(gt.image_sizes), relaxation=1.0)
+
+
+def test_the_mapper_gives_the_same_cameras_every_run(horns_six):
+    """The same photos give the same cameras: pycolmap's two-view verification is seeded (its RANSAC
+    otherwise seeds itself from the clock, and horns' six views came out differently on every run)."""
+    gt, features, matches = horns_six
+    sizes = np.asarray(gt.image_sizes)
+    models = [sparse_model(features, matches, sizes, FrontendSettings().sfm) for _ in range(3)]
+    for other in models[1:]:
+        assert other.pair_inliers == models[0].pair_inliers
+        np.testing.assert_array_equal(other.cam_to_world, models[0].cam_to_world)
+        assert other.focal_relative == models[0].focal_relative

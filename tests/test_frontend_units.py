@@ -14,11 +14,19 @@ from sparsepose_method.frontend.features import (
     extract_sift,
     fundamental_from_poses,
     guided_matches,
+    mutual_best_rows,
     mutual_nn_ratio_matches,
 )
 from sparsepose_method.frontend.images import load_rgb, to_gray
 from sparsepose_method.frontend.mast3r import dust3r_crop_geometry, mast3r_available, prior_arrays_from_mast3r, run_mast3r
-from sparsepose_method.frontend.sfm import log10_nfa, project_batch, refine_points, triangulate_batch
+from sparsepose_method.frontend.sfm import (
+    bundle_adjust,
+    inverse_symmetric_3x3,
+    log10_nfa,
+    project_batch,
+    refine_points,
+    triangulate_batch,
+)
 
 from conftest import SHARED_DATA
 
@@ -58,6 +66,75 @@ def test_mutual_nn_ratio_matches_hand_made():
     assert sorted(map(tuple, m)) == [(0, 1), (1, 2), (2, 0), (3, 3)]
     assert mutual_nn_ratio_matches(a[:1], b).shape == (0, 2)
 
+
+
+def test_mutual_best_rows_is_argmax_both_ways():
+    """Without ties, the column-maximum test picks exactly the rows that argmax down the columns picks."""
+    gen = torch.Generator().manual_seed(0)
+    for k1, k2 in [(1, 1), (1, 7), (7, 1), (50, 40), (300, 500)]:
+        sim = torch.rand(k1, k2, generator=gen)
+        forward = sim.argmax(dim=1)
+        expected = sim.argmax(dim=0)[forward] == torch.arange(k1)
+        assert torch.equal(mutual_best_rows(sim, forward), expected)
+
+
+def test_mutual_best_rows_keeps_one_row_per_column_on_ties():
+    # Rows 0 and 2 both have column 1 as their best, with the same similarity: only row 0 counts.
+    sim = torch.tensor([[0.1, 0.9, 0.0], [0.8, 0.2, 0.1], [0.3, 0.9, 0.2], [0.0, 0.1, 0.05]])
+    mutual = mutual_best_rows(sim, sim.argmax(dim=1))
+    assert mutual.tolist() == [True, True, False, False]
+
+
+def test_inverse_symmetric_3x3_matches_numpy_and_flags_singular_blocks():
+    rng = np.random.default_rng(0)
+    a = rng.normal(size=(200, 3, 3))
+    spd = a @ a.transpose(0, 2, 1) + 1e-3 * np.eye(3)
+    # Ill-conditioned blocks, as a point seen by two nearly parallel rays gives: one direction 1e8
+    # times weaker than the others.
+    rot = np.linalg.qr(rng.normal(size=(50, 3, 3)))[0]
+    weak = rot @ np.diag([1.0, 1.0, 1e-8]) @ rot.transpose(0, 2, 1)
+    for blocks in (spd, weak):
+        got = inverse_symmetric_3x3(blocks)
+        np.testing.assert_allclose(got @ blocks, np.broadcast_to(np.eye(3), blocks.shape), atol=1e-6)
+        np.testing.assert_allclose(got, np.linalg.inv(blocks), rtol=1e-6, atol=1e-12 * np.abs(got).max())
+    singular = np.zeros((1, 3, 3))
+    assert not np.isfinite(inverse_symmetric_3x3(singular)).all()
+
+
+def test_bundle_adjustment_recovers_poses_and_focal_of_a_synthetic_scene():
+    """Noise-free observations of 4 views, poses and focal perturbed: the adjustment (block-structured
+    normal equations, per-point Schur complement) returns to a zero-cost solution at the true focal."""
+    from scipy.spatial.transform import Rotation
+
+    rng = np.random.default_rng(3)
+    sizes = np.array([[640, 480]] * 4)
+    focal_rel = 0.9
+    k = np.array([[focal_rel * 640, 0, 320], [0, focal_rel * 640, 240], [0, 0, 1]])
+    w2c = np.tile(np.eye(4), (4, 1, 1))
+    for v in range(1, 4):
+        w2c[v, :3, :3] = Rotation.from_euler("y", 8.0 * v, degrees=True).as_matrix()
+        w2c[v, :3, 3] = [-0.4 * v, 0.03 * v, 0.05]
+    pts = rng.uniform([-1.5, -1, 4], [1.5, 1, 7], size=(300, 3))
+    uv, z = project_batch(pts, w2c, np.stack([k] * 4))
+    assert (z > 0).all()
+    mask = rng.random((300, 4)) < 0.8
+    mask[:, :2] = True  # every point seen at least twice
+    start = w2c.copy()
+    for v in range(1, 4):
+        start[v, :3, :3] = Rotation.from_rotvec(rng.normal(scale=0.01, size=3)).as_matrix() @ w2c[v, :3, :3]
+        start[v, :3, 3] += rng.normal(scale=0.02, size=3)
+    moving = np.ones(4, dtype=bool)
+    out, f_out, cost = bundle_adjust(start, focal_rel * 1.05, sizes, uv, mask, 0, moving, refine_focal=True,
+                                     max_nfev=100, return_cost=True)
+    assert abs(f_out / focal_rel - 1) < 1e-3
+    assert cost < 1e-4
+    # Up to the gauge (view 0 fixed; scale free), the relative rotations come back.
+    for v in range(1, 4):
+        turn = out[v, :3, :3] @ w2c[v, :3, :3].T
+        assert np.degrees(np.arccos(np.clip((np.trace(turn) - 1) / 2, -1, 1))) < 0.05
+    # Held focal: the focal stays where it was given.
+    _, f_held = bundle_adjust(start, focal_rel * 1.05, sizes, uv, mask, 0, moving, refine_focal=False)
+    assert f_held == pytest.approx(focal_rel * 1.05)
 
 def _two_cameras():
     k = np.array([[300.0, 0, 160], [0, 300.0, 120], [0, 0, 1]])

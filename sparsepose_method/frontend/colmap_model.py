@@ -180,7 +180,11 @@ def map_with_pycolmap(
         image_ids = _write_database(db_path, features, matches, width, height, focal, focal_px is not None)
         pairs = Path(tmp) / "pairs.txt"
         pairs.write_text("".join(f"{i} {j}\n" for i, j in matches))
-        pycolmap.verify_matches(str(db_path), str(pairs), pycolmap.TwoViewGeometryOptions())
+        verification = pycolmap.TwoViewGeometryOptions()
+        # COLMAP's RANSAC seeds itself from the clock by default (random_seed -1): the same photos gave
+        # other verified matches, hence other cameras and verdicts, from run to run.
+        verification.ransac.random_seed = int(seed)
+        pycolmap.verify_matches(str(db_path), str(pairs), verification)
         db = pycolmap.Database.open(str(db_path))
         verified = {(i, j): int(db.read_two_view_geometry(image_ids[i], image_ids[j]).inlier_matches.shape[0])
                     if db.exists_two_view_geometry(image_ids[i], image_ids[j]) else 0 for i, j in matches}

@@ -225,6 +225,7 @@ def focal_profile(model: SparseModel, sizes: np.ndarray, step: float) -> Dict[st
     from sparsepose_method.frontend.colmap_model import (
         adjust, read_back, reprojection_errors, soft_l1_cost, to_reconstruction, adjusted_at_focal,
     )
+    from sparsepose_method.frontend.parallel import map_forked
 
     focal = float(model.intrinsics[0, 0, 0])
     rec, ids = to_reconstruction(model, sizes, focal)
@@ -235,8 +236,10 @@ def focal_profile(model: SparseModel, sizes: np.ndarray, step: float) -> Dict[st
     sigma2 = max(2.0 * cost / dof, 1e-12)
     base_rot = _rotations(free)
     chi2, turn, logs = [], [], []
-    for factor in (1.0 / step, step):
-        held, held_cost = adjusted_at_focal(free, sizes, float(free.intrinsics[0, 0, 0]) * factor)
+    factors = (1.0 / step, step)
+    # The two held-focal adjustments are independent: side by side in forked processes.
+    held_models = map_forked(lambda factor: adjusted_at_focal(free, sizes, float(free.intrinsics[0, 0, 0]) * factor), factors)
+    for factor, (held, held_cost) in zip(factors, held_models):
         chi2.append(max(2.0 * (held_cost - cost) / sigma2, 0.0))
         turn.append(relative_rotation_change_deg(base_rot, _rotations(held)))
         logs.append(math.log(factor))

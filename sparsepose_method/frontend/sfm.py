@@ -252,7 +252,7 @@ def triangulate_batch(w2c: np.ndarray, intrinsics: np.ndarray, uv: np.ndarray, m
     t_count, n = mask.shape
     kinv = np.linalg.inv(intrinsics)
     homo = np.concatenate([uv, np.ones((t_count, n, 1))], axis=-1)
-    rays = np.einsum("nab,tnb->tna", kinv, homo)
+    rays = (kinv[None] @ homo[..., None])[..., 0]
     x = rays[..., 0:1] / rays[..., 2:3]
     y = rays[..., 1:2] / rays[..., 2:3]
     proj = w2c[:, :3, :]  # (N, 3, 4)
@@ -260,8 +260,9 @@ def triangulate_batch(w2c: np.ndarray, intrinsics: np.ndarray, uv: np.ndarray, m
     rows = rows * mask[:, :, None, None]
     a = rows.reshape(t_count, 2 * n, 4)
     # Inhomogeneous DLT (X_w = 1) via the 3x3 normal equations: a batched solve is ~10x faster than
-    # a batched SVD; points at infinity (singular systems) are rejected by the callers anyway.
-    lhs = np.einsum("tra,trb->tab", a[..., :3], a[..., :3])
+    # a batched SVD; points at infinity (singular systems) are rejected by the callers anyway. The
+    # products as matmuls: numpy's einsum does them without BLAS, 2-3.5x slower.
+    lhs = a[..., :3].transpose(0, 2, 1) @ a[..., :3]
     rhs = -np.einsum("tra,tr->ta", a[..., :3], a[..., 3])
     det = np.linalg.det(lhs)
     ok = (mask.sum(axis=1) >= 2) & (np.abs(det) > 1e-18 * np.maximum(np.abs(lhs).max(axis=(1, 2)), 1e-30) ** 3)
@@ -316,12 +317,28 @@ def project_batch(points: np.ndarray, w2c: np.ndarray, intrinsics: np.ndarray) -
     return uv, z
 
 
-def _skew(v: np.ndarray) -> np.ndarray:
-    """``(..., 3)`` -> ``(..., 3, 3)`` cross-product matrices."""
-    out = np.zeros(v.shape[:-1] + (3, 3))
-    out[..., 0, 1], out[..., 0, 2] = -v[..., 2], v[..., 1]
-    out[..., 1, 0], out[..., 1, 2] = v[..., 2], -v[..., 0]
-    out[..., 2, 0], out[..., 2, 1] = -v[..., 1], v[..., 0]
+def inverse_symmetric_3x3(a: np.ndarray) -> np.ndarray:
+    """``(..., 3, 3)`` -> inverses of symmetric matrices by their cofactors (adjugate / determinant).
+
+    For the bundle adjustment's per-point blocks (damped, so positive definite) this is the same to
+    rounding as ``np.linalg.inv`` at a fifth of the time, which was a tenth of the adjustment's.
+    Convention: a singular matrix gives inf/NaN entries (``np.linalg.inv`` would raise).
+    """
+    a00, a01, a02 = a[..., 0, 0], a[..., 0, 1], a[..., 0, 2]
+    a11, a12, a22 = a[..., 1, 1], a[..., 1, 2], a[..., 2, 2]
+    c00 = a11 * a22 - a12 * a12
+    c01 = a02 * a12 - a01 * a22
+    c02 = a01 * a12 - a02 * a11
+    c11 = a00 * a22 - a02 * a02
+    c12 = a01 * a02 - a00 * a12
+    c22 = a00 * a11 - a01 * a01
+    out = np.empty(a.shape)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inv_det = 1.0 / (a00 * c00 + a01 * c01 + a02 * c02)
+        out[..., 0, 0], out[..., 1, 1], out[..., 2, 2] = c00 * inv_det, c11 * inv_det, c22 * inv_det
+        out[..., 0, 1] = out[..., 1, 0] = c01 * inv_det
+        out[..., 0, 2] = out[..., 2, 0] = c02 * inv_det
+        out[..., 1, 2] = out[..., 2, 1] = c12 * inv_det
     return out
 
 
@@ -387,9 +404,25 @@ def bundle_adjust(
     rot, trans = w2c[:, :3, :3].copy(), w2c[:, :3, 3].copy()
     log_f = float(np.log(focal_rel))
     delta2 = float(loss_scale_px) ** 2
+    # Each observation's row pair of the Jacobian is nonzero in the focal column, its point's three
+    # columns and (for a moving view) its camera's six: the normal equations are assembled from those
+    # blocks instead of dense (O, 2, 1 + 6 V) rows (0.8x the adjustment's time), and a point has one
+    # observation per view, so its camera rows of H_cp are written, not summed. Rotations are applied
+    # per view (one matmul each) instead of gathering a 3x3 matrix per observation.
+    moving_rows = np.flatnonzero(c_idx >= 0)
+    moving_points = p_idx[moving_rows]
+    moving_cols = 1 + 6 * c_idx[moving_rows]
+    rows_of_camera = [np.flatnonzero(c_idx[moving_rows] == c) for c in range(len(views))]
+    by_view = [(v, np.flatnonzero(v_idx == v)) for v in np.unique(v_idx)]
+
+    def rotate(rot, pts):
+        rx = np.empty((len(p_idx), 3))
+        for v, rows in by_view:
+            rx[rows] = pts[p_idx[rows]] @ rot[v].T
+        return rx
 
     def evaluate(rot, trans, log_f, pts):
-        rx = np.einsum("oab,ob->oa", rot[v_idx], pts[p_idx])
+        rx = rotate(rot, pts)
         cam = rx + trans[v_idx]
         z = np.where(np.abs(cam[:, 2]) < 1e-9, 1e-9, cam[:, 2])
         f = np.exp(log_f) * longer
@@ -398,9 +431,14 @@ def bundle_adjust(
         cost = 0.5 * delta2 * (2.0 * (np.sqrt(1.0 + sq / delta2) - 1.0)).sum()
         return res, sq, cost, rx, cam, z, f
 
+    def point_jacobian(d_proj, rot):
+        j_p = np.empty_like(d_proj)
+        for v, rows in by_view:
+            j_p[rows] = (d_proj[rows].reshape(-1, 3) @ rot[v]).reshape(-1, 2, 3)
+        return j_p
+
     res, sq, cost, rx, cam, z, f = evaluate(rot, trans, log_f, pts)
     lam = 1e-3
-    moving_obs = c_idx >= 0
     for _ in range(max(1, max_nfev)):
         weight = 1.0 / np.sqrt(1.0 + sq / delta2)  # soft-L1 IRLS weights
         d_proj = np.zeros((len(t_idx), 2, 3))
@@ -408,24 +446,36 @@ def bundle_adjust(
         d_proj[:, 1, 1] = f / z
         d_proj[:, 0, 2] = -f * cam[:, 0] / z**2
         d_proj[:, 1, 2] = -f * cam[:, 1] / z**2
-        j_p = d_proj @ rot[v_idx]  # (O, 2, 3)
-        j_c = np.zeros((len(t_idx), 2, n_c))
-        if refine_focal:
-            j_c[:, :, 0] = cam[:, :2] / z[:, None] * f[:, None]
-        if moving_obs.any():
-            base = 1 + 6 * c_idx[moving_obs]
-            block = np.concatenate([d_proj[moving_obs] @ -_skew(rx[moving_obs]), d_proj[moving_obs]], axis=2)
-            rows = np.nonzero(moving_obs)[0]
-            for k in range(6):
-                j_c[rows, :, base + k] = block[:, :, k]
-        wj_c = j_c * weight[:, None, None]
+        j_p = point_jacobian(d_proj, rot)  # (O, 2, 3)
         wj_p = j_p * weight[:, None, None]
-        # Normal equations as batched matmuls (BLAS): numpy's einsum does these contractions
-        # without BLAS, 3-6x slower on the few-view problems.
-        h_cc = wj_c.reshape(-1, n_c).T @ j_c.reshape(-1, n_c)
-        g_c = np.einsum("ori,or->i", wj_c, res)
+        j_f = cam[:, :2] / z[:, None] * f[:, None] if refine_focal else np.zeros((len(t_idx), 2))  # (O, 2)
+        wj_f = j_f * weight[:, None]
+        # Camera block [d(R X)/d omega | d/dt] = d_proj @ [-[R X]_x | I]; (M, 2, 6) for moving views.
+        r = rx[moving_rows]
+        d = d_proj[moving_rows]
+        j_m = np.concatenate([
+            np.stack([d[:, :, 1] * -r[:, None, 2] + d[:, :, 2] * r[:, None, 1],
+                      d[:, :, 0] * r[:, None, 2] - d[:, :, 2] * r[:, None, 0],
+                      d[:, :, 0] * -r[:, None, 1] + d[:, :, 1] * r[:, None, 0]], axis=2),
+            d], axis=2)
+        wj_m = j_m * weight[moving_rows, None, None]
+        h_cc = np.zeros((n_c, n_c))
+        g_c = np.zeros(n_c)
+        h_cc[0, 0] = (wj_f * j_f).sum()
+        g_c[0] = (wj_f * res).sum()
+        g_m = np.einsum("oik,oi->ok", wj_m, res[moving_rows])  # (M, 6)
+        fm = np.einsum("oi,oik->ok", wj_f[moving_rows], j_m)  # (M, 6) focal-camera cross terms
+        for c, sel in enumerate(rows_of_camera):
+            cols = slice(1 + 6 * c, 7 + 6 * c)
+            a = wj_m[sel].reshape(-1, 6)
+            h_cc[cols, cols] = a.T @ j_m[sel].reshape(-1, 6)
+            h_cc[0, cols] = h_cc[cols, 0] = fm[sel].sum(axis=0)
+            g_c[cols] = g_m[sel].sum(axis=0)
         h_pp = np.add.reduceat(wj_p.transpose(0, 2, 1) @ j_p, point_runs, axis=0)
-        h_cp = np.add.reduceat(wj_c.transpose(0, 2, 1) @ j_p, point_runs, axis=0)
+        h_cp = np.zeros((n_p, n_c, 3))
+        h_cp[:, 0] = np.add.reduceat(np.einsum("oi,oij->oj", wj_f, j_p), point_runs, axis=0)
+        block = wj_m.transpose(0, 2, 1) @ j_p[moving_rows]  # (M, 6, 3)
+        h_cp[moving_points[:, None], moving_cols[:, None] + np.arange(6)[None]] = block
         g_p = np.add.reduceat(np.einsum("ori,or->oi", wj_p, res), point_runs, axis=0)
         if not refine_focal:
             h_cc[0, 0] = 1.0
@@ -433,7 +483,7 @@ def bundle_adjust(
         for _attempt in range(8):
             a_cc = h_cc + lam * np.diag(np.diag(h_cc) + 1e-9)
             a_pp = h_pp + lam * (np.eye(3)[None] * (np.diagonal(h_pp, axis1=1, axis2=2)[:, None, :] + 1e-9))
-            inv_pp = np.linalg.inv(a_pp)
+            inv_pp = inverse_symmetric_3x3(a_pp)
             tmp = h_cp @ inv_pp  # (P, C, 3)
             schur = a_cc - tmp.transpose(1, 0, 2).reshape(n_c, -1) @ h_cp.transpose(1, 0, 2).reshape(n_c, -1).T
             rhs = g_c - np.einsum("pci,pi->c", tmp, g_p)
@@ -444,10 +494,11 @@ def bundle_adjust(
                 continue
             step_p = -np.einsum("pij,pj->pi", inv_pp, g_p + np.einsum("pci,c->pi", h_cp, step_c))
             new_rot, new_trans = rot.copy(), trans.copy()
-            for v in views:
-                i = 1 + 6 * cam_slot[v]
-                new_rot[v] = Rotation.from_rotvec(step_c[i : i + 3]).as_matrix() @ rot[v]
-                new_trans[v] = trans[v] + step_c[i + 3 : i + 6]
+            if views:
+                turns = Rotation.from_rotvec(np.stack([step_c[1 + 6 * k : 4 + 6 * k] for k in range(len(views))])).as_matrix()
+                for k, v in enumerate(views):
+                    new_rot[v] = turns[k] @ rot[v]
+                    new_trans[v] = trans[v] + step_c[4 + 6 * k : 7 + 6 * k]
             new_log_f = log_f + (step_c[0] if refine_focal else 0.0)
             new_pts = pts + step_p
             out = evaluate(new_rot, new_trans, new_log_f, new_pts)
@@ -811,12 +862,16 @@ def _reconstruct_sparse(features, matches, image_sizes, settings) -> SparseModel
     # whatever the focal guess, so one round serves every focal start below.
     guided = dict(matches)
     k_first = first.k_all()
-    for (i, j) in matches:
-        if first.registered[i] and first.registered[j]:
-            fmat = fundamental_from_poses(k_first[i], first.w2c[i], k_first[j], first.w2c[j])
-            found = guided_matches(features[i], features[j], fmat, settings.guided_epipolar * longer, settings.guided_ratio)
-            if len(found) > len(matches[(i, j)]):
-                guided[(i, j)] = found
+    placed_pairs = [(i, j) for (i, j) in matches if first.registered[i] and first.registered[j]]
+
+    def rematch(pair):
+        i, j = pair
+        fmat = fundamental_from_poses(k_first[i], first.w2c[i], k_first[j], first.w2c[j])
+        return guided_matches(features[i], features[j], fmat, settings.guided_epipolar * longer, settings.guided_ratio)
+
+    for (i, j), found in zip(placed_pairs, map_forked(rematch, placed_pairs, settings.start_workers)):
+        if len(found) > len(matches[(i, j)]):
+            guided[(i, j)] = found
     # With two views the focal is not observable: keep the guess rather than pick among starts.
     starts = [focal_rel] if known or first.registered.sum() < 3 else list(settings.focal_starts)
     best, best_key = None, None

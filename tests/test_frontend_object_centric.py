@@ -259,6 +259,39 @@ def test_search_needs_three_views(toy_views):
         estimate_orbit_poses(sils.subset([0, 1]))
 
 
+def test_ranking_by_coherence_scores_few_hypotheses_and_keeps_what_scoring_all_keeps():
+    """The coherence ranking scores hypotheses lazily, in order of their tangency cost, and stops when no
+    unscored one can enter the best distinct ones: the same kept indices as scoring every hypothesis."""
+    from scipy.spatial.transform import Rotation
+
+    from sparsepose_method.frontend.object_centric import _distinct_best, _rank_by_coherence
+
+    rng = np.random.default_rng(0)
+    for trial in range(20):
+        b = int(rng.integers(8, 300))
+        cams = torch.eye(4).repeat(b, 3, 1, 1)
+        cams[:, 1, :3, :3] = torch.as_tensor(Rotation.random(b, random_state=trial).as_matrix(), dtype=torch.float32)
+        fast = torch.as_tensor(rng.uniform(0.0, 0.01, b), dtype=torch.float32)
+        coherence = torch.as_tensor(rng.uniform(0.0, 1.0, b), dtype=torch.float32)
+        weight = [0.0, 0.002, 0.05][trial % 3]
+        scored = []
+
+        def score(idx):
+            scored.append(len(idx))
+            return fast[idx] + weight * (1 - coherence[idx])
+
+        everything = _distinct_best(fast + weight * (1 - coherence), cams, 6)
+        assert _rank_by_coherence(fast, score, cams, 6, chunk=16) == everything
+        if weight <= 0.002 and b > 64:
+            assert sum(scored) < b  # a small coherence weight leaves most hypotheses unscored
+
+
+def test_a_negative_coherence_weight_is_refused(toy_views):
+    _, sils = toy_views
+    with pytest.raises(ValueError, match="coherence_weight"):
+        estimate_orbit_poses(sils, ObjectCentricSettings(coherence_weight=-0.1))
+
+
 # --------------------------------------------------------------------------------------- real scenes
 
 

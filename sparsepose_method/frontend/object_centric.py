@@ -640,6 +640,46 @@ def _rotation_distance_deg(c2w_a: torch.Tensor, c2w_b: torch.Tensor) -> torch.Te
     return torch.rad2deg(torch.arccos(cos)).max()
 
 
+
+def _distinct_best(score: torch.Tensor, cams: torch.Tensor, count: int) -> List[int]:
+    """Indices of the ``count`` best-scoring hypotheses (lowest first) whose cameras ``(B, V, 4, 4)``
+    differ from every better one kept by more than 10 degrees (:func:`_rotation_distance_deg`).
+    Convention: non-finite scores (hypotheses not scored) are never kept."""
+    keep: List[int] = []
+    for idx in torch.argsort(score).tolist():
+        if not torch.isfinite(score[idx]):
+            break
+        if all(_rotation_distance_deg(cams[idx], cams[k]) > 10.0 for k in keep):
+            keep.append(idx)
+        if len(keep) >= count:
+            break
+    return keep
+
+
+def _rank_by_coherence(fast_cost: torch.Tensor, coherence_score, cams: torch.Tensor, count: int,
+                       chunk: int = 64) -> List[int]:
+    """:func:`_distinct_best` of ``coherence_score(indices) -> (K,)`` over all ``(B,)`` hypotheses, scoring
+    only as many as it takes: they are scored in chunks in order of ``fast_cost``, and a score is
+    ``fast_cost`` plus ``coherence_weight * (1 - coherence)`` with coherence in [0, 1], so never below
+    ``fast_cost``; once the ``count`` distinct best are found and the next unscored ``fast_cost`` is above
+    the last one's score, no unscored hypothesis could come before it. So the same hypotheses are kept
+    as when all are scored (on lego's and the temple's object splits 108-575 of about 600 were needed;
+    scoring all was 40% of the search's time).
+
+    Convention: requires scores >= ``fast_cost`` (a non-negative coherence weight)."""
+    order = torch.argsort(fast_cost)
+    score = torch.full_like(fast_cost, float("inf"))
+    done = 0
+    while done < len(order):
+        take = order[done : done + chunk]
+        score[take] = coherence_score(take)
+        done += len(take)
+        keep = _distinct_best(score, cams, count)
+        if len(keep) >= count and done < len(order) and fast_cost[order[done]] > score[keep[-1]]:
+            return keep
+    return _distinct_best(score, cams, count)
+
+
 @dataclass
 class OrbitEstimate:
     """Result of :func:`estimate_orbit_poses`.
@@ -881,6 +921,8 @@ def estimate_orbit_poses(
     import time
 
     settings = settings or ObjectCentricSettings()
+    if settings.coherence_weight < 0:
+        raise ValueError(f"coherence_weight must be at least 0, got {settings.coherence_weight}")
     if len(sils) < 3:
         raise ValueError(f"the object-centric search needs at least 3 silhouettes, got {len(sils)}")
     t0 = time.perf_counter()
@@ -922,17 +964,21 @@ def estimate_orbit_poses(
         coh = silhouette_coherence(sils, h.cameras(), h.focal_px(longer), radius)
         return c + settings.coherence_weight * (1 - coh.mean(dim=1)), coh
 
-    score, _ = full(hyp)
-    debug = {"grid_cameras": hyp.cameras().numpy(), "grid_scores": score.numpy(), "grid_fast": cost.numpy(),
-             "grid_focal": hyp.focal_px(longer).numpy(), "grid_hypotheses": hyp} if settings.keep_debug else {}
-    order = torch.argsort(score)
+    fast_cost = fast(hyp)  # (a known focal is set on the hypotheses here)
     cams = hyp.cameras()
-    keep: List[int] = []
-    for idx in order.tolist():
-        if all(_rotation_distance_deg(cams[idx], cams[k]) > 10.0 for k in keep):
-            keep.append(idx)
-        if len(keep) >= settings.candidates:
-            break
+    focals = hyp.focal_px(longer)
+
+    def coherence_score(idx: torch.Tensor) -> torch.Tensor:
+        coh = silhouette_coherence(sils, cams[idx], focals[idx], radius)
+        return fast_cost[idx] + settings.coherence_weight * (1 - coh.mean(dim=1))
+
+    if settings.keep_debug:
+        score = coherence_score(torch.arange(len(fast_cost)))
+        keep = _distinct_best(score, cams, settings.candidates)
+        debug = {"grid_cameras": cams.numpy(), "grid_scores": score.numpy(), "grid_fast": cost.numpy(),
+                 "grid_focal": focals.numpy(), "grid_hypotheses": hyp}
+    else:
+        keep, debug = _rank_by_coherence(fast_cost, coherence_score, cams, settings.candidates), {}
     t_rank = time.perf_counter() - t0 - t_grid - t_climb
     refined = hyp.select(torch.as_tensor(keep))
     refined = OrbitHypotheses(*(getattr(refined, n).clone() for n in ("azimuth", "elevation", "roll", "tilt", "log_distance", "log_focal")))

@@ -5,9 +5,12 @@ from __future__ import annotations
 import warnings
 from dataclasses import dataclass
 from itertools import combinations
-from typing import Dict, List, Optional, Sequence, Tuple
+from typing import TYPE_CHECKING, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
+
+if TYPE_CHECKING:
+    import torch
 
 
 @dataclass
@@ -96,7 +99,7 @@ def _sift_of_image(gray: np.ndarray, max_features: int, peak_threshold: float, a
     return ImageFeatures(keypoints=np.asarray(kp[:, :2], dtype=np.float64), descriptors=desc)
 
 
-def mutual_best_rows(sim, forward):
+def mutual_best_rows(sim: torch.Tensor, forward: torch.Tensor) -> torch.Tensor:
     """Rows ``i`` whose best column ``forward[i]`` has ``i`` as its best row: the mutual nearest
     neighbours of a ``(K1, K2)`` similarity matrix, given ``forward = sim.argmax(dim=1)`` ``(K1,)``.
 

@@ -10,7 +10,8 @@ registration, RRA/RTA@5 and focal error against the reference. Also horns' stand
 to 706 px on the longer side (more texture per photo: 4,300+ SIFT features uncapped) to check that time
 does not follow the texture, and to 800 px, the largest size SIFT still upsamples (the costliest
 working size: above it SIFT starts at the photo's own resolution, and photos above
-``pose_image_side`` are shrunk to it).
+``pose_image_side`` are shrunk to it); and fox's standard 3 views cropped to their centre square and
+resampled to 800 x 800, the largest area SIFT doubles.
 
 Each case runs ``--repeats`` times in this process; the table gives the median pose time and the
 range, so one slow run on a shared machine does not decide a target.
@@ -64,6 +65,29 @@ def resampled(gt, side: int, folder: Path):
         paths.append(out)
         k = k.copy()
         k[:2] *= scale
+        intrinsics.append(k)
+    return paths, np.array(intrinsics)
+
+
+def square_resampled(gt, side: int, folder: Path):
+    """The photos cropped to their centre square and resampled to ``side`` x ``side`` (the reference
+    intrinsics moved and scaled with them): the working size SIFT spends most on, as a square photo
+    of at most 800 px is doubled whole."""
+    from PIL import Image
+
+    paths, intrinsics = [], []
+    for path, k in zip(gt.image_paths, gt.intrinsics):
+        image = Image.open(path).convert("RGB")
+        w, h = image.size
+        s = min(w, h)
+        left, top = (w - s) // 2, (h - s) // 2
+        out = folder / (Path(path).stem + ".jpg")
+        image.crop((left, top, left + s, top + s)).resize((side, side), Image.BICUBIC).save(out, quality=95)
+        paths.append(out)
+        k = k.copy()
+        k[0, 2] -= left
+        k[1, 2] -= top
+        k[:2] *= side / s
         intrinsics.append(k)
     return paths, np.array(intrinsics)
 
@@ -123,6 +147,12 @@ def main() -> None:
                 paths, k = resampled(gt, side, Path(tmp))
                 rows.append(run_repeated(f"horns/3 at {side} px ({what})", "horns", gt, paths, k, args.repeats))
             print(rows[-1], flush=True)
+    if "fox" in args.scenes:
+        gt = standard_split("fox", args.data)
+        with tempfile.TemporaryDirectory() as tmp:
+            paths, k = square_resampled(gt, 800, Path(tmp))
+            rows.append(run_repeated("fox/3 cropped square at 800 px (largest upsampled area)", "fox", gt, paths, k, args.repeats))
+        print(rows[-1], flush=True)
     cols = ["case", "views", "registered", "rra5", "rta5", "focal_error", "reliable", "pose_seconds", "pose_seconds_range", "runs",
             "target_seconds", "met",
             "features_seconds", "sfm_seconds", "reliability_seconds", "radial_seconds", "note"]

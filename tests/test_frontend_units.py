@@ -328,14 +328,24 @@ def test_map_forked_reraises_a_failing_job():
         map_forked(job, [1, 2, 3], workers=2)
 
 
+def test_pool_size_fills_an_idle_cpu_only_for_a_short_uneven_batch():
+    from sparsepose_method.frontend.parallel import pool_size
+
+    assert pool_size(3, 2) == 3  # two rounds with an idle CPU in the second: all at once
+    assert [pool_size(n, 2) for n in (0, 1, 2, 4, 5, 12, 24)] == [0, 1, 2, 2, 2, 2, 2]
+    assert [pool_size(n, 4) for n in (3, 4, 5, 6, 7, 8, 9)] == [3, 4, 5, 6, 7, 4, 4]
+    assert pool_size(3, 1) == 1 and pool_size(3, 0) == 1
+
+
 def test_sift_in_forked_processes_equals_one_process():
     rng = np.random.default_rng(3)
     grays = [np.clip(rng.random((120, 160)) * 0.5 + np.linspace(0, 0.5, 160)[None], 0, 1).astype(np.float32) for _ in range(3)]
-    serial, forked = extract_sift(grays, workers=1), extract_sift(grays, workers=2)
+    serial = extract_sift(grays, workers=1)
     assert all(len(f.keypoints) > 20 for f in serial)
-    for a, b in zip(serial, forked):
-        np.testing.assert_array_equal(a.keypoints, b.keypoints)
-        np.testing.assert_array_equal(a.descriptors, b.descriptors)
+    for forked in (extract_sift(grays, workers=2), extract_sift(grays, workers=3)):
+        for a, b in zip(serial, forked):
+            np.testing.assert_array_equal(a.keypoints, b.keypoints)
+            np.testing.assert_array_equal(a.descriptors, b.descriptors)
 
 
 def test_sift_is_capped_so_a_densely_textured_photo_costs_about_what_an_ordinary_one_does():

@@ -60,13 +60,15 @@ def extract_sift(
     ``peak_threshold`` below COLMAP's default (0.0067) keeps more features on low-contrast objects;
     ``affine_shape``/``domain_size_pooling`` trade time for invariance to strong viewpoint change.
     The first octave follows :func:`sift_first_octave`. The photos are independent: ``workers`` forked
-    processes take one each (:func:`~sparsepose_method.frontend.parallel.map_forked`; None: one per
-    usable CPU), with the same features as one process.
+    processes take one each (:func:`~sparsepose_method.frontend.parallel.map_forked`; None:
+    :func:`~sparsepose_method.frontend.parallel.pool_size` of the usable CPUs), with the same features
+    as one process.
     """
-    from sparsepose_method.frontend.parallel import map_forked
+    from sparsepose_method.frontend.parallel import map_forked, pool_size, usable_cpus
 
     options = (int(max_features), float(peak_threshold), bool(affine_shape), bool(domain_size_pooling))
-    return map_forked(lambda gray: _sift_of_image(gray, *options), list(gray_images), workers)
+    grays = list(gray_images)
+    return map_forked(lambda gray: _sift_of_image(gray, *options), grays, workers or pool_size(len(grays), usable_cpus()))
 
 
 _SIFT_EXTRACTORS: Dict[tuple, object] = {}

@@ -28,6 +28,25 @@ def usable_cpus() -> int:
         return os.cpu_count() or 1
 
 
+def pool_size(items: int, cpus: int) -> int:
+    """Forked workers for ``items`` long, similar jobs on ``cpus`` CPUs (SIFT of whole photos).
+
+    One per CPU, at most one per job; but where the jobs fit in two rounds and the second would leave
+    a CPU idle (3 jobs on 2 CPUs), all of them at once: the OS then shares the CPUs among them, so
+    three equal jobs end after about 1.5 job-times instead of 2. Measured on 2 cores, SIFT of 3 photos
+    at 706 px: 0.88x the time; with an even number of photos (12, 24) an extra worker cost 5%, so it
+    is not added there. Short jobs (0.1-0.3 s) gained nothing from it.
+
+    Convention: fewer than one CPU counts as one; no job gives 0.
+    """
+    cpus = max(1, int(cpus))
+    if items <= 0:
+        return 0
+    if cpus < items < 2 * cpus and items % cpus:
+        return items
+    return min(items, cpus)
+
+
 def _run(index: int):
     function, items = _JOB
     return function(items[index])

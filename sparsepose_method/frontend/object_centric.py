@@ -640,7 +640,6 @@ def _rotation_distance_deg(c2w_a: torch.Tensor, c2w_b: torch.Tensor) -> torch.Te
     return torch.rad2deg(torch.arccos(cos)).max()
 
 
-
 def _distinct_best(score: torch.Tensor, cams: torch.Tensor, count: int) -> List[int]:
     """Indices of the ``count`` best-scoring hypotheses (lowest first) whose cameras ``(B, V, 4, 4)``
     differ from every better one kept by more than 10 degrees (:func:`_rotation_distance_deg`).

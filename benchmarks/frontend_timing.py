@@ -38,6 +38,7 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
 from frontend_poses import cpu_model  # noqa: E402
+from frontend_scaling import resampled  # noqa: E402
 from sparsepose_method.eval.pose_metrics import pose_metrics  # noqa: E402
 from sparsepose_method.eval.splits import all_views, llff_train_views, standard_split  # noqa: E402
 
@@ -50,23 +51,6 @@ def spread_views(scene: str, data: Path, count: int):
         return views.subset(llff_train_views(len(views), count))
     span = len(views) // 2 if scene in ("fox", "beer_can", "wooden_bird") else len(views)
     return views.subset(sorted({int(round(x)) for x in np.linspace(0, span - 1, count)}))
-
-
-def resampled(gt, side: int, folder: Path):
-    from PIL import Image
-
-    paths, intrinsics = [], []
-    for path, k in zip(gt.image_paths, gt.intrinsics):
-        image = Image.open(path).convert("RGB")
-        scale = side / max(image.size)
-        new = (int(round(image.size[0] * scale)), int(round(image.size[1] * scale)))
-        out = folder / (Path(path).stem + ".jpg")
-        image.resize(new, Image.BICUBIC).save(out, quality=95)
-        paths.append(out)
-        k = k.copy()
-        k[:2] *= scale
-        intrinsics.append(k)
-    return paths, np.array(intrinsics)
 
 
 def square_resampled(gt, side: int, folder: Path):
@@ -144,8 +128,9 @@ def main() -> None:
         gt = standard_split("horns", args.data)
         for side, what in ((706, "dense texture"), (800, "largest upsampled size")):
             with tempfile.TemporaryDirectory() as tmp:
-                paths, k = resampled(gt, side, Path(tmp))
-                rows.append(run_repeated(f"horns/3 at {side} px ({what})", "horns", gt, paths, k, args.repeats))
+                photos = resampled(gt, side, Path(tmp))
+                rows.append(run_repeated(f"horns/3 at {side} px ({what})", "horns", gt, list(photos.image_paths),
+                                         photos.intrinsics, args.repeats))
             print(rows[-1], flush=True)
     if "fox" in args.scenes:
         gt = standard_split("fox", args.data)

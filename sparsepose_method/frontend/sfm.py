@@ -106,9 +106,9 @@ class SfmSettings:
     mapper_relaxation: float = 4.0
     """The ``relaxed`` mapper divides both initial-pair thresholds by this (16 -> 4 degrees, 100 -> 25)."""
     start_workers: Optional[int] = None
-    """Processes that reconstruct the focal starts side by side (forked; each start's result is the
-    same as in one process). None: one per CPU this process may run on, at most one per start; 1: in
-    this process."""
+    """Processes that reconstruct the focal starts, and guided-match the pairs before them, side by side
+    (forked; each result is the same as in one process). None: one per CPU this process may run on, at
+    most one per job; 1: in this process."""
 
 
 @dataclass

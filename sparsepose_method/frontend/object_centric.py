@@ -264,18 +264,26 @@ def _outer_tangents(hull: torch.Tensor, epipole: torch.Tensor) -> Tuple[torch.Te
     """Touching points of the two lines through ``epipole`` ``(B, 3)`` (homogeneous) tangent to a
     convex polygon ``(n, 2)``: ``(B, 2)`` each, and ``(B,)`` bool, True where the epipole is inside
     (every line through it meets the silhouette: no tangent)."""
-    centre = hull.mean(dim=0)
-    w = epipole[:, 2:3]
-    # Directions from the epipole scaled by its homogeneous weight (valid at infinity too; a
-    # negative weight flips every direction, which swaps the two extremes but not the pair).
-    to_vertex = hull[None] * w[:, None] - epipole[:, None, :2]
-    to_centre = centre[None] * w - epipole[:, :2]
-    cross = to_centre[:, None, 0] * to_vertex[..., 1] - to_centre[:, None, 1] * to_vertex[..., 0]
-    dot = (to_centre[:, None] * to_vertex).sum(-1)
+    n = len(hull)
+    w, e = epipole[:, 2:3], epipole[:, :2]
+    # Directions from the epipole scaled by its homogeneous weight, w * vertex - e (valid at infinity
+    # too; a negative weight flips every direction, which swaps the two extremes but not the pair).
+    # Their dot and cross products with the direction to the centre are linear in the vertices, so
+    # one (B, 2) @ (2, 2n) product gives them without forming the (B, n, 2) directions.
+    to_centre = hull.mean(dim=0)[None] * w - e
+    basis = torch.cat([hull.T, torch.stack([hull[:, 1], -hull[:, 0]])], dim=1)
+    prod = to_centre @ basis
+    dot = w * prod[:, :n] - (to_centre * e).sum(-1, keepdim=True)
+    cross = w * prod[:, n:] - (to_centre[:, :1] * e[:, 1:] - to_centre[:, 1:] * e[:, :1])
     angle = torch.atan2(cross, dot)
-    lo, hi = angle.argmin(dim=1), angle.argmax(dim=1)
-    inside = (angle.max(dim=1).values - angle.min(dim=1).values) > np.pi * 0.999
-    return hull[lo], hull[hi], inside
+    lo_val, lo = angle.min(dim=1)
+    hi_val, hi = angle.max(dim=1)
+    return hull[lo], hull[hi], (hi_val - lo_val) > np.pi * 0.999
+
+
+def _epipolar_lines(fmat: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
+    """``(B, 3)`` lines ``F [p, 1]`` of ``(B, 2)`` points under ``(B, 3, 3)`` matrices."""
+    return fmat[:, :, 0] * points[:, :1] + fmat[:, :, 1] * points[:, 1:] + fmat[:, :, 2]
 
 
 def _pair_tangency(fmat: torch.Tensor, e_i: torch.Tensor, e_j: torch.Tensor, hull_i: torch.Tensor, hull_j: torch.Tensor,
@@ -284,15 +292,19 @@ def _pair_tangency(fmat: torch.Tensor, e_i: torch.Tensor, e_j: torch.Tensor, hul
     matrices and ``(B, 3)`` epipoles; also True where an epipole is inside its silhouette."""
     t1, t2, in_i = _outer_tangents(hull_i, e_i)
     u1, u2, in_j = _outer_tangents(hull_j, e_j)
-
-    def dist(fm, p, q):  # distance of q (B, 2) to the epipolar line F p
-        line = (fm @ torch.cat([p, torch.ones_like(p[:, :1])], 1)[..., None])[..., 0]
-        num = (line[:, :2] * q).sum(-1) + line[:, 2]
-        return (num.abs() / line[:, :2].norm(dim=-1).clamp(min=1e-12) / longer).clamp(max=cap)
-
     ft = fmat.transpose(-1, -2)
-    straight = dist(fmat, t1, u1) + dist(fmat, t2, u2) + dist(ft, u1, t1) + dist(ft, u2, t2)
-    crossed = dist(fmat, t1, u2) + dist(fmat, t2, u1) + dist(ft, u2, t1) + dist(ft, u1, t2)
+    lines = {name: (line, (line[:, 0] * line[:, 0] + line[:, 1] * line[:, 1]).sqrt().clamp(min=1e-12)) for name, line in (
+        ("t1", _epipolar_lines(fmat, t1)), ("t2", _epipolar_lines(fmat, t2)),  # in view j
+        ("u1", _epipolar_lines(ft, u1)), ("u2", _epipolar_lines(ft, u2)),  # in view i
+    )}
+
+    def dist(name, q):  # distance of q (B, 2) to an epipolar line, capped
+        line, norm = lines[name]
+        num = line[:, 0] * q[:, 0] + line[:, 1] * q[:, 1] + line[:, 2]
+        return (num.abs() / norm / longer).clamp(max=cap)
+
+    straight = dist("t1", u1) + dist("t2", u2) + dist("u1", t1) + dist("u2", t2)
+    crossed = dist("t1", u2) + dist("t2", u1) + dist("u2", t1) + dist("u1", t2)
     return torch.minimum(straight, crossed) / 4.0, in_i | in_j
 
 
@@ -322,30 +334,43 @@ def tangency_errors(
     silhouette has no outer tangents, or whose centres nearly coincide (baseline under 0.15 of the
     distance to the object, about 9 degrees), gets ``cap / 2`` (neither evidence for nor against).
     """
-    b, v = cam_to_world.shape[:2]
+    v = cam_to_world.shape[1]
     w2c = torch.linalg.inv(cam_to_world)
-    size = sils.sizes[0]
-    longer = float(max(size))
-    k = _intrinsics(focal, size, principal)
+    k = _intrinsics(focal, sils.sizes[0], principal)
     k_inv = torch.linalg.inv(k)
     hulls = [torch.as_tensor(h, dtype=torch.float64) for h in sils.hulls]
+    longer = float(max(sils.sizes[0]))
     out = []
     for i in range(v):
         for j in range(i + 1, v):
-            rel_r = w2c[:, j, :3, :3] @ w2c[:, i, :3, :3].transpose(-1, -2)
-            rel_t = w2c[:, j, :3, 3] - (rel_r @ w2c[:, i, :3, 3, None])[..., 0]
-            fmat = k_inv.transpose(-1, -2) @ _skew(rel_t) @ rel_r @ k_inv  # x_j^T F x_i = 0
-            centre_j_in_i = (w2c[:, i, :3, :3] @ cam_to_world[:, j, :3, 3, None])[..., 0] + w2c[:, i, :3, 3]
-            centre_i_in_j = (w2c[:, j, :3, :3] @ cam_to_world[:, i, :3, 3, None])[..., 0] + w2c[:, j, :3, 3]
-            e_i = (k @ centre_j_in_i[..., None])[..., 0]
-            e_j = (k @ centre_i_in_j[..., None])[..., 0]
-            err, inside = _pair_tangency(fmat, e_i, e_j, hulls[i], hulls[j], longer, cap)
-            # Near-coincident centres leave F undetermined (0/0): no evidence either way.
-            baseline = (cam_to_world[:, i, :3, 3] - cam_to_world[:, j, :3, 3]).norm(dim=-1)
-            reach = torch.maximum(cam_to_world[:, i, :3, 3].norm(dim=-1), cam_to_world[:, j, :3, 3].norm(dim=-1))
-            degenerate = inside | (baseline < 0.15 * reach)
-            out.append(torch.where(degenerate, torch.full_like(err, cap / 2), err))
+            geometry = _pair_geometry(cam_to_world, w2c, k, k_inv, i, j)
+            out.append(_tangency_of(geometry, hulls[i], hulls[j], longer, cap))
     return torch.stack(out, dim=1)
+
+
+def _pair_geometry(cam_to_world: torch.Tensor, w2c: torch.Tensor, k: torch.Tensor, k_inv: torch.Tensor, i: int, j: int
+                   ) -> Tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Epipolar geometry of views ``i, j`` of ``(B, V, 4, 4)`` hypotheses (``w2c`` their inverses, ``k``
+    ``(B, 3, 3)`` intrinsics): ``(B, 3, 3)`` fundamental matrices (``x_j^T F x_i = 0``), ``(B, 3)``
+    epipoles in ``i`` and in ``j``, and ``(B,)`` True where the centres nearly coincide (baseline under
+    0.15 of the distance to the object), which leaves F undetermined."""
+    rel_r = w2c[:, j, :3, :3] @ w2c[:, i, :3, :3].transpose(-1, -2)
+    rel_t = w2c[:, j, :3, 3] - (rel_r @ w2c[:, i, :3, 3, None])[..., 0]
+    fmat = k_inv.transpose(-1, -2) @ _skew(rel_t) @ rel_r @ k_inv
+    centre_j_in_i = (w2c[:, i, :3, :3] @ cam_to_world[:, j, :3, 3, None])[..., 0] + w2c[:, i, :3, 3]
+    centre_i_in_j = (w2c[:, j, :3, :3] @ cam_to_world[:, i, :3, 3, None])[..., 0] + w2c[:, j, :3, 3]
+    e_i = (k @ centre_j_in_i[..., None])[..., 0]
+    e_j = (k @ centre_i_in_j[..., None])[..., 0]
+    baseline = (cam_to_world[:, i, :3, 3] - cam_to_world[:, j, :3, 3]).norm(dim=-1)
+    reach = torch.maximum(cam_to_world[:, i, :3, 3].norm(dim=-1), cam_to_world[:, j, :3, 3].norm(dim=-1))
+    return fmat, e_i, e_j, baseline < 0.15 * reach
+
+
+def _tangency_of(geometry, hull_i: torch.Tensor, hull_j: torch.Tensor, longer: float, cap: float) -> torch.Tensor:
+    """``(B,)`` :func:`tangency_errors` of one pair from its :func:`_pair_geometry` and two hulls."""
+    fmat, e_i, e_j, coincident = geometry
+    err, inside = _pair_tangency(fmat, e_i, e_j, hull_i, hull_j, longer, cap)
+    return torch.where(inside | coincident, torch.full_like(err, cap / 2), err)
 
 
 def silhouette_coherence(
@@ -367,6 +392,10 @@ def silhouette_coherence(
     c2w = cam_to_world.float()
     size = sils.sizes[0]
     k = _intrinsics(focal, size, principal).float()
+    _, _, h, w = sils.sdf.shape
+    # Pixel -> grid_sample coordinate of the scoring map, folded into the projection: u = x / z * a + c.
+    a_u, c_u = k[:, 0, 0] * (2 * sils.scale / w), k[:, 0, 2] * (2 * sils.scale / w) - 1
+    a_v, c_v = k[:, 1, 1] * (2 * sils.scale / h), k[:, 1, 2] * (2 * sils.scale / h) - 1
     out = torch.zeros(b, v)
     steps = torch.linspace(-1.0, 1.0, num_depths)
     for i in range(v):
@@ -374,21 +403,25 @@ def silhouette_coherence(
         rays = torch.cat([pix, torch.ones(len(pix), 1)], 1)  # (P, 3)
         rays = rays @ torch.linalg.inv(k).transpose(-1, -2)  # (B, P, 3)
         dist = c2w[:, i, :3, 3].norm(dim=-1)  # (B,)
-        depth = (dist[:, None] + radius * steps[None]).clamp(min=1e-3)  # (B, S)
+        depth = (dist[:, None] + radius * steps[None]).clamp(min=1e-3)[:, None, :]  # (B, 1, S)
         ray_world = rays @ c2w[:, i, :3, :3].transpose(-1, -2)  # (B, P, 3)
-        points = ray_world[:, :, None, :] * depth[:, None, :, None] + c2w[:, i, None, None, :3, 3]  # (B, P, S, 3)
-        best = None
+        deepest = None  # (B, P, S): signed distance to the nearest-outside other silhouette
         for j in range(v):
             if j == i:
                 continue
-            cam = points @ w2c[:, j, None, :3, :3].transpose(-1, -2) + w2c[:, j, None, None, :3, 3]
-            z = cam[..., 2]
-            uv = cam[..., :2] / z.clamp(min=1e-6)[..., None] * k[:, None, None, 0, 0, None] + k[:, None, None, :2, 2]
-            sd = sils.signed_distance(j, uv)
-            inside = torch.sigmoid((sd + margin_px) / softness_px)
-            inside = torch.where(z > 1e-6, inside, torch.zeros_like(inside))
-            best = inside if best is None else torch.minimum(best, inside)
-        out[:, i] = best.max(dim=-1).values.mean(dim=-1)
+            # A ray point o + d r in camera j is o_j + d r_j: the (B, P, S, 3) points are never formed.
+            ray_j = ray_world @ w2c[:, j, :3, :3].transpose(-1, -2)  # (B, P, 3)
+            origin_j = (w2c[:, j, :3, :3] @ c2w[:, i, :3, 3, None])[..., 0] + w2c[:, j, :3, 3]  # (B, 3)
+            x, y, z = (origin_j[:, None, None, c] + depth * ray_j[:, :, None, c] for c in range(3))
+            inv_z = 1.0 / z.clamp(min=1e-6)
+            grid = torch.stack([x * inv_z * a_u[:, None, None] + c_u[:, None, None], y * inv_z * a_v[:, None, None] + c_v[:, None, None]], -1)
+            sd = F.grid_sample(sils.sdf[j : j + 1], grid.reshape(1, -1, 1, 2), mode="bilinear", padding_mode="border",
+                               align_corners=False).reshape(z.shape)
+            sd = torch.where(z > 1e-6, sd, torch.full_like(sd, -float("inf")))  # behind camera j: outside
+            deepest = sd if deepest is None else torch.minimum(deepest, sd)
+        # The soft inside test is monotone in the signed distance, so it is applied after the minimum
+        # over views and the maximum along the ray (the same value, on (B, P) instead of (B, P, S)).
+        out[:, i] = torch.sigmoid((deepest.max(dim=-1).values + margin_px) / softness_px).mean(dim=-1)
     return out
 
 
@@ -586,10 +619,10 @@ def sampson_errors(constraint: FeatureConstraint, cam_to_world: torch.Tensor, fo
     fmat = k_inv.transpose(-1, -2) @ _skew(rel_t) @ rel_r @ k_inv
     xi = torch.cat([torch.as_tensor(constraint.x_i), torch.ones(len(constraint.x_i), 1, dtype=torch.float64)], 1)
     xj = torch.cat([torch.as_tensor(constraint.x_j), torch.ones(len(constraint.x_j), 1, dtype=torch.float64)], 1)
-    fx = xi @ fmat.transpose(-1, -2)  # (B, M, 3)
-    ftx = xj @ fmat  # (B, M, 3)
-    num = (xj[None] * fx).sum(-1)
-    den = fx[..., 0] ** 2 + fx[..., 1] ** 2 + ftx[..., 0] ** 2 + ftx[..., 1] ** 2
+    # Every term is linear in F, so each is one (B, k) @ (k, M) product: x_j^T F x_i = vec(F) . vec(x_j x_i^T).
+    num = fmat.reshape(-1, 9) @ (xj[:, :, None] * xi[:, None, :]).reshape(-1, 9).T  # (B, M)
+    den = ((fmat[:, 0] @ xi.T) ** 2 + (fmat[:, 1] @ xi.T) ** 2  # (F x_i)_1,2
+           + (fmat[:, :, 0] @ xj.T) ** 2 + (fmat[:, :, 1] @ xj.T) ** 2)  # (F^T x_j)_1,2
     dist = num.abs() / den.clamp(min=1e-18).sqrt() / float(max(size))
     return dist.clamp(max=cap).mean(dim=-1)
 
@@ -715,17 +748,22 @@ def _grid_triple(sils: SilhouetteSet, settings: ObjectCentricSettings, focal_px:
     pair_el = torch.stack([e1, e2], -1).reshape(-1, 2)
     diff = (torch.arange(n_az)[None, :] - torch.arange(n_az)[:, None]) % n_az  # [a1, a2] -> a2 - a1
     per_chunk = max(1, settings.grid_keep // n_el)
+    hulls = [torch.as_tensor(h, dtype=torch.float64) for h in sils.hulls]
     found = []  # (cost, roll, focal, e0, e1, e2, a1, a2)
     for roll in (0.0, np.pi / 2, np.pi, -np.pi / 2):
         cams = orbit_cameras(pair_az, pair_el, roll, 1.0)
+        w2c = torch.linalg.inv(cams)
         for f_rel in focals:
-            focal = torch.full((len(pair_az),), f_rel * longer, dtype=torch.float64)
+            k = _intrinsics(torch.full((len(pair_az),), f_rel * longer, dtype=torch.float64), sils.sizes[0])
+            # Every pair of views sees the same two-camera geometry; only the outlines differ.
+            geometry = _pair_geometry(cams, w2c, k, torch.linalg.inv(k), 0, 1)
             cost = {
-                pair: tangency_errors(sils.subset(pair), cams, focal)[:, 0].reshape(n_el, n_el, n_az).float()
+                pair: _tangency_of(geometry, hulls[pair[0]], hulls[pair[1]], longer, 0.05).reshape(n_el, n_el, n_az).float()
                 for pair in ((0, 1), (0, 2), (1, 2))
             }
+            cost_12 = cost[(1, 2)][:, :, diff]  # (el_1, el_2, az_1, az_2)
             for e0 in range(n_el):
-                total = cost[(0, 1)][e0][:, None, :, None] + cost[(0, 2)][e0][None, :, None, :] + cost[(1, 2)][:, :, diff]
+                total = cost[(0, 1)][e0][:, None, :, None] + cost[(0, 2)][e0][None, :, None, :] + cost_12
                 vals, idx = torch.topk(-total.reshape(-1), per_chunk)
                 for val, ix in zip(vals.tolist(), idx.tolist()):
                     g1, g2, a1, a2 = np.unravel_index(ix, total.shape)

@@ -241,6 +241,15 @@ def test_four_silhouettes_pin_the_toy_cameras_down():
     assert m["rra@5"] == 1.0 and m["rta@5"] == 1.0, (m["pair_rotation_deg"], m["pair_translation_deg"])
 
 
+def test_the_search_gives_the_same_cameras_with_and_without_forked_workers(toy_views):
+    """The batched costs split between processes; each hypothesis' cost depends on it alone."""
+    _, sils = toy_views
+    alone = estimate_orbit_poses(sils, ObjectCentricSettings(grid_keep=120, climb_iterations=30, refine_iterations=20, workers=0))
+    shared = estimate_orbit_poses(sils, ObjectCentricSettings(grid_keep=120, climb_iterations=30, refine_iterations=20, workers=2))
+    assert np.array_equal(alone.cam_to_world, shared.cam_to_world) and alone.focal_px == shared.focal_px
+    assert np.array_equal(alone.coherence, shared.coherence) and alone.details["final_scores"] == shared.details["final_scores"]
+
+
 def test_fallback_skips_photos_without_a_clean_object_silhouette(fern_split):
     from sparsepose_method.frontend.features import extract_sift, match_all_pairs
     from sparsepose_method.frontend.images import load_rgb, to_gray

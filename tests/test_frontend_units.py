@@ -316,6 +316,27 @@ def test_map_forked_keeps_order_runs_closures_and_falls_back_in_process():
     assert all(len(set(pids)) == 1 for pids in nested)
 
 
+def test_forked_workers_do_not_hang_after_torch_ran_on_several_threads():
+    """A parent that used torch's OpenMP threads before forking left its workers waiting forever for
+    threads they do not have (the fork copies no threads); workers now run torch on one thread."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    code = (
+        "import torch\n"
+        "torch.set_num_threads(2)\n"
+        "x = torch.rand(1000, 1000); float((x @ x).sum())\n"
+        "from sparsepose_method.frontend.parallel import ForkedSlices, map_forked\n"
+        "job = lambda n: float((torch.rand(1000, 1000) * 2).sum() > 0) + n\n"
+        "assert map_forked(job, [1, 2], workers=2) == [2.0, 3.0]\n"
+        "with ForkedSlices(job, workers=1) as slices:\n"
+        "    assert slices.map([1, 2]) == [2.0, 3.0]\n"
+    )
+    done = subprocess.run([sys.executable, "-c", code], cwd=Path(__file__).resolve().parents[1], timeout=120, capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+
+
 def test_map_forked_reraises_a_failing_job():
     from sparsepose_method.frontend.parallel import map_forked
 
@@ -326,6 +347,39 @@ def test_map_forked_reraises_a_failing_job():
 
     with pytest.raises(ValueError, match="bad item 2"):
         map_forked(job, [1, 2, 3], workers=2)
+
+
+def test_forked_slices_evaluate_parts_in_workers_in_order_and_survive_failures():
+    import os
+
+    from sparsepose_method.frontend.parallel import ForkedSlices
+
+    parent = os.getpid()
+
+    def job(part):
+        if part[0] < 0:
+            raise ValueError(f"bad part {part[0]}")
+        if part[0] == 99 and os.getpid() != parent:
+            os._exit(3)  # a worker dies
+        return np.sqrt(part), os.getpid()
+
+    parts = [np.arange(4.0), np.arange(4.0, 8.0), np.arange(8.0, 12.0)]
+    with ForkedSlices(job, workers=2) as slices:
+        assert slices.parts == 3
+        results = slices.map(parts)
+        assert all(np.array_equal(value, np.sqrt(part)) for (value, _), part in zip(results, parts))
+        assert results[0][1] == parent and len({pid for _, pid in results}) == 3
+        # A failing part is raised here; the pipes stay in step for the next batch.
+        with pytest.raises(ValueError, match="bad part -1"):
+            slices.map([parts[0], np.array([-1.0]), parts[2]])
+        assert np.array_equal(slices.map(parts[:2])[1][0], np.sqrt(parts[1]))
+        # A worker that dies has its part evaluated here, and is not used again.
+        died = slices.map([parts[0], np.array([99.0]), parts[2]])
+        assert died[1] == (np.sqrt(99.0), parent) and slices.parts == 2
+    with ForkedSlices(job, workers=0) as serial:
+        assert serial.parts == 1 and serial.map(parts[:1])[0][1] == parent
+        with pytest.raises(ValueError, match="2 parts for 0 workers"):
+            serial.map(parts[:2])
 
 
 def test_pool_size_fills_an_idle_cpu_only_for_a_short_uneven_batch():

@@ -44,6 +44,8 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from sparsepose_method.frontend.parallel import ForkedSlices, map_forked, usable_cpus
+
 # ------------------------------------------------------------------------------------- silhouettes
 
 
@@ -293,18 +295,14 @@ def _pair_tangency(fmat: torch.Tensor, e_i: torch.Tensor, e_j: torch.Tensor, hul
     t1, t2, in_i = _outer_tangents(hull_i, e_i)
     u1, u2, in_j = _outer_tangents(hull_j, e_j)
     ft = fmat.transpose(-1, -2)
-    lines = {name: (line, (line[:, 0] * line[:, 0] + line[:, 1] * line[:, 1]).sqrt().clamp(min=1e-12)) for name, line in (
-        ("t1", _epipolar_lines(fmat, t1)), ("t2", _epipolar_lines(fmat, t2)),  # in view j
-        ("u1", _epipolar_lines(ft, u1)), ("u2", _epipolar_lines(ft, u2)),  # in view i
-    )}
-
-    def dist(name, q):  # distance of q (B, 2) to an epipolar line, capped
-        line, norm = lines[name]
-        num = line[:, 0] * q[:, 0] + line[:, 1] * q[:, 1] + line[:, 2]
-        return (num.abs() / norm / longer).clamp(max=cap)
-
-    straight = dist("t1", u1) + dist("t2", u2) + dist("u1", t1) + dist("u2", t2)
-    crossed = dist("t1", u2) + dist("t2", u1) + dist("u2", t1) + dist("u1", t2)
+    # The 4 epipolar lines (of t1, t2 in view j; of u1, u2 in view i), each measured against the
+    # touching point it should meet (straight pairing) and the other one (crossed), in one batch.
+    lines = torch.stack([_epipolar_lines(fmat, t1), _epipolar_lines(fmat, t2), _epipolar_lines(ft, u1), _epipolar_lines(ft, u2)])
+    norm = (lines[..., 0] * lines[..., 0] + lines[..., 1] * lines[..., 1]).sqrt().clamp(min=1e-12)
+    points = torch.stack([torch.stack([u1, u2, t1, t2]), torch.stack([u2, u1, t2, t1])])  # (2, 4, B, 2)
+    num = lines[..., 0] * points[..., 0] + lines[..., 1] * points[..., 1] + lines[..., 2]
+    dist = (num.abs() / norm / longer).clamp(max=cap)  # (2, 4, B)
+    straight, crossed = dist[:, 0] + dist[:, 1] + dist[:, 2] + dist[:, 3]
     return torch.minimum(straight, crossed) / 4.0, in_i | in_j
 
 
@@ -322,9 +320,10 @@ def fundamental_tangency_error(fmat: np.ndarray, sils: SilhouetteSet, i: int, j:
 
 def tangency_errors(
     sils: SilhouetteSet, cam_to_world: torch.Tensor, focal: torch.Tensor, cap: float = 0.05,
-    principal: Optional[Sequence[float]] = None,
+    principal: Optional[Sequence[float]] = None, pairs: Optional[Sequence[Tuple[int, int]]] = None,
 ) -> torch.Tensor:
-    r"""Epipolar-tangency error of every view pair, ``(B, P)`` for ``(B, V, 4, 4)`` hypotheses.
+    r"""Epipolar-tangency error of every view pair (``i < j`` in order, or only ``pairs``), ``(B, P)``
+    for ``(B, V, 4, 4)`` hypotheses.
 
     For the pair ``(i, j)`` the outer tangents from the epipole to silhouette ``i`` touch it at
     :math:`t_1, t_2`; their epipolar lines :math:`F t_k` in view ``j`` must pass through the
@@ -340,29 +339,30 @@ def tangency_errors(
     k_inv = torch.linalg.inv(k)
     hulls = [torch.as_tensor(h, dtype=torch.float64) for h in sils.hulls]
     longer = float(max(sils.sizes[0]))
-    out = []
-    for i in range(v):
-        for j in range(i + 1, v):
-            geometry = _pair_geometry(cam_to_world, w2c, k, k_inv, i, j)
-            out.append(_tangency_of(geometry, hulls[i], hulls[j], longer, cap))
+    pairs = list(pairs) if pairs is not None else [(i, j) for i in range(v) for j in range(i + 1, v)]
+    geometry = _pair_geometry(cam_to_world, w2c, k, k_inv, [i for i, _ in pairs], [j for _, j in pairs])
+    out = [_tangency_of(tuple(g[:, p] for g in geometry), hulls[i], hulls[j], longer, cap) for p, (i, j) in enumerate(pairs)]
     return torch.stack(out, dim=1)
 
 
-def _pair_geometry(cam_to_world: torch.Tensor, w2c: torch.Tensor, k: torch.Tensor, k_inv: torch.Tensor, i: int, j: int
-                   ) -> Tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Epipolar geometry of views ``i, j`` of ``(B, V, 4, 4)`` hypotheses (``w2c`` their inverses, ``k``
-    ``(B, 3, 3)`` intrinsics): ``(B, 3, 3)`` fundamental matrices (``x_j^T F x_i = 0``), ``(B, 3)``
-    epipoles in ``i`` and in ``j``, and ``(B,)`` True where the centres nearly coincide (baseline under
-    0.15 of the distance to the object), which leaves F undetermined."""
-    rel_r = w2c[:, j, :3, :3] @ w2c[:, i, :3, :3].transpose(-1, -2)
-    rel_t = w2c[:, j, :3, 3] - (rel_r @ w2c[:, i, :3, 3, None])[..., 0]
+def _pair_geometry(cam_to_world: torch.Tensor, w2c: torch.Tensor, k: torch.Tensor, k_inv: torch.Tensor,
+                   first: Sequence[int], second: Sequence[int]) -> Tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Epipolar geometry of the ``P`` view pairs ``(first[p], second[p])`` of ``(B, V, 4, 4)``
+    hypotheses (``w2c`` their inverses, ``k`` ``(B, 3, 3)`` intrinsics), all pairs in one batch:
+    ``(B, P, 3, 3)`` fundamental matrices (``x_j^T F x_i = 0``), ``(B, P, 3)`` epipoles in ``i`` and in
+    ``j``, and ``(B, P)`` True where the centres nearly coincide (baseline under 0.15 of the distance to
+    the object), which leaves F undetermined."""
+    c2w_i, c2w_j, w2c_i, w2c_j = cam_to_world[:, first], cam_to_world[:, second], w2c[:, first], w2c[:, second]
+    k, k_inv = k[:, None], k_inv[:, None]
+    rel_r = w2c_j[..., :3, :3] @ w2c_i[..., :3, :3].transpose(-1, -2)
+    rel_t = w2c_j[..., :3, 3] - (rel_r @ w2c_i[..., :3, 3, None])[..., 0]
     fmat = k_inv.transpose(-1, -2) @ _skew(rel_t) @ rel_r @ k_inv
-    centre_j_in_i = (w2c[:, i, :3, :3] @ cam_to_world[:, j, :3, 3, None])[..., 0] + w2c[:, i, :3, 3]
-    centre_i_in_j = (w2c[:, j, :3, :3] @ cam_to_world[:, i, :3, 3, None])[..., 0] + w2c[:, j, :3, 3]
+    centre_j_in_i = (w2c_i[..., :3, :3] @ c2w_j[..., :3, 3, None])[..., 0] + w2c_i[..., :3, 3]
+    centre_i_in_j = (w2c_j[..., :3, :3] @ c2w_i[..., :3, 3, None])[..., 0] + w2c_j[..., :3, 3]
     e_i = (k @ centre_j_in_i[..., None])[..., 0]
     e_j = (k @ centre_i_in_j[..., None])[..., 0]
-    baseline = (cam_to_world[:, i, :3, 3] - cam_to_world[:, j, :3, 3]).norm(dim=-1)
-    reach = torch.maximum(cam_to_world[:, i, :3, 3].norm(dim=-1), cam_to_world[:, j, :3, 3].norm(dim=-1))
+    baseline = (c2w_i[..., :3, 3] - c2w_j[..., :3, 3]).norm(dim=-1)
+    reach = torch.maximum(c2w_i[..., :3, 3].norm(dim=-1), c2w_j[..., :3, 3].norm(dim=-1))
     return fmat, e_i, e_j, baseline < 0.15 * reach
 
 
@@ -460,6 +460,9 @@ class ObjectCentricSettings:
     """With more than 3 views: best triples around which each further view is placed by its own grid."""
     keep_debug: bool = False
     """Keep every ranked hypothesis in ``OrbitEstimate.details`` (analysis)."""
+    workers: Optional[int] = None
+    """Forked processes beside this one that share the batched evaluations (None: one per further
+    usable CPU; 0: none). The result does not depend on it."""
 
 
 def _rot_x(a: torch.Tensor) -> torch.Tensor:
@@ -500,11 +503,11 @@ class OrbitHypotheses:
         return torch.exp(self.log_focal) * longer
 
     def select(self, idx) -> "OrbitHypotheses":
-        return OrbitHypotheses(*(getattr(self, n)[idx] for n in ("azimuth", "elevation", "roll", "tilt", "log_distance", "log_focal")))
+        return OrbitHypotheses(*(getattr(self, n)[idx] for n in _FIELDS))
 
     @staticmethod
     def cat(items: Sequence["OrbitHypotheses"]) -> "OrbitHypotheses":
-        return OrbitHypotheses(*(torch.cat([getattr(h, n) for h in items]) for n in ("azimuth", "elevation", "roll", "tilt", "log_distance", "log_focal")))
+        return OrbitHypotheses(*(torch.cat([getattr(h, n) for h in items]) for n in _FIELDS))
 
     def perturbed(self, sigma_angle: float, sigma_log: float, full: bool, gen: torch.Generator) -> "OrbitHypotheses":
         """A random neighbour of every hypothesis; ``full`` also moves roll, tilt and distance."""
@@ -537,6 +540,23 @@ class OrbitHypotheses:
                 setattr(out, name, torch.where(keep, old_val, new_val))
             out.log_focal = torch.where(single & (chosen != v), self.log_focal, out.log_focal)
         return out
+
+
+_FIELDS = ("azimuth", "elevation", "roll", "tilt", "log_distance", "log_focal")
+
+
+def _hypotheses_of(arrays: Sequence[np.ndarray]) -> OrbitHypotheses:
+    """:class:`OrbitHypotheses` from its fields as arrays (in the order of ``_FIELDS``), sharing memory."""
+    return OrbitHypotheses(*(torch.from_numpy(a) for a in arrays))
+
+
+def _split_cost(slices, hyp: OrbitHypotheses, min_part: int) -> torch.Tensor:
+    """``slices``' function (:class:`~.parallel.ForkedSlices`, on the fields of hypotheses as
+    arrays) of all ``B`` hypotheses, in contiguous parts of at least ``min_part``, concatenated:
+    ``(B, ...)``."""
+    parts = torch.tensor_split(torch.arange(len(hyp.log_focal)), max(1, min(slices.parts, len(hyp.log_focal) // min_part)))
+    fields = [tuple(getattr(hyp, n)[part[0] : part[-1] + 1].numpy() for n in _FIELDS) for part in parts if len(part)]
+    return torch.from_numpy(np.concatenate(slices.map(fields)))
 
 
 @dataclass
@@ -749,25 +769,30 @@ def _grid_triple(sils: SilhouetteSet, settings: ObjectCentricSettings, focal_px:
     diff = (torch.arange(n_az)[None, :] - torch.arange(n_az)[:, None]) % n_az  # [a1, a2] -> a2 - a1
     per_chunk = max(1, settings.grid_keep // n_el)
     hulls = [torch.as_tensor(h, dtype=torch.float64) for h in sils.hulls]
-    found = []  # (cost, roll, focal, e0, e1, e2, a1, a2)
-    for roll in (0.0, np.pi / 2, np.pi, -np.pi / 2):
+    rolls = (0.0, np.pi / 2, np.pi, -np.pi / 2)
+
+    def best_cells(job):  # [(cost, roll, focal, e0, e1, e2, a1, a2)] of one shared roll and focal start
+        roll, f_rel = job
         cams = orbit_cameras(pair_az, pair_el, roll, 1.0)
-        w2c = torch.linalg.inv(cams)
-        for f_rel in focals:
-            k = _intrinsics(torch.full((len(pair_az),), f_rel * longer, dtype=torch.float64), sils.sizes[0])
-            # Every pair of views sees the same two-camera geometry; only the outlines differ.
-            geometry = _pair_geometry(cams, w2c, k, torch.linalg.inv(k), 0, 1)
-            cost = {
-                pair: _tangency_of(geometry, hulls[pair[0]], hulls[pair[1]], longer, 0.05).reshape(n_el, n_el, n_az).float()
-                for pair in ((0, 1), (0, 2), (1, 2))
-            }
-            cost_12 = cost[(1, 2)][:, :, diff]  # (el_1, el_2, az_1, az_2)
-            for e0 in range(n_el):
-                total = cost[(0, 1)][e0][:, None, :, None] + cost[(0, 2)][e0][None, :, None, :] + cost_12
-                vals, idx = torch.topk(-total.reshape(-1), per_chunk)
-                for val, ix in zip(vals.tolist(), idx.tolist()):
-                    g1, g2, a1, a2 = np.unravel_index(ix, total.shape)
-                    found.append((-val, roll, f_rel, e0, g1, g2, a1, a2))
+        k = _intrinsics(torch.full((len(pair_az),), f_rel * longer, dtype=torch.float64), sils.sizes[0])
+        # Every pair of views sees the same two-camera geometry; only the outlines differ.
+        geometry = tuple(g[:, 0] for g in _pair_geometry(cams, torch.linalg.inv(cams), k, torch.linalg.inv(k), [0], [1]))
+        cost = {
+            pair: _tangency_of(geometry, hulls[pair[0]], hulls[pair[1]], longer, 0.05).reshape(n_el, n_el, n_az).float()
+            for pair in ((0, 1), (0, 2), (1, 2))
+        }
+        cost_12 = cost[(1, 2)][:, :, diff]  # (el_1, el_2, az_1, az_2)
+        cells = []
+        for e0 in range(n_el):
+            total = cost[(0, 1)][e0][:, None, :, None] + cost[(0, 2)][e0][None, :, None, :] + cost_12
+            vals, idx = torch.topk(-total.reshape(-1), per_chunk)
+            for val, ix in zip(vals.tolist(), idx.tolist()):
+                g1, g2, a1, a2 = (int(x) for x in np.unravel_index(ix, total.shape))
+                cells.append((-val, roll, f_rel, e0, g1, g2, a1, a2))
+        return cells
+
+    jobs = [(roll, f_rel) for roll in rolls for f_rel in focals]
+    found = [cell for cells in map_forked(best_cells, jobs, None if settings.workers is None else settings.workers + 1) for cell in cells]
     found.sort(key=lambda r: r[0])
     found = found[: settings.grid_keep]
     zero = torch.zeros((), dtype=torch.float64)
@@ -800,10 +825,8 @@ def _extend_view(hyp: OrbitHypotheses, sils: SilhouetteSet, settings: ObjectCent
         roll = torch.cat([hyp.roll[b].expand(m, v), hyp.roll[b, :1].expand(m, 1)], 1)
         trial = OrbitHypotheses(az, el, roll, torch.zeros(m, v + 1, 2, dtype=torch.float64), torch.zeros(m, v + 1, dtype=torch.float64),
                                 hyp.log_focal[b].expand(m))
-        err = tangency_errors(sub, trial.cameras(), trial.focal_px(longer))
-        # only the pairs with the new view change
-        new_pairs = [k for k, (i, j) in enumerate((i, j) for i in range(v + 1) for j in range(i + 1, v + 1)) if j == v]
-        best = int(torch.argmin(err[:, new_pairs].mean(dim=1)))
+        err = tangency_errors(sub, trial.cameras(), trial.focal_px(longer), pairs=[(i, v) for i in range(v)])  # only these change
+        best = int(torch.argmin(err.mean(dim=1)))
         out.append(trial.select(slice(best, best + 1)))
     return OrbitHypotheses.cat(out)
 
@@ -865,6 +888,7 @@ def _anchored_hypotheses(
     grid_el, grid_az = (t.reshape(-1) for t in torch.meshgrid(els, azs, indexing="ij"))
     focals = [focal_px] if focal_px is not None else list(np.geomspace(0.6, 4.0, 17) * longer)
     a, b = anchor.i, anchor.j
+    processes = usable_cpus() if settings.workers is None else settings.workers + 1
     partial = []  # (params (V, 6) with NaN rows for unplaced views, log focal)
     for f in focals:
         rel = relative_pose_at_focal(anchor.x_i, anchor.x_j, f, size)
@@ -898,8 +922,7 @@ def _anchored_hypotheses(
     for view in [u for u in range(v) if u not in (a, b)]:
         placed = [u for u in range(v) if torch.isfinite(params[0, u, 0])]
         sub = sils.subset(placed + [view])
-        pairs = [(i, j) for i in range(len(placed) + 1) for j in range(i + 1, len(placed) + 1)]
-        new_pairs = [n for n, (i, j) in enumerate(pairs) if j == len(placed)]
+        new_pairs = [(i, len(placed)) for i in range(len(placed))]  # the pairs that the new view forms
         placed_p = params[:, placed]
         roll = torch.atan2(torch.sin(placed_p[..., 2]).mean(1), torch.cos(placed_p[..., 2]).mean(1))
         logd = placed_p[..., 5].mean(1)
@@ -910,13 +933,17 @@ def _anchored_hypotheses(
             trial[:, -1, 3:5] = 0.0
             trial[:, -1, 5] = logd[src]
             hyp = OrbitHypotheses(trial[..., 0], trial[..., 1], trial[..., 2], trial[..., 3:5], trial[..., 5], log_focal[src])
-            return tangency_errors(sub, hyp.cameras(), hyp.focal_px(longer))[:, new_pairs].mean(dim=1)
+            return tangency_errors(sub, hyp.cameras(), hyp.focal_px(longer), pairs=new_pairs).mean(dim=1)
+
+        def split_score(*args: torch.Tensor) -> torch.Tensor:  # score() in forked processes, one part each
+            parts = [tuple(a[idx] for a in args) for idx in torch.tensor_split(torch.arange(len(args[0])), processes)]
+            return torch.cat(map_forked(lambda part: score(*part), parts, processes))
 
         # Coarse orbit grid, then a local grid (azimuth, elevation and roll) around the best cells:
         # near the true pose tangency is sharp, so a cell centre 4 degrees off can rank badly.
         n_b, n_g = len(params), len(grid_el)
         src = torch.arange(n_b).repeat_interleave(n_g)
-        coarse = score(src, grid_az.repeat(n_b), grid_el.repeat(n_b), roll[src]).reshape(n_b, n_g)
+        coarse = split_score(src, grid_az.repeat(n_b), grid_el.repeat(n_b), roll[src]).reshape(n_b, n_g)
         per_source = max(1, settings.grid_keep // n_b)
         cells = torch.topk(-coarse, min(per_source, n_g), dim=1).indices.reshape(-1)
         src = torch.arange(n_b).repeat_interleave(cells.numel() // n_b)
@@ -928,7 +955,7 @@ def _anchored_hypotheses(
         f_az = grid_az[cells].repeat_interleave(m) + d_az.repeat(len(cells))
         f_el = (grid_el[cells].repeat_interleave(m) + d_el.repeat(len(cells))).clamp(-np.pi / 2 + 1e-3, np.pi / 2 - 1e-3)
         f_rl = roll[src].repeat_interleave(m) + d_rl.repeat(len(cells))
-        fine = score(fine_src, f_az, f_el, f_rl).reshape(len(cells), m)
+        fine = split_score(fine_src, f_az, f_el, f_rl).reshape(len(cells), m)
         pick = fine.argmin(dim=1) + torch.arange(len(cells)) * m
         params = params[src].clone()
         params[:, view, 0], params[:, view, 1], params[:, view, 2] = f_az[pick], f_el[pick], f_rl[pick]
@@ -968,10 +995,10 @@ def estimate_orbit_poses(
     gen = torch.Generator().manual_seed(settings.seed)
     log_fixed = None if focal_px is None else float(np.log(focal_px / longer))
 
-    def fast(h):
+    def fix_focal(h):
         if log_fixed is not None:
             h.log_focal[:] = log_fixed
-        return _fast_cost(h, sils, longer, features, settings)
+        return h
 
     anchors = [fc for fc in features if fc.fmat is not None]
     frozen: List[int] = []
@@ -986,41 +1013,60 @@ def estimate_orbit_poses(
             for _ in range(3, v):
                 hyp = _extend_view(hyp, sils, settings)
     t_grid = time.perf_counter() - t0
-    # The focal (and, in the first climb, the anchored views) stays at its grid value here: moving
-    # it alone breaks the anchor pair's feature geometry, so the ranking compares the grid's focals.
-    hyp, cost = _climb(hyp, fast, settings.climb_iterations, (np.radians(6.0), np.radians(0.5)), False, gen,
-                       frozen, bool(frozen))
-    hyp, cost = _climb(hyp, fast, settings.climb_iterations, (np.radians(3.0), np.radians(0.3)), True, gen,
-                       (), bool(frozen))
+    # The batched costs are split between this process and forked workers (each hypothesis' cost
+    # depends on it alone, so the split changes no result); the focal is fixed here, not in them.
+    with ForkedSlices(lambda arrays: _fast_cost(_hypotheses_of(arrays), sils, longer, features, settings).numpy(),
+                      settings.workers) as slices:
+
+        def fast(h):
+            return _split_cost(slices, fix_focal(h), 64)
+
+        # The focal (and, in the first climb, the anchored views) stays at its grid value here: moving
+        # it alone breaks the anchor pair's feature geometry, so the ranking compares the grid's focals.
+        hyp, cost = _climb(hyp, fast, settings.climb_iterations, (np.radians(6.0), np.radians(0.5)), False, gen,
+                           frozen, bool(frozen))
+        hyp, cost = _climb(hyp, fast, settings.climb_iterations, (np.radians(3.0), np.radians(0.3)), True, gen,
+                           (), bool(frozen))
+        fast_cost = fast(hyp)  # (a known focal is set on the hypotheses here)
     t_climb = time.perf_counter() - t0 - t_grid
 
     radius = _hypotheses_radius(sils, hyp)
-
-    def full(h):
-        c = fast(h)
-        coh = silhouette_coherence(sils, h.cameras(), h.focal_px(longer), radius)
-        return c + settings.coherence_weight * (1 - coh.mean(dim=1)), coh
-
-    fast_cost = fast(hyp)  # (a known focal is set on the hypotheses here)
     cams = hyp.cameras()
     focals = hyp.focal_px(longer)
 
-    def coherence_score(idx: torch.Tensor) -> torch.Tensor:
-        coh = silhouette_coherence(sils, cams[idx], focals[idx], radius)
-        return fast_cost[idx] + settings.coherence_weight * (1 - coh.mean(dim=1))
+    def full_cost(arrays):
+        """(cost, coherence) of hypotheses, or the ranking score of ``("ranked", indices)``."""
+        if isinstance(arrays[0], str):  # ("ranked", indices)
+            idx = torch.from_numpy(arrays[1])
+            coh = silhouette_coherence(sils, cams[idx], focals[idx], radius)
+            return (fast_cost[idx] + settings.coherence_weight * (1 - coh.mean(dim=1))).numpy()
+        h = _hypotheses_of(arrays)
+        coh = silhouette_coherence(sils, h.cameras(), h.focal_px(longer), radius)
+        c = _fast_cost(h, sils, longer, features, settings) + settings.coherence_weight * (1 - coh.mean(dim=1))
+        return np.concatenate([c.numpy()[:, None], coh.numpy()], axis=1)
 
-    if settings.keep_debug:
-        score = coherence_score(torch.arange(len(fast_cost)))
-        keep = _distinct_best(score, cams, settings.candidates)
-        debug = {"grid_cameras": cams.numpy(), "grid_scores": score.numpy(), "grid_fast": cost.numpy(),
-                 "grid_focal": focals.numpy(), "grid_hypotheses": hyp}
-    else:
-        keep, debug = _rank_by_coherence(fast_cost, coherence_score, cams, settings.candidates), {}
-    t_rank = time.perf_counter() - t0 - t_grid - t_climb
-    refined = hyp.select(torch.as_tensor(keep))
-    refined = OrbitHypotheses(*(getattr(refined, n).clone() for n in ("azimuth", "elevation", "roll", "tilt", "log_distance", "log_focal")))
-    refined, final = _climb(refined, lambda h: full(h)[0], settings.refine_iterations, (np.radians(3.0), np.radians(0.2)), True, gen)
-    _, coh = full(refined)
+    with ForkedSlices(full_cost, settings.workers) as slices:
+
+        def full(h):
+            both = _split_cost(slices, fix_focal(h), 1)  # coherence: about 2 ms per hypothesis
+            return both[:, 0], both[:, 1:].float()
+
+        def coherence_score(idx: torch.Tensor) -> torch.Tensor:
+            parts = [("ranked", part.numpy()) for part in torch.tensor_split(idx, slices.parts) if len(part)]
+            return torch.from_numpy(np.concatenate(slices.map(parts)))
+
+        if settings.keep_debug:
+            score = coherence_score(torch.arange(len(fast_cost)))
+            keep = _distinct_best(score, cams, settings.candidates)
+            debug = {"grid_cameras": cams.numpy(), "grid_scores": score.numpy(), "grid_fast": cost.numpy(),
+                     "grid_focal": focals.numpy(), "grid_hypotheses": hyp}
+        else:
+            keep, debug = _rank_by_coherence(fast_cost, coherence_score, cams, settings.candidates), {}
+        t_rank = time.perf_counter() - t0 - t_grid - t_climb
+        refined = hyp.select(torch.as_tensor(keep))
+        refined = OrbitHypotheses(*(getattr(refined, n).clone() for n in _FIELDS))
+        refined, final = _climb(refined, lambda h: full(h)[0], settings.refine_iterations, (np.radians(3.0), np.radians(0.2)), True, gen)
+        _, coh = full(refined)
     best = int(torch.argmin(final))
     cams_ref = refined.cameras()
     others = [float(final[k] - final[best]) for k in range(len(final)) if k != best and _rotation_distance_deg(cams_ref[k], cams_ref[best]) > 15.0]

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import multiprocessing
 import os
+import sys
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from typing import Callable, List, Optional, Sequence, TypeVar
@@ -47,7 +48,17 @@ def pool_size(items: int, cpus: int) -> int:
     return min(items, cpus)
 
 
+def _one_thread_in_worker() -> None:
+    """Run torch single-threaded in a forked worker (one worker per CPU already fills the CPUs): a
+    parent that ran torch on several OpenMP threads leaves the child a thread pool that no longer
+    exists, and its next parallel region would wait for those threads forever."""
+    torch = sys.modules.get("torch")
+    if torch is not None:
+        torch.set_num_threads(1)
+
+
 def _run(index: int):
+    _one_thread_in_worker()
     function, items = _JOB
     return function(items[index])
 
@@ -75,3 +86,112 @@ def map_forked(function: Callable[[Item], Result], items: Sequence[Item], worker
     finally:
         _JOB = None
     return [function(item) for item in items]
+
+
+def _serve(function: Callable, conn) -> None:
+    """Loop of a :class:`ForkedSlices` worker: evaluate each part received until ``None`` arrives."""
+    _one_thread_in_worker()
+    while True:
+        try:
+            part = conn.recv()
+        except EOFError:
+            return
+        if part is None:
+            return
+        try:
+            reply = (True, function(part))
+        except Exception as exc:  # noqa: BLE001 - raised again in the parent
+            reply = (False, exc)
+        try:
+            conn.send(reply)
+        except Exception as exc:  # noqa: BLE001 - an unpicklable result or exception
+            conn.send((False, RuntimeError(f"a forked worker could not return its result: {exc}")))
+
+
+class ForkedSlices:
+    """One function evaluated on many batches, each split between this process and persistent
+    forked workers (a hill climb: hundreds of batched cost evaluations of 5-30 ms each, too short
+    for a pool per call).
+
+    ``function(part) -> result`` is inherited by fork (it may be a closure over large inputs); only
+    the parts and results travel, pickled, so they should be plain arrays. Use as a context
+    manager; :meth:`map` returns ``[function(p) for p in parts]`` with ``parts[0]`` computed here and
+    the others by up to ``workers`` workers.
+
+    Convention: ``workers`` None means one per usable CPU besides this process; 0 workers, a platform
+    without fork, or a nested use (inside a :func:`map_forked` job) evaluate everything here; a worker
+    that died has its parts evaluated here from then on; an exception in a worker is raised here.
+    """
+
+    def __init__(self, function: Callable, workers: Optional[int] = None):
+        self.function = function
+        self.workers = max(0, usable_cpus() - 1 if workers is None else int(workers))
+        self._conns: list = []
+        self._procs: list = []
+
+    @property
+    def parts(self) -> int:
+        """How many parts a batch is best split into (this process and its live workers)."""
+        return 1 + len(self._conns)
+
+    def __enter__(self) -> "ForkedSlices":
+        if self.workers and _JOB is None and "fork" in multiprocessing.get_all_start_methods():
+            context = multiprocessing.get_context("fork")
+            for _ in range(self.workers):
+                ours, theirs = context.Pipe()
+                proc = context.Process(target=_serve, args=(self.function, theirs), daemon=True)
+                try:
+                    proc.start()
+                except OSError:
+                    break
+                theirs.close()
+                self._conns.append(ours)
+                self._procs.append(proc)
+        return self
+
+    def map(self, parts: Sequence) -> list:
+        if len(parts) - 1 > len(self._conns):
+            raise ValueError(f"{len(parts)} parts for {len(self._conns)} workers and this process")
+        sent = []
+        for conn, part in zip(self._conns, parts[1:]):
+            try:
+                conn.send(part)
+                sent.append(conn)
+            except OSError:
+                sent.append(None)
+        results = [self.function(parts[0])]
+        replies = []
+        for conn in sent:  # every reply is read before anything is raised, so the pipes stay in step
+            try:
+                replies.append(conn.recv() if conn is not None else None)
+            except (EOFError, OSError):
+                replies.append(None)
+        for conn, reply, part in zip(sent, replies, parts[1:]):
+            if reply is None:  # the worker died: evaluate here, and stop using it
+                if conn is not None:
+                    self._drop(conn)
+                results.append(self.function(part))
+            elif reply[0]:
+                results.append(reply[1])
+            else:
+                raise reply[1]
+        return results
+
+    def _drop(self, conn) -> None:
+        index = self._conns.index(conn)
+        self._conns.pop(index).close()
+        self._procs.pop(index).join(timeout=1)
+
+    def __exit__(self, *exc) -> bool:
+        for conn in self._conns:
+            try:
+                conn.send(None)
+            except OSError:
+                pass
+            conn.close()
+        for proc in self._procs:
+            proc.join(timeout=5)
+            if proc.is_alive():
+                proc.terminate()
+        self._conns, self._procs = [], []
+        return False

@@ -1,6 +1,7 @@
 """Pose time of the classical front end against the number of views, forward-facing and around an object.
 
-    python benchmarks/frontend_timing.py [--data ../shared/data] [--views 3 12 24] [--scenes horns fox wooden_bird] [--repeats 3]
+    python benchmarks/frontend_timing.py [--data ../shared/data] [--views 3 12 24] [--scenes horns fox wooden_bird]
+        [--silhouette-scenes lego temple] [--repeats 3]
 
 For each scene and view count, that many views spread evenly over the scene's frames (horns: its
 LLFF training views, every 8th held out; the captures: their frames in order over the first half of
@@ -11,7 +12,9 @@ to 706 px on the longer side (more texture per photo: 4,300+ SIFT features uncap
 does not follow the texture, and to 800 px, the largest size SIFT still upsamples (the costliest
 working size: above it SIFT starts at the photo's own resolution, and photos above
 ``pose_image_side`` are shrunk to it); and fox's standard 3 views cropped to their centre square and
-resampled to 800 x 800, the largest area SIFT doubles.
+resampled to 800 x 800, the largest area SIFT doubles. And the standard 3 views of lego and the temple,
+which no feature matches join (the temple's one verified pair places two of them): the object-centric
+silhouette search places them (``silhouette_seconds``: that stage alone).
 
 Each case runs ``--repeats`` times in this process; the table gives the median pose time and the
 range, so one slow run on a shared machine does not decide a target.
@@ -105,7 +108,7 @@ def run(label: str, scene: str, gt, paths, ref_k) -> dict:
             "rta5": round(m["rta@5"], 3), "focal_error": round(float(focal), 4), "reliable": poses.quality.get("reliable"),
             "pose_seconds": round(s["poses"], 2), "features_seconds": round(s.get("features", 0), 2),
             "sfm_seconds": round(s.get("sfm", 0), 2), "reliability_seconds": round(s.get("reliability", 0), 2),
-            "radial_seconds": round(s.get("radial", 0), 2),
+            "radial_seconds": round(s.get("radial", 0), 2), "silhouette_seconds": round(s.get("object_centric", 0), 2),
             "target_seconds": TARGETS.get(n), "met": None if n not in TARGETS else bool(s["poses"] <= TARGETS[n]), "note": ""}
 
 
@@ -113,7 +116,9 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--data", type=Path, default=ROOT.parent / "shared" / "data")
     parser.add_argument("--views", type=int, nargs="+", default=[3, 12, 24])
-    parser.add_argument("--scenes", nargs="+", default=["horns", "fox", "wooden_bird"])
+    parser.add_argument("--scenes", nargs="*", default=["horns", "fox", "wooden_bird"])
+    parser.add_argument("--silhouette-scenes", nargs="*", default=["lego", "temple"],
+                        help="scenes whose standard 3 views the silhouette search places (no feature matches join them)")
     parser.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "frontend_timing")
     parser.add_argument("--repeats", type=int, default=3, help="runs per case (the median is reported)")
     args = parser.parse_args()
@@ -138,9 +143,13 @@ def main() -> None:
             paths, k = square_resampled(gt, 800, Path(tmp))
             rows.append(run_repeated("fox/3 cropped square at 800 px (largest upsampled area)", "fox", gt, paths, k, args.repeats))
         print(rows[-1], flush=True)
+    for scene in args.silhouette_scenes:
+        gt = standard_split(scene, args.data)
+        rows.append(run_repeated(f"{scene}/3 standard (placed from silhouettes)", scene, gt, list(gt.image_paths), gt.intrinsics, args.repeats))
+        print(rows[-1], flush=True)
     cols = ["case", "views", "registered", "rra5", "rta5", "focal_error", "reliable", "pose_seconds", "pose_seconds_range", "runs",
             "target_seconds", "met",
-            "features_seconds", "sfm_seconds", "reliability_seconds", "radial_seconds", "note"]
+            "features_seconds", "sfm_seconds", "reliability_seconds", "radial_seconds", "silhouette_seconds", "note"]
     with open(args.out.with_suffix(".csv"), "w", newline="") as handle:
         writer = csv.DictWriter(handle, fieldnames=cols, extrasaction="ignore")
         writer.writeheader()

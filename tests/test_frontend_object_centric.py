@@ -106,6 +106,24 @@ def test_cluttered_or_empty_images_are_not_usable_silhouettes(fern_dir):
 # ------------------------------------------------------------------------------------------- cameras
 
 
+def test_silhouette_hull_is_the_hull_of_every_pixel_square():
+    """Built from the first and last pixel of each row, the hull is the one of all pixels' corners."""
+    from scipy.spatial import ConvexHull
+
+    rng = np.random.default_rng(5)
+    yy, xx = np.mgrid[:90, :120]
+    mask = ((xx - 50) ** 2 / 900 + (yy - 40) ** 2 / 400 < 1) | ((xx - 85) ** 2 + (yy - 65) ** 2 < 120)  # two blobs
+    mask &= rng.random(mask.shape) > 0.2  # ragged, with holes
+    mask[40:45, 10:12] = True
+    masks = [mask, mask[::-1], mask[:, ::-1]]
+    sils = SilhouetteSet.from_masks(masks)
+    for hull, m in zip(sils.hulls, masks):
+        ys, xs = np.nonzero(m)
+        corners = np.concatenate([np.stack([xs + dx, ys + dy], 1) for dx in (0.0, 1.0) for dy in (0.0, 1.0)])
+        expected = corners[ConvexHull(corners).vertices]
+        assert sorted(map(tuple, hull)) == sorted(map(tuple, expected))
+
+
 def test_orbit_cameras_look_at_the_origin_upright():
     c2w = orbit_cameras(torch.tensor([0.3, 2.0, -1.0]), torch.tensor([0.1, 0.7, -0.4]), 0.0, 2.5).numpy()
     for m in c2w:

@@ -198,10 +198,14 @@ class SilhouetteSet:
         h, w = max(int(round(height * scale)), 8), max(int(round(width * scale)), 8)
         sdf, hulls, samples = [], [], []
         for mask in masks:
-            ys, xs = np.nonzero(mask)
-            if len(xs) < 3:
+            if np.count_nonzero(mask) < 3:
                 raise ValueError("a silhouette is empty")
-            pts = np.stack([xs, ys], 1).astype(np.float64) + 0.5
+            # The hull of the pixel squares: a pixel between a row's first and last lies on the segment
+            # between them, so those two per row (and their corners) give the same hull.
+            rows = np.flatnonzero(mask.any(axis=1))
+            first = mask[rows].argmax(axis=1)
+            last = mask.shape[1] - 1 - mask[rows, ::-1].argmax(axis=1)
+            pts = np.concatenate([np.stack([first, rows], 1), np.stack([last, rows], 1)]).astype(np.float64) + 0.5
             corners = np.concatenate([pts + [dx, dy] for dx in (-0.5, 0.5) for dy in (-0.5, 0.5)])
             hull = ConvexHull(corners)
             hulls.append(corners[hull.vertices])

@@ -1,8 +1,14 @@
-"""Independent front-end jobs side by side in forked processes (SIFT per photo, SfM per focal start).
+"""Independent front-end jobs side by side in forked processes.
+
+- :func:`map_forked`: a list of jobs, one pool per call (SIFT per photo, SfM per focal start, the
+  silhouette search's orbit grid per roll and focal);
+- :class:`ForkedSlices`: one function on many batches, each split between this process and
+  persistent workers (the silhouette search's hill climbs: hundreds of evaluations of 5-30 ms).
 
 The jobs are CPU-bound Python and pybind11 calls that hold the GIL, so threads do not overlap them
 (measured: SIFT of 3 photos in 2 threads took as long as in one); forked processes do, and they
-inherit the inputs instead of receiving pickled copies. Only the results travel back.
+inherit the inputs instead of receiving pickled copies. Only the results travel back. A worker runs
+torch on one thread (:func:`_one_thread_in_worker`).
 """
 
 from __future__ import annotations
@@ -143,6 +149,8 @@ class ForkedSlices:
                 try:
                     proc.start()
                 except OSError:
+                    ours.close()
+                    theirs.close()
                     break
                 theirs.close()
                 self._conns.append(ours)
@@ -152,24 +160,24 @@ class ForkedSlices:
     def map(self, parts: Sequence) -> list:
         if len(parts) - 1 > len(self._conns):
             raise ValueError(f"{len(parts)} parts for {len(self._conns)} workers and this process")
+        conns = self._conns[: len(parts) - 1]
         sent = []
-        for conn, part in zip(self._conns, parts[1:]):
+        for conn, part in zip(conns, parts[1:]):
             try:
                 conn.send(part)
-                sent.append(conn)
+                sent.append(True)
             except OSError:
-                sent.append(None)
+                sent.append(False)
         results = [self.function(parts[0])]
         replies = []
-        for conn in sent:  # every reply is read before anything is raised, so the pipes stay in step
+        for conn, ok in zip(conns, sent):  # every reply is read before anything is raised: the pipes stay in step
             try:
-                replies.append(conn.recv() if conn is not None else None)
+                replies.append(conn.recv() if ok else None)
             except (EOFError, OSError):
                 replies.append(None)
-        for conn, reply, part in zip(sent, replies, parts[1:]):
+        for conn, reply, part in zip(conns, replies, parts[1:]):
             if reply is None:  # the worker died: evaluate here, and stop using it
-                if conn is not None:
-                    self._drop(conn)
+                self._drop(conn)
                 results.append(self.function(part))
             elif reply[0]:
                 results.append(reply[1])

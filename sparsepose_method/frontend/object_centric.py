@@ -310,7 +310,11 @@ def _pair_tangency(fmat: torch.Tensor, e_i: torch.Tensor, e_j: torch.Tensor, hul
     return torch.minimum(straight, crossed) / 4.0, in_i | in_j
 
 
-def fundamental_tangency_error(fmat: np.ndarray, sils: SilhouetteSet, i: int, j: int, cap: float = 0.05) -> float:
+TANGENCY_CAP = 0.05
+"""Largest point-line distance (fraction of the longer image side) a tangency error counts."""
+
+
+def fundamental_tangency_error(fmat: np.ndarray, sils: SilhouetteSet, i: int, j: int, cap: float = TANGENCY_CAP) -> float:
     """Epipolar-tangency error (fraction of the longer side) of views ``i, j`` under a fundamental
     matrix (``x_j^T F x_i = 0``), epipoles from its null spaces: a matched pair's geometry must also
     explain the two outlines. Convention: an epipole inside a silhouette gives ``cap / 2``."""
@@ -323,7 +327,7 @@ def fundamental_tangency_error(fmat: np.ndarray, sils: SilhouetteSet, i: int, j:
 
 
 def tangency_errors(
-    sils: SilhouetteSet, cam_to_world: torch.Tensor, focal: torch.Tensor, cap: float = 0.05,
+    sils: SilhouetteSet, cam_to_world: torch.Tensor, focal: torch.Tensor, cap: float = TANGENCY_CAP,
     principal: Optional[Sequence[float]] = None, pairs: Optional[Sequence[Tuple[int, int]]] = None,
 ) -> torch.Tensor:
     r"""Epipolar-tangency error of every view pair (``i < j`` in order, or only ``pairs``), ``(B, P)``
@@ -468,6 +472,10 @@ class ObjectCentricSettings:
     """Forked processes beside this one that share the batched evaluations (None: one per further
     usable CPU; 0: none). The result does not depend on it."""
 
+    def processes(self) -> int:
+        """This process and its :attr:`workers`."""
+        return usable_cpus() if self.workers is None else self.workers + 1
+
 
 def _rot_x(a: torch.Tensor) -> torch.Tensor:
     c, s, z, o = torch.cos(a), torch.sin(a), torch.zeros_like(a), torch.ones_like(a)
@@ -558,9 +566,9 @@ def _split_cost(slices, hyp: OrbitHypotheses, min_part: int) -> torch.Tensor:
     """``slices``' function (:class:`~.parallel.ForkedSlices`, on the fields of hypotheses as
     arrays) of all ``B`` hypotheses, in contiguous parts of at least ``min_part``, concatenated:
     ``(B, ...)``."""
-    parts = torch.tensor_split(torch.arange(len(hyp.log_focal)), max(1, min(slices.parts, len(hyp.log_focal) // min_part)))
-    fields = [tuple(getattr(hyp, n)[part[0] : part[-1] + 1].numpy() for n in _FIELDS) for part in parts if len(part)]
-    return torch.from_numpy(np.concatenate(slices.map(fields)))
+    count = max(1, min(slices.parts, len(hyp.log_focal) // min_part))
+    parts = zip(*(torch.tensor_split(getattr(hyp, n), count) for n in _FIELDS))
+    return torch.from_numpy(np.concatenate(slices.map([tuple(t.numpy() for t in part) for part in parts])))
 
 
 @dataclass
@@ -782,7 +790,7 @@ def _grid_triple(sils: SilhouetteSet, settings: ObjectCentricSettings, focal_px:
         # Every pair of views sees the same two-camera geometry; only the outlines differ.
         geometry = tuple(g[:, 0] for g in _pair_geometry(cams, torch.linalg.inv(cams), k, torch.linalg.inv(k), [0], [1]))
         cost = {
-            pair: _tangency_of(geometry, hulls[pair[0]], hulls[pair[1]], longer, 0.05).reshape(n_el, n_el, n_az).float()
+            pair: _tangency_of(geometry, hulls[pair[0]], hulls[pair[1]], longer, TANGENCY_CAP).reshape(n_el, n_el, n_az).float()
             for pair in ((0, 1), (0, 2), (1, 2))
         }
         cost_12 = cost[(1, 2)][:, :, diff]  # (el_1, el_2, az_1, az_2)
@@ -796,7 +804,7 @@ def _grid_triple(sils: SilhouetteSet, settings: ObjectCentricSettings, focal_px:
         return cells
 
     jobs = [(roll, f_rel) for roll in rolls for f_rel in focals]
-    found = [cell for cells in map_forked(best_cells, jobs, None if settings.workers is None else settings.workers + 1) for cell in cells]
+    found = [cell for cells in map_forked(best_cells, jobs, settings.processes()) for cell in cells]
     found.sort(key=lambda r: r[0])
     found = found[: settings.grid_keep]
     zero = torch.zeros((), dtype=torch.float64)
@@ -892,7 +900,7 @@ def _anchored_hypotheses(
     grid_el, grid_az = (t.reshape(-1) for t in torch.meshgrid(els, azs, indexing="ij"))
     focals = [focal_px] if focal_px is not None else list(np.geomspace(0.6, 4.0, 17) * longer)
     a, b = anchor.i, anchor.j
-    processes = usable_cpus() if settings.workers is None else settings.workers + 1
+    processes = settings.processes()
     partial = []  # (params (V, 6) with NaN rows for unplaced views, log focal)
     for f in focals:
         rel = relative_pose_at_focal(anchor.x_i, anchor.x_j, f, size)

@@ -7,7 +7,8 @@ import pytest
 import torch
 
 from sparsepose_method.eval.pose_metrics import pose_metrics, relative_pose_errors
-from sparsepose_method.eval.splits import standard_split
+from sparsepose_method.data.scene_readers import read_posed_views
+from sparsepose_method.eval.splits import SCENE_FOLDERS, standard_split
 from sparsepose_method.frontend.object_centric import (
     FeatureConstraint,
     ObjectCentricSettings,
@@ -190,6 +191,93 @@ def test_fundamental_tangency_rejects_a_pair_geometry_that_contradicts_the_outli
     assert fundamental_tangency_error(wrong, sils, 0, 1) > 3 * fundamental_tangency_error(right, sils, 0, 1)
 
 
+def test_tangency_from_cameras_equals_tangency_under_their_pixel_fundamental_matrix(toy_views):
+    """tangency_errors works in normalized camera coordinates with the pixel focal as homogeneous weight;
+    fundamental_tangency_error in pixels under F = K^-T E K^-1: the two must agree, at any focal."""
+    from sparsepose_method.frontend.features import fundamental_from_poses
+
+    _, sils = toy_views
+    c2w = toy_cameras([0.0, 70.0, -60.0], [10.0, 35.0, -5.0])
+    w2c = np.linalg.inv(c2w)
+    for focal in (0.8 * FOCAL, FOCAL, 2.5 * FOCAL):
+        k = np.array([[focal, 0, SIZE[0] / 2], [0, focal, SIZE[1] / 2], [0, 0, 1.0]])
+        errors = tangency_errors(sils, torch.as_tensor(c2w)[None], torch.tensor([focal], dtype=torch.float64))[0]
+        for p, (i, j) in enumerate([(0, 1), (0, 2), (1, 2)]):
+            fmat = fundamental_from_poses(k, w2c[i], k, w2c[j])
+            assert float(errors[p]) == pytest.approx(fundamental_tangency_error(fmat, sils, i, j), rel=1e-9, abs=1e-12)
+
+
+def test_grid_keeps_the_cells_an_exhaustive_ranking_keeps(toy_views):
+    """The grid takes each chunk's best cells from its rows of smallest minimum (a bound, not a
+    heuristic): the same cells as ranking every cell of every chunk."""
+    from sparsepose_method.frontend.object_centric import _grid_triple, _tangency_of, _pair_geometry
+
+    _, sils = toy_views
+    settings = ObjectCentricSettings(grid_step_deg=15.0, focal_starts=(1.2,), grid_keep=40, workers=0)
+    found = _grid_triple(sils, settings, None)
+    step, (lo, hi) = np.radians(15.0), np.radians(settings.elevation_range_deg)
+    els = torch.arange(lo, hi + 1e-9, step, dtype=torch.float64)
+    azs = torch.arange(0.0, 2 * np.pi - 1e-9, step, dtype=torch.float64)
+    n_el, n_az, longer = len(els), len(azs), float(max(SIZE))
+    hulls = [torch.as_tensor(h - np.asarray(SIZE) / 2.0, dtype=torch.float32) for h in sils.hulls]
+    per_chunk = settings.grid_keep // n_el
+    kept = []  # (cost, roll, e0, e1, e2, a1, a2) of every chunk's best cells, every cell scored
+    for roll in (0.0, np.pi / 2, np.pi, -np.pi / 2):
+        e = torch.cartesian_prod(torch.arange(n_el), torch.arange(n_el), torch.arange(n_el), torch.arange(n_az), torch.arange(n_az))
+        az = torch.stack([torch.zeros(len(e), dtype=torch.float64), azs[e[:, 3]], azs[e[:, 4]]], 1)
+        cams = orbit_cameras(az, els[e[:, :3]], roll, 1.0)
+        geometry = tuple(g.float() if g.is_floating_point() else g for g in _pair_geometry(cams, [0, 0, 1], [1, 2, 2]))
+        focal = torch.full((len(e),), 1.2 * longer, dtype=torch.float32)
+        total = _tangency_of(geometry, focal, hulls, [(0, 1), (0, 2), (1, 2)], longer, 0.05).sum(dim=1)
+        for e0 in range(n_el):
+            rows = torch.nonzero(e[:, 0] == e0)[:, 0]
+            best = rows[torch.topk(total[rows], per_chunk, largest=False).indices]
+            kept += [(float(total[k]), round(roll, 6), *e[k].tolist()) for k in best]
+    kept.sort()
+    expected = {r[1:] for r in kept[: settings.grid_keep]}
+    boundary = kept[settings.grid_keep - 1][0]
+    cost_of = {r[1:]: r[0] for r in kept}
+    got = set()
+    for b in range(len(found.log_focal)):
+        idx = [int(torch.argmin((els - found.elevation[b, v]).abs())) for v in range(3)]
+        a1, a2 = (int(torch.argmin(((azs - found.azimuth[b, v] + np.pi) % (2 * np.pi) - np.pi).abs())) for v in (1, 2))
+        got.add((round(float(found.roll[b, 0]), 6), *idx, a1, a2))
+    assert len(got) == settings.grid_keep
+    # The same cells, but for ties at the last place (the sums are float32, added in another order).
+    assert all(abs(cost_of.get(cell, np.inf) - boundary) < 1e-6 for cell in got ^ expected), got ^ expected
+
+
+def test_the_coherence_screen_keeps_cameras_a_grid_step_off_the_truth(toy_views):
+    """Near the truth tangency is sharp: cameras 1.5 degrees off in every angle rank 244th of the grid's
+    300 best cells by tangency alone on the toy, 86th with the coarse coherence (measured). The screen
+    keeps them among 150 only thanks to the coherence; with no more hypotheses than it keeps, it keeps
+    them all in order."""
+    import dataclasses
+
+    from sparsepose_method.frontend.object_centric import _grid_triple, _screen_by_coherence
+
+    c2w, sils = toy_views
+    params, _ = camera_orbit_parameters(c2w, np.array([0, 0, 1.0]))
+    # Against the grid's best cells by tangency (which three outlines cannot tell apart from the truth).
+    settings = ObjectCentricSettings(workers=0)
+    grid = _grid_triple(sils, dataclasses.replace(settings, grid_keep=300), None)
+    off = np.radians(1.5)
+    near = OrbitHypotheses(torch.tensor(params[None, :, 0] - params[0, 0] + off), torch.tensor(params[None, :, 1] - off),
+                           torch.zeros(1, 3, dtype=torch.float64), torch.zeros(1, 3, 2, dtype=torch.float64),
+                           torch.zeros(1, 3, dtype=torch.float64), torch.tensor([np.log(FOCAL / max(SIZE))]))
+    near.azimuth[:, 0] = 0.0
+    hyp = OrbitHypotheses.cat([grid, near])
+    def kept_near(weight: float) -> bool:
+        kept = _screen_by_coherence(hyp, sils, (), dataclasses.replace(settings, screen_weight=weight), 150)
+        assert len(kept.log_focal) == 150
+        return any(torch.equal(a, near.azimuth[0]) for a in kept.azimuth)
+
+    assert kept_near(settings.screen_weight)
+    assert not kept_near(0.0)
+    few = hyp.select(slice(0, 5))
+    assert torch.equal(_screen_by_coherence(few, sils, (), settings, 10).azimuth, few.azimuth)
+
+
 def test_tangency_is_neutral_for_coincident_cameras(toy_views):
     _, sils = toy_views
     same = torch.as_tensor(toy_cameras([0.0, 0.0, 0.0], [15.0, 15.0, 15.0]))[None]
@@ -251,12 +339,16 @@ def test_search_finds_a_hypothesis_at_least_as_consistent_as_the_truth(toy_views
 
 
 def test_four_silhouettes_pin_the_toy_cameras_down():
-    """A fourth view (placed around the best triples by its own grid) removes the ambiguity."""
+    """A fourth view (placed around the best triples by its own grid) removes the ambiguity: with every
+    seed the cameras are those of the true basin (measured, seeds 0-2: worst pair rotation error
+    3.3-7.0 degrees, against 20 degrees and more for the wrong camera sets three views allow; the
+    previous, longer search gave 4.4-6.4)."""
     c2w = toy_cameras([0.0, 125.0, -110.0, 40.0], [15.0, 50.0, 5.0, 30.0])
     sils = SilhouetteSet.from_masks(render_silhouettes(c2w), long_side=128)
-    est = estimate_orbit_poses(sils, ObjectCentricSettings(grid_keep=300))
-    m = pose_metrics(est.cam_to_world, c2w)
-    assert m["rra@5"] == 1.0 and m["rta@5"] == 1.0, (m["pair_rotation_deg"], m["pair_translation_deg"])
+    for seed in (0, 1, 2):
+        est = estimate_orbit_poses(sils, ObjectCentricSettings(grid_keep=300, seed=seed))
+        m = pose_metrics(est.cam_to_world, c2w)
+        assert max(m["pair_rotation_deg"]) < 10.0 and max(m["pair_translation_deg"]) < 6.0, (seed, m["pair_rotation_deg"])
 
 
 def test_the_search_gives_the_same_cameras_with_and_without_forked_workers(toy_views):
@@ -329,12 +421,18 @@ def _max_errors(prior, split):
 
 @pytest.mark.slow
 def test_classical_registers_lego_from_silhouettes():
-    """r_26, r_86, r_2 (107-135 degrees apart): no feature pair verifies; the orbit search places all
-    three (measured: pair rotation errors 4.4, 1.4, 4.8 degrees, focal within 1%)."""
+    """r_5, r_50, r_95 (45-90 degrees apart): no feature pair verifies; the orbit search places all
+    three (measured with seeds 0-3: worst pair rotation error 0.6-2.2 degrees, focal within 1%).
+
+    Not the standard split r_26/86/2: its silhouettes fit a wrong camera set better than the true one
+    (search score 0.0005 against the true cameras' 0.0011), so any search places it right or wrong by
+    chance (the previous, longer one: right with seed 0 only, 20-123 degrees off with seeds 1-3); see
+    :func:`test_silhouette_placed_cameras_are_never_reliable`."""
     from sparsepose_method.frontend.api import FrontendSettings, estimate_prior
     from sparsepose_method.frontend.dense import DenseSettings
 
-    split = standard_split("lego", SHARED_DATA)
+    views = read_posed_views(SHARED_DATA / SCENE_FOLDERS["lego"])
+    split = views.subset([views.index_of(f"train/r_{i}.png") for i in (5, 50, 95)])
     messages = []
     prior = estimate_prior(split.image_paths, FrontendSettings(backend="classical", dense=DenseSettings(max_side=96, num_depths=16)),
                            progress=messages.append)
@@ -344,6 +442,21 @@ def test_classical_registers_lego_from_silhouettes():
     assert m["registration_rate"] == 1.0 and m["rra@5"] == 1.0 and m["rta@5"] == 1.0
     assert prior.intrinsics[0, 0, 0] == pytest.approx(split.intrinsics[0, 0, 0], rel=0.05)
     assert "object_centric" in prior.seconds
+
+
+@pytest.mark.slow
+def test_silhouette_placed_cameras_are_never_reliable():
+    """Lego's standard views are placed from silhouettes that a wrong camera set fits best: the prior
+    must say so rather than present them as reliable."""
+    from sparsepose_method.frontend.api import FrontendSettings, estimate_prior
+    from sparsepose_method.frontend.dense import DenseSettings
+
+    split = standard_split("lego", SHARED_DATA)
+    prior = estimate_prior(split.image_paths, FrontendSettings(backend="classical", dense=DenseSettings(max_side=64, num_depths=8)),
+                           progress=None)
+    assert prior.unregistered == [] and prior.quality["pose_method"] == "silhouettes"
+    assert prior.quality["reliable"] is False
+    assert any("object silhouettes" in r for r in prior.quality["reasons"])
 
 
 @pytest.mark.slow

@@ -15,12 +15,14 @@ Hypotheses are scored by silhouette consistency:
 - *epipolar tangency* (:func:`tangency_errors`): the outer epipolar tangents of one silhouette must
   map onto those of the other (frontier points). It needs only convex hulls, so an exhaustive
   orbit grid of three views (pair errors on 3-D grids, summed over the pairs for every 5-D cell)
-  costs a few seconds;
+  costs under a second;
 - *silhouette coherence* (:func:`silhouette_coherence`, Hernandez, Schmitt & Cipolla 2007): the
   fraction of each silhouette whose viewing ray meets the other views' cones at one depth -- the
   visual hull of the others must explain it. Tangency alone has many near-perfect wrong solutions
-  (two constraints per pair); coherence ranks the hill-climbed grid survivors and drives the final
-  refinement (per-camera roll, off-centre tilt and distance, shared focal).
+  (two constraints per pair) and is sharp near the true cameras, which a grid cell misses by a few
+  degrees; a coarse coherence screens the grid's best cells down to the few that are hill-climbed,
+  the full one ranks the climbed ones and drives the final refinement (per-camera roll, off-centre
+  tilt and distance, shared focal).
 
 When features do verify a pair (e.g. two neighbouring views of three), that pair anchors the
 search (:func:`_anchored_hypotheses`): its relative pose at each focal of a grid, the other views
@@ -28,7 +30,9 @@ placed around it by silhouettes, and its matches' Sampson error added to the sco
 
 Limits (measured on lego/temple, see ``benchmarks/results/frontend_object_centric.md``): three
 silhouettes of a smooth or box-like object can be explained by more than one camera set, so a
-placed result can be wrong with a good score; the focal length is weakly constrained.
+placed result can be wrong with a good score -- on lego's standard views the true cameras score
+worse than a wrong set 110 degrees away, so what a search returns there is chance; the focal length
+is weakly constrained.
 
 Convention: the world frame of the result is centred on the object, ``z`` is the up axis, the
 cameras are at unit distance (the scale of a reconstruction without correspondences is arbitrary).
@@ -146,17 +150,36 @@ def orbit_cameras(azimuth, elevation, roll, distance=1.0) -> torch.Tensor:
     Args: broadcastable tensors (radians); returns ``(..., 4, 4)`` float64.
     Convention: at ``|elevation| = 90`` degrees the azimuth fixes the image axes (no singularity).
     """
-    az, el, rl, d = torch.broadcast_tensors(*(torch.as_tensor(v, dtype=torch.float64) for v in (azimuth, elevation, roll, distance)))
-    ca, sa, ce, se = torch.cos(az), torch.sin(az), torch.cos(el), torch.sin(el)
-    forward = -torch.stack([ce * ca, ce * sa, se], dim=-1)
-    right = torch.stack([-sa, ca, torch.zeros_like(az)], dim=-1)
-    down = torch.cross(forward, right, dim=-1)
-    base = torch.stack([right, down, forward], dim=-1)
-    cr, sr, zero, one = torch.cos(rl), torch.sin(rl), torch.zeros_like(rl), torch.ones_like(rl)
-    spin = torch.stack([torch.stack([cr, -sr, zero], -1), torch.stack([sr, cr, zero], -1), torch.stack([zero, zero, one], -1)], -2)
-    out = torch.zeros(az.shape + (4, 4), dtype=torch.float64)
-    out[..., :3, :3] = base @ spin
-    out[..., :3, 3] = -forward * d[..., None]
+    zero = torch.zeros((), dtype=torch.float64)
+    return _camera_matrices(*_orbit_frames(azimuth, elevation, roll, zero, zero, distance))
+
+
+def _orbit_frames(azimuth, elevation, roll, tilt_x, tilt_y, distance) -> Tuple[torch.Tensor, torch.Tensor]:
+    """Rotations ``(..., 3, 3)`` and centres ``(..., 3)`` of orbit cameras (:func:`orbit_cameras`) turned
+    by ``tilt_x`` then ``tilt_y`` about their own x and y axes (off-centre aim); broadcastable float64."""
+    angles = torch.stack(torch.broadcast_tensors(*(torch.as_tensor(v, dtype=torch.float64) for v in (
+        azimuth, elevation, roll, tilt_x, tilt_y))))
+    (ca, ce, cr, cx, cy), (sa, se, sr, sx, sy) = torch.cos(angles), torch.sin(angles)
+    zero = torch.zeros_like(ca)
+    # Columns: image right (horizontal), image down, optical axis (towards the origin).
+    base = torch.stack([torch.stack([-sa, se * ca, -ce * ca], -1), torch.stack([ca, se * sa, -ce * sa], -1),
+                        torch.stack([zero, -ce, -se], -1)], -2)
+    # Roll about the optical axis, then the tilts: Rz(roll) Rx(tilt_x) Ry(tilt_y), multiplied out.
+    turn = torch.stack([
+        torch.stack([cr * cy - sr * sx * sy, -sr * cx, cr * sy + sr * sx * cy], -1),
+        torch.stack([sr * cy + cr * sx * sy, cr * cx, sr * sy - cr * sx * cy], -1),
+        torch.stack([-cx * sy, sx, cx * cy], -1)], -2)
+    centre = torch.stack([ce * ca, ce * sa, se], -1) * torch.as_tensor(distance, dtype=torch.float64)[..., None]
+    return base @ turn, centre
+
+
+def _camera_matrices(rotation: torch.Tensor, centre: torch.Tensor) -> torch.Tensor:
+    """``(..., 4, 4)`` camera-to-world from ``(..., 3, 3)`` rotations and ``(..., 3)`` centres."""
+    # (numpy's: torch.broadcast_shapes imports sympy on first use, 0.4 s)
+    shape = tuple(np.broadcast_shapes(rotation.shape[:-2], centre.shape[:-1]))
+    out = torch.zeros(shape + (4, 4), dtype=torch.float64)
+    out[..., :3, :3] = rotation
+    out[..., :3, 3] = centre
     out[..., 3, 3] = 1.0
     return out
 
@@ -257,15 +280,6 @@ def _intrinsics(focal: torch.Tensor, size: Sequence[float], principal: Optional[
     return k
 
 
-def _skew(v: torch.Tensor) -> torch.Tensor:
-    zero = torch.zeros_like(v[..., 0])
-    return torch.stack([
-        torch.stack([zero, -v[..., 2], v[..., 1]], -1),
-        torch.stack([v[..., 2], zero, -v[..., 0]], -1),
-        torch.stack([-v[..., 1], v[..., 0], zero], -1),
-    ], -2)
-
-
 def _outer_tangents(hull: torch.Tensor, epipole: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Touching points of the two lines through ``epipole`` ``(B, 3)`` (homogeneous) tangent to a
     convex polygon ``(n, 2)``: ``(B, 2)`` each, and ``(B,)`` bool, True where the epipole is inside
@@ -287,31 +301,86 @@ def _outer_tangents(hull: torch.Tensor, epipole: torch.Tensor) -> Tuple[torch.Te
     return hull[lo], hull[hi], (hi_val - lo_val) > np.pi * 0.999
 
 
-def _epipolar_lines(fmat: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
-    """``(B, 3)`` lines ``F [p, 1]`` of ``(B, 2)`` points under ``(B, 3, 3)`` matrices."""
-    return fmat[:, :, 0] * points[:, :1] + fmat[:, :, 1] * points[:, 1:] + fmat[:, :, 2]
-
-
-def _pair_tangency(fmat: torch.Tensor, e_i: torch.Tensor, e_j: torch.Tensor, hull_i: torch.Tensor, hull_j: torch.Tensor,
-                   longer: float, cap: float) -> Tuple[torch.Tensor, torch.Tensor]:
-    """Tangency error of one pair (see :func:`tangency_errors`) for ``(B, 3, 3)`` fundamental
-    matrices and ``(B, 3)`` epipoles; also True where an epipole is inside its silhouette."""
-    t1, t2, in_i = _outer_tangents(hull_i, e_i)
-    u1, u2, in_j = _outer_tangents(hull_j, e_j)
-    ft = fmat.transpose(-1, -2)
-    # The 4 epipolar lines (of t1, t2 in view j; of u1, u2 in view i), each measured against the
-    # touching point it should meet (straight pairing) and the other one (crossed), in one batch.
-    lines = torch.stack([_epipolar_lines(fmat, t1), _epipolar_lines(fmat, t2), _epipolar_lines(ft, u1), _epipolar_lines(ft, u2)])
-    norm = (lines[..., 0] * lines[..., 0] + lines[..., 1] * lines[..., 1]).sqrt().clamp(min=1e-12)
-    points = torch.stack([torch.stack([u1, u2, t1, t2]), torch.stack([u2, u1, t2, t1])])  # (2, 4, B, 2)
-    num = lines[..., 0] * points[..., 0] + lines[..., 1] * points[..., 1] + lines[..., 2]
-    dist = (num.abs() / norm / longer).clamp(max=cap)  # (2, 4, B)
-    straight, crossed = dist[:, 0] + dist[:, 1] + dist[:, 2] + dist[:, 3]
-    return torch.minimum(straight, crossed) / 4.0, in_i | in_j
-
-
 TANGENCY_CAP = 0.05
 """Largest point-line distance (fraction of the longer image side) a tangency error counts."""
+
+
+def _pair_geometry(cam_to_world: torch.Tensor, first: Sequence[int], second: Sequence[int]):
+    r"""Epipolar geometry of the ``P`` view pairs ``(first[p], second[p])`` of ``(B, V, 4, 4)``
+    camera-to-world hypotheses, all pairs in one batch, in normalized camera coordinates (no
+    intrinsics): ``(B, P, 3, 3)`` essential matrices :math:`E = R_j^T [c_i - c_j]_\times R_i`
+    (:math:`x_j^T E x_i = 0`), ``(B, P, 3)`` epipoles in ``i`` and in ``j`` (the other centre in
+    camera coordinates), and ``(B, P)`` True where the centres nearly coincide (baseline under 0.15
+    of the distance to the object), which leaves E undetermined. No matrix is inverted: a
+    camera-to-world rotation's transpose is its inverse."""
+    rot, centre = cam_to_world[..., :3, :3], cam_to_world[..., :3, 3]
+    r_i, r_j, c_i, c_j = rot[:, first], rot[:, second], centre[:, first], centre[:, second]
+    base = c_i - c_j
+    # [b]x R_i holds b x (each column of R_i).
+    ess = r_j.transpose(-1, -2) @ torch.linalg.cross(base[..., :, None].expand_as(r_i), r_i, dim=-2)
+    e_i = -(base[..., None, :] @ r_i)[..., 0, :]
+    e_j = (base[..., None, :] @ r_j)[..., 0, :]
+    # Squared lengths (torch's norm is slow on 3-vectors): |b| < 0.15 max(|c_i|, |c_j|).
+    reach_sq = torch.maximum((c_i * c_i).sum(-1), (c_j * c_j).sum(-1))
+    return ess, e_i, e_j, (base * base).sum(-1) < 0.0225 * reach_sq
+
+
+def _pair_tangency(ess: torch.Tensor, e_i: torch.Tensor, e_j: torch.Tensor, focal: torch.Tensor,
+                   hulls: Sequence[torch.Tensor], pairs: Sequence[Tuple[int, int]], longer: float, cap: float,
+                   geometry_index: Optional[Sequence[int]] = None):
+    r"""Tangency errors ``(B, P)`` (see :func:`tangency_errors`) of ``P`` pairs from their
+    :func:`_pair_geometry` (``ess`` ``(B, G, 3, 3)``, epipoles ``(B, G, 3)``; pair ``k`` uses column
+    ``geometry_index[k]``, by default ``k``), ``(B,)`` focal lengths (pixels) and per-view hulls in
+    pixels relative to the principal point; also ``(B, P)`` True where an epipole is inside its silhouette.
+
+    A pixel ``x`` (relative to the principal point) is the homogeneous ``(x, f)``: :math:`K^{-1}` up to
+    scale, so the pixel epipolar line of ``t`` is ``E (t, f)`` up to scale and the pixel distance of ``u``
+    from it is :math:`|(u, f)^T E (t, f)| / \|(E (t, f))_{xy}\|`. The pixel epipole is ``(f e_x, f e_y, e_z)``.
+    """
+    b, p = ess.shape[0], len(pairs)
+    columns = list(range(p)) if geometry_index is None else list(geometry_index)
+    f = focal[:, None, None]
+    touch = {}  # (view, geometry column, side) -> touching points (B, 2) x 2 and (B,) inside
+    # One tangent search per view, over every epipole it has (pairs sharing a geometry share it).
+    for view in sorted({v for pair in pairs for v in pair}):
+        slots = sorted({(columns[k], side) for k, pair in enumerate(pairs) for side in (0, 1) if pair[side] == view})
+        epi = torch.stack([(e_i if side == 0 else e_j)[:, g] for g, side in slots], 1)  # (B, S, 3)
+        epi = torch.cat([epi[..., :2] * f, epi[..., 2:]], -1).reshape(-1, 3)
+        a, c, inside = _outer_tangents(hulls[view], epi)
+        a, c, inside = a.reshape(b, len(slots), 2), c.reshape(b, len(slots), 2), inside.reshape(b, len(slots))
+        for s, (g, side) in enumerate(slots):
+            touch[(view, g, side)] = (a[:, s], c[:, s], inside[:, s])
+    fw = focal[:, None].expand(b, 2)[..., None, :]  # (B, 1, 2): the homogeneous weight of 2 points
+
+    def points(k: int, side: int) -> torch.Tensor:  # (B, 3, 2): the two touching points as columns (x, y, f)
+        one, two, _ = touch[(pairs[k][side], columns[k], side)]
+        return torch.cat([torch.stack([one, two], -1), fw], -2)
+
+    pts_i = torch.stack([points(k, 0) for k in range(p)], 1)  # (B, P, 3, 2)
+    pts_j = torch.stack([points(k, 1) for k in range(p)], 1)
+    inside = torch.stack([touch[(pairs[k][0], columns[k], 0)][2] | touch[(pairs[k][1], columns[k], 1)][2] for k in range(p)], 1)
+    ess = ess if columns == list(range(ess.shape[1])) else ess[:, columns]
+    lines_j = ess @ pts_i  # epipolar lines in j of t1, t2
+    lines_i = ess.transpose(-1, -2) @ pts_j  # in i of u1, u2
+    # num[b, a] = u_b^T E t_a, shared by the line of t_a in j and that of u_b in i.
+    num = (pts_j.transpose(-1, -2) @ lines_j).abs()  # (B, P, 2, 2)
+    norm_j = torch.hypot(lines_j[..., 0, :], lines_j[..., 1, :]).clamp(min=1e-12)  # (B, P, 2) over a
+    norm_i = torch.hypot(lines_i[..., 0, :], lines_i[..., 1, :]).clamp(min=1e-12)  # over b
+    dist = ((num / norm_j[..., None, :] / longer).clamp(max=cap) + (num / norm_i[..., :, None] / longer).clamp(max=cap))
+    straight = dist[..., 0, 0] + dist[..., 1, 1]
+    crossed = dist[..., 0, 1] + dist[..., 1, 0]
+    return torch.minimum(straight, crossed) / 4.0, inside
+
+
+def _tangency_of(geometry, focal: torch.Tensor, hulls: Sequence[torch.Tensor], pairs: Sequence[Tuple[int, int]],
+                 longer: float, cap: float, geometry_index: Optional[Sequence[int]] = None) -> torch.Tensor:
+    """``(B, P)`` :func:`tangency_errors` of pairs from their :func:`_pair_geometry` and the hulls
+    (``geometry_index``: see :func:`_pair_tangency`)."""
+    ess, e_i, e_j, coincident = geometry
+    err, inside = _pair_tangency(ess, e_i, e_j, focal, hulls, pairs, longer, cap, geometry_index)
+    columns = list(range(len(pairs))) if geometry_index is None else list(geometry_index)
+    coincident = coincident if columns == list(range(coincident.shape[1])) else coincident[:, columns]
+    return torch.where(inside | coincident, torch.full_like(err, cap / 2), err)
 
 
 def fundamental_tangency_error(fmat: np.ndarray, sils: SilhouetteSet, i: int, j: int, cap: float = TANGENCY_CAP) -> float:
@@ -322,7 +391,9 @@ def fundamental_tangency_error(fmat: np.ndarray, sils: SilhouetteSet, i: int, j:
     e_i = torch.linalg.svd(f).Vh[-1]  # F e_i = 0
     e_j = torch.linalg.svd(f.T).Vh[-1]
     hulls = [torch.as_tensor(sils.hulls[v], dtype=torch.float64) for v in (i, j)]
-    err, inside = _pair_tangency(f[None], e_i[None], e_j[None], hulls[0], hulls[1], float(max(sils.sizes[0])), cap)
+    # Pixels as they are: the "camera" whose intrinsics are the identity, focal 1.
+    err, inside = _pair_tangency(f[None, None], e_i[None, None], e_j[None, None], torch.ones(1, dtype=torch.float64),
+                                 hulls, [(0, 1)], float(max(sils.sizes[0])), cap)
     return float(cap / 2) if bool(inside) else float(err)
 
 
@@ -342,43 +413,11 @@ def tangency_errors(
     distance to the object, about 9 degrees), gets ``cap / 2`` (neither evidence for nor against).
     """
     v = cam_to_world.shape[1]
-    w2c = torch.linalg.inv(cam_to_world)
-    k = _intrinsics(focal, sils.sizes[0], principal)
-    k_inv = torch.linalg.inv(k)
-    hulls = [torch.as_tensor(h, dtype=torch.float64) for h in sils.hulls]
-    longer = float(max(sils.sizes[0]))
+    centre = np.asarray(sils.sizes[0], dtype=np.float64) / 2.0 if principal is None else np.asarray(principal, dtype=np.float64)
+    hulls = [torch.as_tensor(h - centre, dtype=torch.float64) for h in sils.hulls]
     pairs = list(pairs) if pairs is not None else [(i, j) for i in range(v) for j in range(i + 1, v)]
-    geometry = _pair_geometry(cam_to_world, w2c, k, k_inv, [i for i, _ in pairs], [j for _, j in pairs])
-    out = [_tangency_of(tuple(g[:, p] for g in geometry), hulls[i], hulls[j], longer, cap) for p, (i, j) in enumerate(pairs)]
-    return torch.stack(out, dim=1)
-
-
-def _pair_geometry(cam_to_world: torch.Tensor, w2c: torch.Tensor, k: torch.Tensor, k_inv: torch.Tensor,
-                   first: Sequence[int], second: Sequence[int]) -> Tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Epipolar geometry of the ``P`` view pairs ``(first[p], second[p])`` of ``(B, V, 4, 4)``
-    hypotheses (``w2c`` their inverses, ``k`` ``(B, 3, 3)`` intrinsics), all pairs in one batch:
-    ``(B, P, 3, 3)`` fundamental matrices (``x_j^T F x_i = 0``), ``(B, P, 3)`` epipoles in ``i`` and in
-    ``j``, and ``(B, P)`` True where the centres nearly coincide (baseline under 0.15 of the distance to
-    the object), which leaves F undetermined."""
-    c2w_i, c2w_j, w2c_i, w2c_j = cam_to_world[:, first], cam_to_world[:, second], w2c[:, first], w2c[:, second]
-    k, k_inv = k[:, None], k_inv[:, None]
-    rel_r = w2c_j[..., :3, :3] @ w2c_i[..., :3, :3].transpose(-1, -2)
-    rel_t = w2c_j[..., :3, 3] - (rel_r @ w2c_i[..., :3, 3, None])[..., 0]
-    fmat = k_inv.transpose(-1, -2) @ _skew(rel_t) @ rel_r @ k_inv
-    centre_j_in_i = (w2c_i[..., :3, :3] @ c2w_j[..., :3, 3, None])[..., 0] + w2c_i[..., :3, 3]
-    centre_i_in_j = (w2c_j[..., :3, :3] @ c2w_i[..., :3, 3, None])[..., 0] + w2c_j[..., :3, 3]
-    e_i = (k @ centre_j_in_i[..., None])[..., 0]
-    e_j = (k @ centre_i_in_j[..., None])[..., 0]
-    baseline = (c2w_i[..., :3, 3] - c2w_j[..., :3, 3]).norm(dim=-1)
-    reach = torch.maximum(c2w_i[..., :3, 3].norm(dim=-1), c2w_j[..., :3, 3].norm(dim=-1))
-    return fmat, e_i, e_j, baseline < 0.15 * reach
-
-
-def _tangency_of(geometry, hull_i: torch.Tensor, hull_j: torch.Tensor, longer: float, cap: float) -> torch.Tensor:
-    """``(B,)`` :func:`tangency_errors` of one pair from its :func:`_pair_geometry` and two hulls."""
-    fmat, e_i, e_j, coincident = geometry
-    err, inside = _pair_tangency(fmat, e_i, e_j, hull_i, hull_j, longer, cap)
-    return torch.where(inside | coincident, torch.full_like(err, cap / 2), err)
+    geometry = _pair_geometry(cam_to_world, [i for i, _ in pairs], [j for _, j in pairs])
+    return _tangency_of(geometry, focal, hulls, pairs, float(max(sils.sizes[0])), cap)
 
 
 def silhouette_coherence(
@@ -448,14 +487,30 @@ class ObjectCentricSettings:
     focal_starts: Tuple[float, ...] = (0.9, 1.4, 2.2)
     """Focal lengths of the grid, units of the longer image side (refined afterwards); an anchored
     search tries 17 from 0.6 to 4.0 instead, since the anchor pair's pose depends on it."""
-    grid_keep: int = 600
-    """Best grid hypotheses (by epipolar tangency) that are climbed and ranked by coherence."""
+    grid_keep: int = 1500
+    """Best orbit-grid cells (by epipolar tangency) that the coarse coherence screen scores."""
+    anchored_keep: int = 600
+    """Best placements of an anchored search (by tangency and the anchor's geometry) that the screen scores."""
+    screen_keep: int = 60
+    """Best hypotheses after the screen (tangency + ``screen_weight`` (1 - coarse coherence)); they are
+    hill-climbed and ranked by coherence. On a 7.5-degree grid the true cameras are up to 4 degrees
+    off, where tangency is already poor (sharp near the solution, and many wrong camera sets fit it
+    as well): on lego's object splits the cells nearest the truth ranked 12-1034 of the grid's best
+    by tangency, 1-283 after the screen."""
+    screen_weight: float = 0.2
+    """Weight of (1 - coarse coherence) in the screen."""
+    screen_samples: int = 60
+    """Silhouette samples per view of the coarse coherence (of :class:`SilhouetteSet`'s 300)."""
+    screen_depths: int = 16
+    """Depth samples per ray of the coarse coherence."""
+    screen_margin_px: float = 5.0
+    """Margin (scoring pixels) of the coarse coherence: a grid cell's cameras are a few degrees off."""
     climb_iterations: int = 100
     """Iterations of each of the two tangency hill climbs (orbit angles, then with roll, tilt and
     distance) of every kept grid hypothesis."""
-    candidates: int = 6
+    candidates: int = 3
     """Distinct best hypotheses after the coherence ranking that are refined with coherence."""
-    refine_iterations: int = 80
+    refine_iterations: int = 40
     """Iterations of the refinement (per-camera roll, off-axis tilt, distance, focal)."""
     coherence_weight: float = 0.05
     """Weight of (1 - coherence) against the tangency error (fraction of the longer side)."""
@@ -465,7 +520,8 @@ class ObjectCentricSettings:
     seed: int = 0
     """Seed of the random proposals (results are reproducible)."""
     extend_keep: int = 100
-    """With more than 3 views: best triples around which each further view is placed by its own grid."""
+    """With more than 3 views: best triples after the screen (instead of ``screen_keep``) around which
+    each further view is placed by its own grid."""
     keep_debug: bool = False
     """Keep every ranked hypothesis in ``OrbitEstimate.details`` (analysis)."""
     workers: Optional[int] = None
@@ -475,16 +531,6 @@ class ObjectCentricSettings:
     def processes(self) -> int:
         """This process and its :attr:`workers`."""
         return usable_cpus() if self.workers is None else self.workers + 1
-
-
-def _rot_x(a: torch.Tensor) -> torch.Tensor:
-    c, s, z, o = torch.cos(a), torch.sin(a), torch.zeros_like(a), torch.ones_like(a)
-    return torch.stack([torch.stack([o, z, z], -1), torch.stack([z, c, -s], -1), torch.stack([z, s, c], -1)], -2)
-
-
-def _rot_y(a: torch.Tensor) -> torch.Tensor:
-    c, s, z, o = torch.cos(a), torch.sin(a), torch.zeros_like(a), torch.ones_like(a)
-    return torch.stack([torch.stack([c, z, s], -1), torch.stack([z, o, z], -1), torch.stack([-s, z, c], -1)], -2)
 
 
 @dataclass
@@ -505,11 +551,8 @@ class OrbitHypotheses:
     log_focal: torch.Tensor
 
     def cameras(self) -> torch.Tensor:
-        c2w = orbit_cameras(self.azimuth, self.elevation, self.roll, torch.exp(self.log_distance))
-        turn = _rot_x(self.tilt[..., 0]) @ _rot_y(self.tilt[..., 1])
-        c2w = c2w.clone()
-        c2w[..., :3, :3] = c2w[..., :3, :3] @ turn
-        return c2w
+        return _camera_matrices(*_orbit_frames(self.azimuth, self.elevation, self.roll, self.tilt[..., 0],
+                                               self.tilt[..., 1], torch.exp(self.log_distance)))
 
     def focal_px(self, longer: float) -> torch.Tensor:
         return torch.exp(self.log_focal) * longer
@@ -521,12 +564,17 @@ class OrbitHypotheses:
     def cat(items: Sequence["OrbitHypotheses"]) -> "OrbitHypotheses":
         return OrbitHypotheses(*(torch.cat([getattr(h, n) for h in items]) for n in _FIELDS))
 
-    def perturbed(self, sigma_angle: float, sigma_log: float, full: bool, gen: torch.Generator) -> "OrbitHypotheses":
-        """A random neighbour of every hypothesis; ``full`` also moves roll, tilt and distance."""
+    def perturbed(self, sigma_angle: float, sigma_log: float, full: bool, gen: torch.Generator,
+                  rows: Optional[Tuple[int, int]] = None) -> "OrbitHypotheses":
+        """A random neighbour of every hypothesis; ``full`` also moves roll, tilt and distance.
+
+        ``rows`` ``(start, total)``: these hypotheses are rows ``start, start + B`` of a batch of
+        ``total``, and get that batch's draws, so a batch climbed in slices moves as it would whole."""
         b, v = self.azimuth.shape
+        start, total = (0, b) if rows is None else rows
 
         def noise(*shape):
-            return torch.randn(*shape, generator=gen, dtype=torch.float64)
+            return torch.randn(total, *shape[1:], generator=gen, dtype=torch.float64)[start : start + b]
 
         az = self.azimuth + sigma_angle * noise(b, v)
         az[:, 0] = 0.0
@@ -542,8 +590,8 @@ class OrbitHypotheses:
         if full:
             # Half of the proposals move a single view (or only the focal): in 5V + 1 dimensions a
             # joint move is rarely an improvement near the optimum.
-            single = torch.rand(b, generator=gen) < 0.5
-            chosen = torch.randint(v + 1, (b,), generator=gen)
+            single = torch.rand(total, generator=gen)[start : start + b] < 0.5
+            chosen = torch.randint(v + 1, (total,), generator=gen)[start : start + b]
             for name in ("azimuth", "elevation", "roll", "tilt", "log_distance"):
                 new_val, old_val = getattr(out, name), getattr(self, name)
                 keep = single[:, None] & (torch.arange(v)[None, :] != chosen[:, None])
@@ -643,14 +691,15 @@ def sampson_errors(constraint: FeatureConstraint, cam_to_world: torch.Tensor, fo
     r"""``(B,)`` mean Sampson distance of a pair's matches under each hypothesis, as a fraction of the
     longer image side, each match capped at ``cap``: :math:`\frac{(x_j^T F x_i)^2}{(Fx_i)_1^2 + (Fx_i)_2^2
     + (F^Tx_j)_1^2 + (F^Tx_j)_2^2}` (square-rooted)."""
-    w2c = torch.linalg.inv(cam_to_world)
-    i, j = constraint.i, constraint.j
-    rel_r = w2c[:, j, :3, :3] @ w2c[:, i, :3, :3].transpose(-1, -2)
-    rel_t = w2c[:, j, :3, 3] - (rel_r @ w2c[:, i, :3, 3, None])[..., 0]
-    k_inv = torch.linalg.inv(_intrinsics(focal, size))
-    fmat = k_inv.transpose(-1, -2) @ _skew(rel_t) @ rel_r @ k_inv
-    xi = torch.cat([torch.as_tensor(constraint.x_i), torch.ones(len(constraint.x_i), 1, dtype=torch.float64)], 1)
-    xj = torch.cat([torch.as_tensor(constraint.x_j), torch.ones(len(constraint.x_j), 1, dtype=torch.float64)], 1)
+    ess = _pair_geometry(cam_to_world, [constraint.i], [constraint.j])[0][:, 0]
+    # Pixels relative to the image centre, (x, 1): the fundamental matrix is diag(1, 1, f) E diag(1, 1, f)
+    # up to scale, and the Sampson distance does not depend on the scale.
+    scale = torch.ones(len(focal), 3, dtype=torch.float64)
+    scale[:, 2] = focal
+    fmat = scale[:, :, None] * ess * scale[:, None, :]
+    centre = np.asarray(size, dtype=np.float64) / 2.0
+    xi = torch.cat([torch.as_tensor(constraint.x_i - centre), torch.ones(len(constraint.x_i), 1, dtype=torch.float64)], 1)
+    xj = torch.cat([torch.as_tensor(constraint.x_j - centre), torch.ones(len(constraint.x_j), 1, dtype=torch.float64)], 1)
     # Every term is linear in F, so each is one (B, k) @ (k, M) product: x_j^T F x_i = vec(F) . vec(x_j x_i^T).
     num = fmat.reshape(-1, 9) @ (xj[:, :, None] * xi[:, None, :]).reshape(-1, 9).T  # (B, M)
     den = ((fmat[:, 0] @ xi.T) ** 2 + (fmat[:, 1] @ xi.T) ** 2  # (F x_i)_1,2
@@ -672,15 +721,16 @@ def _fast_cost(hyp: OrbitHypotheses, sils: SilhouetteSet, longer: float, feature
 
 
 def _climb(hyp: OrbitHypotheses, cost_fn, iterations: int, sigma: Tuple[float, float], full: bool, gen: torch.Generator,
-           frozen_views: Sequence[int] = (), freeze_focal: bool = False):
+           frozen_views: Sequence[int] = (), freeze_focal: bool = False, rows: Optional[Tuple[int, int]] = None):
     """Batched (1+1) hill climbing with a geometrically annealed step; returns (hypotheses, costs).
-    ``frozen_views`` and (with ``freeze_focal``) the focal keep their values."""
+    ``frozen_views`` and (with ``freeze_focal``) the focal keep their values; ``rows``: see
+    :meth:`OrbitHypotheses.perturbed` (each hypothesis climbs alone, so a slice climbs as in the whole)."""
     cost = cost_fn(hyp)
     frozen = list(frozen_views)
     for it in range(iterations):
         frac = it / max(iterations - 1, 1)
         s_angle = sigma[0] * (sigma[1] / sigma[0]) ** frac
-        proposal = hyp.perturbed(s_angle, 0.6 * s_angle, full, gen)
+        proposal = hyp.perturbed(s_angle, 0.6 * s_angle, full, gen, rows)
         if frozen:
             for name in ("azimuth", "elevation", "roll", "tilt", "log_distance"):
                 getattr(proposal, name)[:, frozen] = getattr(hyp, name)[:, frozen]
@@ -780,41 +830,49 @@ def _grid_triple(sils: SilhouetteSet, settings: ObjectCentricSettings, focal_px:
     pair_el = torch.stack([e1, e2], -1).reshape(-1, 2)
     diff = (torch.arange(n_az)[None, :] - torch.arange(n_az)[:, None]) % n_az  # [a1, a2] -> a2 - a1
     per_chunk = max(1, settings.grid_keep // n_el)
-    hulls = [torch.as_tensor(h, dtype=torch.float64) for h in sils.hulls]
+    hulls = [torch.as_tensor(h - sils.sizes[0] / 2.0, dtype=torch.float32) for h in sils.hulls]
     rolls = (0.0, np.pi / 2, np.pi, -np.pi / 2)
 
-    def best_cells(job):  # [(cost, roll, focal, e0, e1, e2, a1, a2)] of one shared roll and focal start
+    def best_cells(job):  # (costs, (e0, e1, e2, a1, a2) grid indices) of one shared roll and focal start
         roll, f_rel = job
         cams = orbit_cameras(pair_az, pair_el, roll, 1.0)
-        k = _intrinsics(torch.full((len(pair_az),), f_rel * longer, dtype=torch.float64), sils.sizes[0])
         # Every pair of views sees the same two-camera geometry; only the outlines differ.
-        geometry = tuple(g[:, 0] for g in _pair_geometry(cams, torch.linalg.inv(cams), k, torch.linalg.inv(k), [0], [1]))
-        cost = {
-            pair: _tangency_of(geometry, hulls[pair[0]], hulls[pair[1]], longer, TANGENCY_CAP).reshape(n_el, n_el, n_az).float()
-            for pair in ((0, 1), (0, 2), (1, 2))
-        }
-        cost_12 = cost[(1, 2)][:, :, diff]  # (el_1, el_2, az_1, az_2)
-        cells = []
+        # In float32: the cells are ranked in float32 anyway, and it halves the time (on lego's views the
+        # errors moved by at most 4e-7 of the longer side).
+        geometry = tuple(g.float() if g.is_floating_point() else g for g in _pair_geometry(cams, [0], [1]))
+        focal = torch.full((len(pair_az),), f_rel * longer, dtype=torch.float32)
+        pairs = ((0, 1), (0, 2), (1, 2))
+        errors = _tangency_of(geometry, focal, hulls, pairs, longer, TANGENCY_CAP, [0, 0, 0])
+        c01, c02, c12 = (errors[:, k].reshape(n_el, n_el, n_az) for k in range(3))
+        c12 = c12[:, :, diff]  # (el_1, el_2, az_1, az_2)
+        costs, cells = [], []
         for e0 in range(n_el):
-            total = cost[(0, 1)][e0][:, None, :, None] + cost[(0, 2)][e0][None, :, None, :] + cost_12
-            vals, idx = torch.topk(-total.reshape(-1), per_chunk)
-            for val, ix in zip(vals.tolist(), idx.tolist()):
-                g1, g2, a1, a2 = (int(x) for x in np.unravel_index(ix, total.shape))
-                cells.append((-val, roll, f_rel, e0, g1, g2, a1, a2))
-        return cells
+            # Rows (e1, e2, a1) over a2: the pair (0, 1) term is constant along a row, so it is added to
+            # the row minima, not to every cell (a broadcast over inner dimensions is slow).
+            rows = (c12 + c02[e0][None, :, None, :]).reshape(-1, n_az)
+            first = c01[e0][:, None, :].expand(n_el, n_el, n_az).reshape(-1)
+            # The per_chunk best cells lie in the per_chunk rows of smallest minimum: a row holding one of
+            # them has its minimum at most that cell's cost, and at most per_chunk rows can.
+            best_rows = torch.topk(torch.amin(rows, dim=1) + first, min(per_chunk, len(rows)), largest=False).indices
+            vals, flat = torch.topk((rows[best_rows] + first[best_rows, None]).reshape(-1), per_chunk, largest=False)
+            row, a2 = best_rows[flat // n_az], flat % n_az
+            costs.append(vals)
+            cells.append(torch.stack([torch.full_like(row, e0), row // (n_el * n_az), (row // n_az) % n_el, row % n_az, a2], 1))
+        return torch.cat(costs), torch.cat(cells)
 
     jobs = [(roll, f_rel) for roll in rolls for f_rel in focals]
-    found = [cell for cells in map_forked(best_cells, jobs, settings.processes()) for cell in cells]
-    found.sort(key=lambda r: r[0])
-    found = found[: settings.grid_keep]
-    zero = torch.zeros((), dtype=torch.float64)
-    az = torch.stack([torch.stack([zero, azs[r[6]], azs[r[7]]]) for r in found])
-    el = torch.stack([torch.stack([els[r[3]], els[r[4]], els[r[5]]]) for r in found])
-    n = len(found)
-    return OrbitHypotheses(
-        az, el, torch.tensor([[r[1]] * 3 for r in found], dtype=torch.float64), torch.zeros(n, 3, 2, dtype=torch.float64),
-        torch.zeros(n, 3, dtype=torch.float64), torch.log(torch.tensor([r[2] for r in found], dtype=torch.float64)),
-    )
+    found = map_forked(best_cells, jobs, settings.processes())
+    costs = torch.cat([c for c, _ in found])
+    cells = torch.cat([x for _, x in found])
+    job_of = torch.cat([torch.full((len(c),), k) for k, (c, _) in enumerate(found)])
+    best = torch.sort(costs, stable=True).indices[: settings.grid_keep]
+    cells, job_of = cells[best], job_of[best]
+    n = len(best)
+    az = torch.stack([torch.zeros(n, dtype=torch.float64), azs[cells[:, 3]], azs[cells[:, 4]]], 1)
+    el = els[cells[:, :3]]
+    roll = torch.tensor([jobs[k][0] for k in job_of.tolist()], dtype=torch.float64)[:, None].expand(n, 3).clone()
+    log_focal = torch.log(torch.tensor([jobs[k][1] for k in job_of.tolist()], dtype=torch.float64))
+    return OrbitHypotheses(az, el, roll, torch.zeros(n, 3, 2, dtype=torch.float64), torch.zeros(n, 3, dtype=torch.float64), log_focal)
 
 
 def _extend_view(hyp: OrbitHypotheses, sils: SilhouetteSet, settings: ObjectCentricSettings) -> OrbitHypotheses:
@@ -956,7 +1014,7 @@ def _anchored_hypotheses(
         n_b, n_g = len(params), len(grid_el)
         src = torch.arange(n_b).repeat_interleave(n_g)
         coarse = split_score(src, grid_az.repeat(n_b), grid_el.repeat(n_b), roll[src]).reshape(n_b, n_g)
-        per_source = max(1, settings.grid_keep // n_b)
+        per_source = max(1, settings.anchored_keep // n_b)
         cells = torch.topk(-coarse, min(per_source, n_g), dim=1).indices.reshape(-1)
         src = torch.arange(n_b).repeat_interleave(cells.numel() // n_b)
         offs = torch.tensor(np.radians([-5.0, -2.5, 0.0, 2.5, 5.0]), dtype=torch.float64)
@@ -977,18 +1035,48 @@ def _anchored_hypotheses(
     return _hypotheses_from_parameters(params, log_focal)
 
 
+def _screen_by_coherence(hyp: OrbitHypotheses, sils: SilhouetteSet, features: Sequence[FeatureConstraint],
+                         settings: ObjectCentricSettings, keep: int) -> OrbitHypotheses:
+    """The ``keep`` hypotheses of lowest climbing cost (:func:`_fast_cost`: tangency and the
+    features' Sampson error) + ``screen_weight`` (1 - coarse coherence), best first: :func:`silhouette_coherence` on an evenly spaced subset of the samples, at
+    few depths and with a wide margin (grid cells are a few degrees off), split between processes.
+
+    Convention: with at most ``keep`` hypotheses all are kept, in their order."""
+    if len(hyp.log_focal) <= keep:
+        return hyp
+    import dataclasses
+
+    longer = float(max(sils.sizes[0]))
+    coarse = dataclasses.replace(sils, samples=[s[np.linspace(0, len(s) - 1, min(len(s), settings.screen_samples)).astype(int)]
+                                                for s in sils.samples])
+    radius = _hypotheses_radius(sils, hyp)
+
+    def score(idx: torch.Tensor) -> torch.Tensor:
+        part = hyp.select(idx)
+        cams, focal = part.cameras(), part.focal_px(longer)
+        coh = silhouette_coherence(coarse, cams, focal, radius, num_depths=settings.screen_depths,
+                                   margin_px=settings.screen_margin_px, softness_px=settings.screen_margin_px / 3)
+        return _fast_cost(part, sils, longer, features, settings) + settings.screen_weight * (1 - coh.mean(dim=1))
+
+    parts = torch.tensor_split(torch.arange(len(hyp.log_focal)), settings.processes())
+    scores = torch.cat(map_forked(score, parts, settings.processes()))
+    # (A stable sort: equal scores keep the grid's order.)
+    return hyp.select(torch.sort(scores, stable=True).indices[:keep])
+
+
 def estimate_orbit_poses(
     sils: SilhouetteSet, settings: Optional[ObjectCentricSettings] = None, features: Sequence[FeatureConstraint] = (),
     focal_px: Optional[float] = None,
 ) -> OrbitEstimate:
     """Poses of ``V >= 3`` views of one object from its silhouettes (module docstring).
 
-    1. exhaustive orbit grid of the first three views scored by :func:`tangency_errors` (each
-       further view added by its own grid search) -- or, when ``features`` hold a pair with a
-       fundamental matrix, that pair placed at a grid of focal lengths and the other views around
-       it (:func:`_anchored_hypotheses`);
-    2. the ``grid_keep`` best hill-climbed on tangency (plus the Sampson error of ``features``);
-    3. re-ranked by tangency + ``coherence_weight`` (1 - :func:`silhouette_coherence`);
+    1. exhaustive orbit grid of the first three views scored by :func:`tangency_errors`, its
+       ``grid_keep`` best -- or, when ``features`` hold a pair with a fundamental matrix, that pair
+       placed at a grid of focal lengths and the other views around it (:func:`_anchored_hypotheses`);
+    2. screened by a coarse coherence (:func:`_screen_by_coherence`) to the ``screen_keep`` best
+       (``extend_keep`` triples with more views, each further view then added by its own grid search);
+    3. those hill-climbed on tangency (plus the Sampson error of ``features``), then re-ranked by
+       tangency + ``coherence_weight`` (1 - :func:`silhouette_coherence`);
     4. the ``candidates`` best distinct ones refined on that score in the full model (per-camera
        roll, off-centre tilt, distance, shared focal), the best returned.
 
@@ -1017,29 +1105,43 @@ def estimate_orbit_poses(
     if anchors:
         anchor = max(anchors, key=lambda fc: len(fc.x_i))
         frozen = [anchor.i, anchor.j]
-        hyp = _anchored_hypotheses(sils, anchor, settings, focal_px)
+        hyp = _screen_by_coherence(_anchored_hypotheses(sils, anchor, settings, focal_px), sils, features, settings,
+                                   settings.screen_keep)
     else:
-        hyp = _grid_triple(sils, settings, focal_px)
+        # With further views, more triples are kept: each is placed around by its own grid.
+        keep = settings.screen_keep if v == 3 else settings.extend_keep
+        hyp = _screen_by_coherence(_grid_triple(sils, settings, focal_px), sils.subset([0, 1, 2]), (), settings, keep)
         if v > 3:  # further views are placed one at a time around the best triples
-            hyp = hyp.select(slice(0, settings.extend_keep))
             for _ in range(3, v):
                 hyp = _extend_view(hyp, sils, settings)
     t_grid = time.perf_counter() - t0
-    # The batched costs are split between this process and forked workers (each hypothesis' cost
-    # depends on it alone, so the split changes no result); the focal is fixed here, not in them.
-    with ForkedSlices(lambda arrays: _fast_cost(_hypotheses_of(arrays), sils, longer, features, settings).numpy(),
-                      settings.workers) as slices:
+    # Each hypothesis climbs alone: the batch is climbed in slices, one here and the others in forked
+    # workers, each drawing the whole batch's proposals (so neither the result nor this process'
+    # generator depends on the split); the focal is fixed here, not in them.
+    def climbed(span):
+        """Both tangency climbs of rows ``span[0]:span[1]``: their fields, climbed and fixed-focal costs."""
+        start, stop = span
+        part = hyp.select(slice(start, stop))
+        part = OrbitHypotheses(*(getattr(part, n).clone() for n in _FIELDS))
 
         def fast(h):
-            return _split_cost(slices, fix_focal(h), 64)
+            return _fast_cost(fix_focal(h), sils, longer, features, settings)
 
+        rows = (start, len(hyp.log_focal))
         # The focal (and, in the first climb, the anchored views) stays at its grid value here: moving
         # it alone breaks the anchor pair's feature geometry, so the ranking compares the grid's focals.
-        hyp, cost = _climb(hyp, fast, settings.climb_iterations, (np.radians(6.0), np.radians(0.5)), False, gen,
-                           frozen, bool(frozen))
-        hyp, cost = _climb(hyp, fast, settings.climb_iterations, (np.radians(3.0), np.radians(0.3)), True, gen,
-                           (), bool(frozen))
-        fast_cost = fast(hyp)  # (a known focal is set on the hypotheses here)
+        part, _ = _climb(part, fast, settings.climb_iterations, (np.radians(6.0), np.radians(0.5)), False, gen,
+                         frozen, bool(frozen), rows)
+        part, cost = _climb(part, fast, settings.climb_iterations, (np.radians(3.0), np.radians(0.3)), True, gen,
+                            (), bool(frozen), rows)
+        final = fast(part)  # (a known focal is set on the hypotheses here)
+        return [getattr(part, n).numpy() for n in _FIELDS] + [cost.numpy(), final.numpy()]
+
+    with ForkedSlices(climbed, settings.workers) as slices:
+        bounds = torch.tensor_split(torch.arange(len(hyp.log_focal)), max(1, min(slices.parts, len(hyp.log_focal) // 16)))
+        parts = slices.map([(int(b[0]), int(b[-1]) + 1) for b in bounds])
+    hyp = _hypotheses_of([np.concatenate([p[k] for p in parts]) for k in range(len(_FIELDS))])
+    cost, fast_cost = (torch.from_numpy(np.concatenate([p[k] for p in parts])) for k in (-2, -1))
     t_climb = time.perf_counter() - t0 - t_grid
 
     radius = _hypotheses_radius(sils, hyp)

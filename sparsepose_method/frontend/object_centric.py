@@ -48,7 +48,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from sparsepose_method.frontend.parallel import ForkedSlices, map_forked, usable_cpus
+from sparsepose_method.frontend.parallel import ForkedSlices, map_forked, pool_size, usable_cpus
 
 # ------------------------------------------------------------------------------------- silhouettes
 
@@ -119,7 +119,8 @@ def foreground_silhouette(rgb: np.ndarray, alpha: Optional[np.ndarray] = None) -
     x = rgb.astype(np.float32)
     border = np.concatenate([x[0], x[-1], x[:, 0], x[:, -1]])
     background = np.median(border, axis=0)
-    dist = np.linalg.norm(x - background, axis=-1)
+    diff = x - background
+    dist = np.sqrt(np.einsum("ijk,ijk->ij", diff, diff))  # (np.linalg.norm: 4x the time)
     if alpha is not None:
         mask = np.asarray(alpha) > 127
     else:
@@ -337,28 +338,29 @@ def _pair_tangency(ess: torch.Tensor, e_i: torch.Tensor, e_j: torch.Tensor, foca
     scale, so the pixel epipolar line of ``t`` is ``E (t, f)`` up to scale and the pixel distance of ``u``
     from it is :math:`|(u, f)^T E (t, f)| / \|(E (t, f))_{xy}\|`. The pixel epipole is ``(f e_x, f e_y, e_z)``.
     """
-    b, p = ess.shape[0], len(pairs)
+    b, p, g_count = ess.shape[0], len(pairs), e_i.shape[1]
     columns = list(range(p)) if geometry_index is None else list(geometry_index)
-    f = focal[:, None, None]
-    touch = {}  # (view, geometry column, side) -> touching points (B, 2) x 2 and (B,) inside
+    # Pixel epipoles relative to the principal point, column g + side * G (side 0: in i, 1: in j).
+    epipoles = torch.cat([e_i, e_j], 1)
+    epipoles = torch.cat([epipoles[..., :2] * focal[:, None, None], epipoles[..., 2:]], -1)
+    slot_of, ones, twos, insides = {}, [], [], []
     # One tangent search per view, over every epipole it has (pairs sharing a geometry share it).
     for view in sorted({v for pair in pairs for v in pair}):
         slots = sorted({(columns[k], side) for k, pair in enumerate(pairs) for side in (0, 1) if pair[side] == view})
-        epi = torch.stack([(e_i if side == 0 else e_j)[:, g] for g, side in slots], 1)  # (B, S, 3)
-        epi = torch.cat([epi[..., :2] * f, epi[..., 2:]], -1).reshape(-1, 3)
-        a, c, inside = _outer_tangents(hulls[view], epi)
-        a, c, inside = a.reshape(b, len(slots), 2), c.reshape(b, len(slots), 2), inside.reshape(b, len(slots))
-        for s, (g, side) in enumerate(slots):
-            touch[(view, g, side)] = (a[:, s], c[:, s], inside[:, s])
-    fw = focal[:, None].expand(b, 2)[..., None, :]  # (B, 1, 2): the homogeneous weight of 2 points
-
-    def points(k: int, side: int) -> torch.Tensor:  # (B, 3, 2): the two touching points as columns (x, y, f)
-        one, two, _ = touch[(pairs[k][side], columns[k], side)]
-        return torch.cat([torch.stack([one, two], -1), fw], -2)
-
-    pts_i = torch.stack([points(k, 0) for k in range(p)], 1)  # (B, P, 3, 2)
-    pts_j = torch.stack([points(k, 1) for k in range(p)], 1)
-    inside = torch.stack([touch[(pairs[k][0], columns[k], 0)][2] | touch[(pairs[k][1], columns[k], 1)][2] for k in range(p)], 1)
+        one, two, inside = _outer_tangents(hulls[view], epipoles[:, [g + side * g_count for g, side in slots]].reshape(-1, 3))
+        for g, side in slots:
+            slot_of[(view, g, side)] = len(slot_of)
+        ones.append(one.reshape(b, len(slots), 2))
+        twos.append(two.reshape(b, len(slots), 2))
+        insides.append(inside.reshape(b, len(slots)))
+    # (B, S, 3, 2): each slot's two touching points as columns (x, y, f).
+    points = torch.stack([torch.cat(ones, 1), torch.cat(twos, 1)], -1)
+    points = torch.cat([points, focal[:, None, None, None].expand(b, points.shape[1], 1, 2)], -2)
+    inside = torch.cat(insides, 1)
+    slot_i = [slot_of[(pairs[k][0], columns[k], 0)] for k in range(p)]
+    slot_j = [slot_of[(pairs[k][1], columns[k], 1)] for k in range(p)]
+    pts_i, pts_j = points[:, slot_i], points[:, slot_j]  # (B, P, 3, 2)
+    inside = inside[:, slot_i] | inside[:, slot_j]
     ess = ess if columns == list(range(ess.shape[1])) else ess[:, columns]
     lines_j = ess @ pts_i  # epipolar lines in j of t1, t2
     lines_i = ess.transpose(-1, -2) @ pts_j  # in i of u1, u2
@@ -608,15 +610,6 @@ _FIELDS = ("azimuth", "elevation", "roll", "tilt", "log_distance", "log_focal")
 def _hypotheses_of(arrays: Sequence[np.ndarray]) -> OrbitHypotheses:
     """:class:`OrbitHypotheses` from its fields as arrays (in the order of ``_FIELDS``), sharing memory."""
     return OrbitHypotheses(*(torch.from_numpy(a) for a in arrays))
-
-
-def _split_cost(slices, hyp: OrbitHypotheses, min_part: int) -> torch.Tensor:
-    """``slices``' function (:class:`~.parallel.ForkedSlices`, on the fields of hypotheses as
-    arrays) of all ``B`` hypotheses, in contiguous parts of at least ``min_part``, concatenated:
-    ``(B, ...)``."""
-    count = max(1, min(slices.parts, len(hyp.log_focal) // min_part))
-    parts = zip(*(torch.tensor_split(getattr(hyp, n), count) for n in _FIELDS))
-    return torch.from_numpy(np.concatenate(slices.map([tuple(t.numpy() for t in part) for part in parts])))
 
 
 @dataclass
@@ -1148,22 +1141,27 @@ def estimate_orbit_poses(
     cams = hyp.cameras()
     focals = hyp.focal_px(longer)
 
-    def full_cost(arrays):
-        """(cost, coherence) of hypotheses, or the ranking score of ``("ranked", indices)``."""
-        if isinstance(arrays[0], str):  # ("ranked", indices)
-            idx = torch.from_numpy(arrays[1])
+    def full_cost(h: OrbitHypotheses) -> Tuple[torch.Tensor, torch.Tensor]:
+        """``(B,)`` ranking cost (tangency, features, priors and coherence) and ``(B, V)`` coherence."""
+        coh = silhouette_coherence(sils, h.cameras(), h.focal_px(longer), radius)
+        return _fast_cost(h, sils, longer, features, settings) + settings.coherence_weight * (1 - coh.mean(dim=1)), coh
+
+    def task(job):
+        """``("ranked", indices)``: the ranking scores of climbed hypotheses; ``("refined", candidates,
+        start, stop)``: the refinement climb of ``candidates[start:stop]`` (each climbs alone, drawing
+        every candidate's proposals, as the tangency climbs do), their fields, costs and coherence."""
+        if job[0] == "ranked":
+            idx = torch.from_numpy(job[1])
             coh = silhouette_coherence(sils, cams[idx], focals[idx], radius)
             return (fast_cost[idx] + settings.coherence_weight * (1 - coh.mean(dim=1))).numpy()
-        h = _hypotheses_of(arrays)
-        coh = silhouette_coherence(sils, h.cameras(), h.focal_px(longer), radius)
-        c = _fast_cost(h, sils, longer, features, settings) + settings.coherence_weight * (1 - coh.mean(dim=1))
-        return np.concatenate([c.numpy()[:, None], coh.numpy()], axis=1)
+        _, candidates, start, stop = job
+        part = hyp.select(torch.as_tensor(candidates[start:stop]))
+        part = OrbitHypotheses(*(getattr(part, n).clone() for n in _FIELDS))
+        part, final = _climb(part, lambda h: full_cost(fix_focal(h))[0], settings.refine_iterations,
+                             (np.radians(3.0), np.radians(0.2)), True, gen, rows=(start, len(candidates)))
+        return [getattr(part, n).numpy() for n in _FIELDS] + [final.numpy(), full_cost(part)[1].numpy()]
 
-    with ForkedSlices(full_cost, settings.workers) as slices:
-
-        def full(h):
-            both = _split_cost(slices, fix_focal(h), 1)  # coherence: about 2 ms per hypothesis
-            return both[:, 0], both[:, 1:].float()
+    with ForkedSlices(task, settings.workers) as slices:
 
         def coherence_score(idx: torch.Tensor) -> torch.Tensor:
             parts = [("ranked", part.numpy()) for part in torch.tensor_split(idx, slices.parts) if len(part)]
@@ -1177,10 +1175,11 @@ def estimate_orbit_poses(
         else:
             keep, debug = _rank_by_coherence(fast_cost, coherence_score, cams, settings.candidates), {}
         t_rank = time.perf_counter() - t0 - t_grid - t_climb
-        refined = hyp.select(torch.as_tensor(keep))
-        refined = OrbitHypotheses(*(getattr(refined, n).clone() for n in _FIELDS))
-        refined, final = _climb(refined, lambda h: full(h)[0], settings.refine_iterations, (np.radians(3.0), np.radians(0.2)), True, gen)
-        _, coh = full(refined)
+        spans = torch.tensor_split(torch.arange(len(keep)), min(slices.parts, len(keep)))
+        parts = slices.map([("refined", list(keep), int(span[0]), int(span[-1]) + 1) for span in spans])
+    refined = _hypotheses_of([np.concatenate([p[k] for p in parts]) for k in range(len(_FIELDS))])
+    final = torch.from_numpy(np.concatenate([p[-2] for p in parts]))
+    coh = torch.from_numpy(np.concatenate([p[-1] for p in parts])).float()
     best = int(torch.argmin(final))
     cams_ref = refined.cameras()
     others = [float(final[k] - final[best]) for k in range(len(final)) if k != best and _rotation_distance_deg(cams_ref[k], cams_ref[best]) > 15.0]
@@ -1269,7 +1268,9 @@ def register_object_centric(
     sizes = {img.shape[:2] for img in images}
     if len(sizes) != 1:
         return None, "object-centric fallback skipped: the images differ in size"
-    sil = [foreground_silhouette(img, load_alpha(p, (img.shape[1], img.shape[0]))) for p, img in zip(image_paths, images)]
+    # Side by side in forked processes (about 70 ms each at 800 x 800; the forks cost 40).
+    sil = map_forked(lambda k: foreground_silhouette(images[k], load_alpha(image_paths[k], (images[k].shape[1], images[k].shape[0]))),
+                     list(range(len(images))), pool_size(len(images), usable_cpus()))
     bad = [getattr(p, "name", str(p)) for p, s in zip(image_paths, sil) if not s.usable]
     if bad:
         return None, f"object-centric fallback skipped: no clean object silhouette in {', '.join(bad)}"

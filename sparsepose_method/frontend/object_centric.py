@@ -48,7 +48,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from sparsepose_method.frontend.parallel import ForkedSlices, map_forked, pool_size, usable_cpus
+from sparsepose_method.frontend.parallel import ForkedSlices, map_forked, usable_cpus
 
 # ------------------------------------------------------------------------------------- silhouettes
 
@@ -512,7 +512,7 @@ class ObjectCentricSettings:
     distance) of every kept grid hypothesis."""
     candidates: int = 3
     """Distinct best hypotheses after the coherence ranking that are refined with coherence."""
-    refine_iterations: int = 40
+    refine_iterations: int = 25
     """Iterations of the refinement (per-camera roll, off-axis tilt, distance, focal)."""
     coherence_weight: float = 0.05
     """Weight of (1 - coherence) against the tangency error (fraction of the longer side)."""
@@ -807,60 +807,78 @@ class OrbitEstimate:
     details: dict = field(default_factory=dict)
 
 
-def _grid_triple(sils: SilhouetteSet, settings: ObjectCentricSettings, focal_px: Optional[float]) -> OrbitHypotheses:
-    """Exhaustive orbit grid of views 0-2: pair tangency errors on ``(el_i, el_j, d_azimuth)`` grids,
-    summed over the three pairs for every ``(el_0, el_1, el_2, az_1, az_2)``, per shared roll and
-    focal start; the ``grid_keep`` best are returned."""
+def _grid_setup(sils: SilhouetteSet, settings: ObjectCentricSettings, focal_px: Optional[float]) -> dict:
+    """What every job of :func:`_grid_triple` reads: the grid's angles, the pair cameras' angles, the hulls."""
     step = np.radians(settings.grid_step_deg)
     lo, hi = np.radians(settings.elevation_range_deg)
     els = torch.arange(lo, hi + 1e-9, step, dtype=torch.float64)
     azs = torch.arange(0.0, 2 * np.pi - 1e-9, step, dtype=torch.float64)
     n_el, n_az = len(els), len(azs)
     longer = float(max(sils.sizes[0]))
-    focals = [focal_px / longer] if focal_px is not None else list(settings.focal_starts)
     e1, e2, da = torch.meshgrid(els, els, azs, indexing="ij")
-    pair_az = torch.stack([torch.zeros_like(da), da], -1).reshape(-1, 2)
-    pair_el = torch.stack([e1, e2], -1).reshape(-1, 2)
-    diff = (torch.arange(n_az)[None, :] - torch.arange(n_az)[:, None]) % n_az  # [a1, a2] -> a2 - a1
-    per_chunk = max(1, settings.grid_keep // n_el)
-    hulls = [torch.as_tensor(h - sils.sizes[0] / 2.0, dtype=torch.float32) for h in sils.hulls]
-    rolls = (0.0, np.pi / 2, np.pi, -np.pi / 2)
+    focals = [focal_px / longer] if focal_px is not None else list(settings.focal_starts)
+    return {
+        "els": els, "azs": azs, "longer": longer,
+        "pair_az": torch.stack([torch.zeros_like(da), da], -1).reshape(-1, 2), "pair_el": torch.stack([e1, e2], -1).reshape(-1, 2),
+        "diff": (torch.arange(n_az)[None, :] - torch.arange(n_az)[:, None]) % n_az,  # [a1, a2] -> a2 - a1
+        "per_chunk": max(1, settings.grid_keep // n_el),
+        "hulls": [torch.as_tensor(h - sils.sizes[0] / 2.0, dtype=torch.float32) for h in sils.hulls],
+        "jobs": [(roll, f_rel) for roll in (0.0, np.pi / 2, np.pi, -np.pi / 2) for f_rel in focals],
+    }
 
-    def best_cells(job):  # (costs, (e0, e1, e2, a1, a2) grid indices) of one shared roll and focal start
-        roll, f_rel = job
-        cams = orbit_cameras(pair_az, pair_el, roll, 1.0)
-        # Every pair of views sees the same two-camera geometry; only the outlines differ.
-        # In float32: the cells are ranked in float32 anyway, and it halves the time (on lego's views the
-        # errors moved by at most 4e-7 of the longer side).
-        geometry = tuple(g.float() if g.is_floating_point() else g for g in _pair_geometry(cams, [0], [1]))
-        focal = torch.full((len(pair_az),), f_rel * longer, dtype=torch.float32)
-        pairs = ((0, 1), (0, 2), (1, 2))
-        errors = _tangency_of(geometry, focal, hulls, pairs, longer, TANGENCY_CAP, [0, 0, 0])
-        c01, c02, c12 = (errors[:, k].reshape(n_el, n_el, n_az) for k in range(3))
-        c12 = c12[:, :, diff]  # (el_1, el_2, az_1, az_2)
-        costs, cells = [], []
-        for e0 in range(n_el):
-            # Rows (e1, e2, a1) over a2: the pair (0, 1) term is constant along a row, so it is added to
-            # the row minima, not to every cell (a broadcast over inner dimensions is slow).
-            rows = (c12 + c02[e0][None, :, None, :]).reshape(-1, n_az)
-            first = c01[e0][:, None, :].expand(n_el, n_el, n_az).reshape(-1)
-            # The per_chunk best cells lie in the per_chunk rows of smallest minimum: a row holding one of
-            # them has its minimum at most that cell's cost, and at most per_chunk rows can.
-            best_rows = torch.topk(torch.amin(rows, dim=1) + first, min(per_chunk, len(rows)), largest=False).indices
-            vals, flat = torch.topk((rows[best_rows] + first[best_rows, None]).reshape(-1), per_chunk, largest=False)
-            row, a2 = best_rows[flat // n_az], flat % n_az
-            costs.append(vals)
-            cells.append(torch.stack([torch.full_like(row, e0), row // (n_el * n_az), (row // n_az) % n_el, row % n_az, a2], 1))
-        return torch.cat(costs), torch.cat(cells)
 
-    jobs = [(roll, f_rel) for roll in rolls for f_rel in focals]
-    found = map_forked(best_cells, jobs, settings.processes())
+def _grid_cells(setup: dict, job: Tuple[float, float]) -> Tuple[torch.Tensor, torch.Tensor]:
+    """Costs and ``(e0, e1, e2, a1, a2)`` grid indices of the best cells of one shared roll and focal start."""
+    roll, f_rel = job
+    els, azs, longer, per_chunk, diff = setup["els"], setup["azs"], setup["longer"], setup["per_chunk"], setup["diff"]
+    n_el, n_az = len(els), len(azs)
+    cams = orbit_cameras(setup["pair_az"], setup["pair_el"], roll, 1.0)
+    # Every pair of views sees the same two-camera geometry; only the outlines differ.
+    # In float32: the cells are ranked in float32 anyway, and it halves the time (on lego's views the
+    # errors moved by at most 4e-7 of the longer side).
+    geometry = tuple(g.float() if g.is_floating_point() else g for g in _pair_geometry(cams, [0], [1]))
+    focal = torch.full((len(cams),), f_rel * longer, dtype=torch.float32)
+    errors = _tangency_of(geometry, focal, setup["hulls"], ((0, 1), (0, 2), (1, 2)), longer, TANGENCY_CAP, [0, 0, 0])
+    c01, c02, c12 = (errors[:, k].reshape(n_el, n_el, n_az) for k in range(3))
+    c12 = c12[:, :, diff]  # (el_1, el_2, az_1, az_2)
+    costs, cells = [], []
+    for e0 in range(n_el):
+        # Rows (e1, e2, a1) over a2: the pair (0, 1) term is constant along a row, so it is added to
+        # the row minima, not to every cell (a broadcast over inner dimensions is slow).
+        rows = (c12 + c02[e0][None, :, None, :]).reshape(-1, n_az)
+        first = c01[e0][:, None, :].expand(n_el, n_el, n_az).reshape(-1)
+        # The per_chunk best cells lie in the per_chunk rows of smallest minimum: a row holding one of
+        # them has its minimum at most that cell's cost, and at most per_chunk rows can.
+        best_rows = torch.topk(torch.amin(rows, dim=1) + first, min(per_chunk, len(rows)), largest=False).indices
+        vals, flat = torch.topk((rows[best_rows] + first[best_rows, None]).reshape(-1), per_chunk, largest=False)
+        row, a2 = best_rows[flat // n_az], flat % n_az
+        costs.append(vals)
+        cells.append(torch.stack([torch.full_like(row, e0), row // (n_el * n_az), (row // n_az) % n_el, row % n_az, a2], 1))
+    return torch.cat(costs), torch.cat(cells)
+
+
+def _grid_triple(sils: SilhouetteSet, settings: ObjectCentricSettings, focal_px: Optional[float],
+                 slices: Optional["_SearchWorkers"] = None) -> OrbitHypotheses:
+    """Exhaustive orbit grid of views 0-2: pair tangency errors on ``(el_i, el_j, d_azimuth)`` grids,
+    summed over the three pairs for every ``(el_0, el_1, el_2, az_1, az_2)``, per shared roll and
+    focal start; the ``grid_keep`` best are returned. The jobs are shared with ``slices``' workers."""
+    setup = _grid_setup(sils, settings, focal_px)
+    jobs = setup["jobs"]
+    if slices is None:
+        found = [_grid_cells(setup, job) for job in jobs]
+    else:
+        shares = [list(range(k, len(jobs), slices.parts)) for k in range(slices.parts)]
+        done = slices.map([("grid", share) for share in shares if share])
+        found = [None] * len(jobs)
+        for share, results in zip(shares, done):
+            for k, result in zip(share, results):
+                found[k] = result
     costs = torch.cat([c for c, _ in found])
     cells = torch.cat([x for _, x in found])
     job_of = torch.cat([torch.full((len(c),), k) for k, (c, _) in enumerate(found)])
     best = torch.sort(costs, stable=True).indices[: settings.grid_keep]
     cells, job_of = cells[best], job_of[best]
-    n = len(best)
+    n, els, azs = len(best), setup["els"], setup["azs"]
     az = torch.stack([torch.zeros(n, dtype=torch.float64), azs[cells[:, 3]], azs[cells[:, 4]]], 1)
     el = els[cells[:, :3]]
     roll = torch.tensor([jobs[k][0] for k in job_of.tolist()], dtype=torch.float64)[:, None].expand(n, 3).clone()
@@ -1028,33 +1046,150 @@ def _anchored_hypotheses(
     return _hypotheses_from_parameters(params, log_focal)
 
 
+def _coarse_silhouettes(sils: SilhouetteSet, settings: ObjectCentricSettings) -> SilhouetteSet:
+    """``sils`` with ``settings.screen_samples`` evenly spaced samples per view (for the screen)."""
+    import dataclasses
+
+    return dataclasses.replace(sils, samples=[s[np.linspace(0, len(s) - 1, min(len(s), settings.screen_samples)).astype(int)]
+                                              for s in sils.samples])
+
+
+def _screen_scores(sils: SilhouetteSet, features: Sequence[FeatureConstraint], settings: ObjectCentricSettings,
+                   hyp: OrbitHypotheses, radius: float) -> torch.Tensor:
+    """``(B,)`` screen scores: :func:`_fast_cost` + ``screen_weight`` (1 - coarse coherence)."""
+    longer = float(max(sils.sizes[0]))
+    cams, focal = hyp.cameras(), hyp.focal_px(longer)
+    coh = silhouette_coherence(_coarse_silhouettes(sils, settings), cams, focal, radius, num_depths=settings.screen_depths,
+                               margin_px=settings.screen_margin_px, softness_px=settings.screen_margin_px / 3)
+    return _fast_cost(hyp, sils, longer, features, settings) + settings.screen_weight * (1 - coh.mean(dim=1))
+
+
 def _screen_by_coherence(hyp: OrbitHypotheses, sils: SilhouetteSet, features: Sequence[FeatureConstraint],
-                         settings: ObjectCentricSettings, keep: int) -> OrbitHypotheses:
-    """The ``keep`` hypotheses of lowest climbing cost (:func:`_fast_cost`: tangency and the
-    features' Sampson error) + ``screen_weight`` (1 - coarse coherence), best first: :func:`silhouette_coherence` on an evenly spaced subset of the samples, at
-    few depths and with a wide margin (grid cells are a few degrees off), split between processes.
+                         settings: ObjectCentricSettings, keep: int, slices: Optional["_SearchWorkers"] = None,
+                         views: Optional[Sequence[int]] = None) -> OrbitHypotheses:
+    """The ``keep`` hypotheses of lowest climbing cost (:func:`_fast_cost`: tangency and the features'
+    Sampson error) + ``screen_weight`` (1 - coarse coherence), best first: :func:`silhouette_coherence`
+    on an evenly spaced subset of the samples, at few depths and with a wide margin (grid cells are a
+    few degrees off). With ``slices``, shared with its workers, which read ``views`` of their own
+    silhouettes (``sils`` must be those) and their features where ``features`` are given.
 
     Convention: with at most ``keep`` hypotheses all are kept, in their order."""
     if len(hyp.log_focal) <= keep:
         return hyp
-    import dataclasses
-
-    longer = float(max(sils.sizes[0]))
-    coarse = dataclasses.replace(sils, samples=[s[np.linspace(0, len(s) - 1, min(len(s), settings.screen_samples)).astype(int)]
-                                                for s in sils.samples])
     radius = _hypotheses_radius(sils, hyp)
-
-    def score(idx: torch.Tensor) -> torch.Tensor:
-        part = hyp.select(idx)
-        cams, focal = part.cameras(), part.focal_px(longer)
-        coh = silhouette_coherence(coarse, cams, focal, radius, num_depths=settings.screen_depths,
-                                   margin_px=settings.screen_margin_px, softness_px=settings.screen_margin_px / 3)
-        return _fast_cost(part, sils, longer, features, settings) + settings.screen_weight * (1 - coh.mean(dim=1))
-
-    parts = torch.tensor_split(torch.arange(len(hyp.log_focal)), settings.processes())
-    scores = torch.cat(map_forked(score, parts, settings.processes()))
+    if slices is None:
+        scores = _screen_scores(sils, features, settings, hyp, radius)
+    else:
+        spans = torch.tensor_split(torch.arange(len(hyp.log_focal)), slices.parts)
+        scores = torch.from_numpy(np.concatenate(slices.map([
+            ("screen", list(views), bool(features), _arrays_of(hyp.select(span)), radius) for span in spans])))
     # (A stable sort: equal scores keep the grid's order.)
     return hyp.select(torch.sort(scores, stable=True).indices[:keep])
+
+
+def _arrays_of(hyp: OrbitHypotheses) -> List[np.ndarray]:
+    """The fields of hypotheses as arrays, in the order of ``_FIELDS`` (inverse of :func:`_hypotheses_of`)."""
+    return [getattr(hyp, n).numpy() for n in _FIELDS]
+
+
+def _with_focal(hyp: OrbitHypotheses, log_focal: Optional[float]) -> OrbitHypotheses:
+    """``hyp`` with its focal set (in place) to a known one, if any."""
+    if log_focal is not None:
+        hyp.log_focal[:] = log_focal
+    return hyp
+
+
+def _generator(state: torch.Tensor) -> torch.Generator:
+    gen = torch.Generator()
+    gen.set_state(state)
+    return gen
+
+
+def _tangency_climbs(hyp: OrbitHypotheses, rows: Tuple[int, int], state: torch.Tensor, frozen: Sequence[int],
+                     sils: SilhouetteSet, features: Sequence[FeatureConstraint], settings: ObjectCentricSettings,
+                     log_focal: Optional[float]) -> list:
+    """Both tangency climbs of hypotheses that are rows ``rows[0]...`` of a batch of ``rows[1]``, from
+    the random state ``state``: their fields, climbed costs, fixed-focal costs and the state after."""
+    gen = _generator(state)
+    longer = float(max(sils.sizes[0]))
+
+    def fast(h):
+        return _fast_cost(_with_focal(h, log_focal), sils, longer, features, settings)
+
+    # The focal (and, in the first climb, the anchored views) stays at its grid value here: moving
+    # it alone breaks the anchor pair's feature geometry, so the ranking compares the grid's focals.
+    hyp, _ = _climb(hyp, fast, settings.climb_iterations, (np.radians(6.0), np.radians(0.5)), False, gen, frozen, bool(frozen), rows)
+    hyp, cost = _climb(hyp, fast, settings.climb_iterations, (np.radians(3.0), np.radians(0.3)), True, gen, (), bool(frozen), rows)
+    final = fast(hyp)  # (a known focal is set on the hypotheses here)
+    return _arrays_of(hyp) + [cost.numpy(), final.numpy(), gen.get_state()]
+
+
+def _full_cost(hyp: OrbitHypotheses, sils: SilhouetteSet, features: Sequence[FeatureConstraint],
+               settings: ObjectCentricSettings, radius: float) -> Tuple[torch.Tensor, torch.Tensor]:
+    """``(B,)`` ranking cost (tangency, features, priors and coherence) and ``(B, V)`` coherence."""
+    longer = float(max(sils.sizes[0]))
+    coh = silhouette_coherence(sils, hyp.cameras(), hyp.focal_px(longer), radius)
+    return _fast_cost(hyp, sils, longer, features, settings) + settings.coherence_weight * (1 - coh.mean(dim=1)), coh
+
+
+def _refinement(hyp: OrbitHypotheses, rows: Tuple[int, int], state: torch.Tensor, radius: float, sils: SilhouetteSet,
+                features: Sequence[FeatureConstraint], settings: ObjectCentricSettings, log_focal: Optional[float]) -> list:
+    """The refinement climb on :func:`_full_cost` (``rows``, ``state``: as :func:`_tangency_climbs`): the
+    fields, costs and coherence of the refined hypotheses and the random state after."""
+    gen = _generator(state)
+    hyp, final = _climb(hyp, lambda h: _full_cost(_with_focal(h, log_focal), sils, features, settings, radius)[0],
+                        settings.refine_iterations, (np.radians(3.0), np.radians(0.2)), True, gen, rows=rows)
+    return _arrays_of(hyp) + [final.numpy(), _full_cost(hyp, sils, features, settings, radius)[1].numpy(), gen.get_state()]
+
+
+class _SearchWorkers(ForkedSlices):
+    """:class:`~.parallel.ForkedSlices` for one :func:`estimate_orbit_poses`: forked once, its workers
+    hold the search's inputs and run its tasks (grid jobs, screen scores, climbs, coherence ranking,
+    refinement) on the small arrays the tasks carry. Each hypothesis is scored and climbed alone, and
+    a climb's every slice draws the whole batch's proposals from the random state it is given, so no
+    result depends on how the work is split (or on ``settings.workers``)."""
+
+    def __init__(self, sils: SilhouetteSet, features: Sequence[FeatureConstraint], settings: ObjectCentricSettings,
+                 focal_px: Optional[float]):
+        self.sils, self.features, self.settings, self.focal_px = sils, list(features), settings, focal_px
+        longer = float(max(sils.sizes[0]))
+        self.log_focal = None if focal_px is None else float(np.log(focal_px / longer))
+        self._grid: Optional[dict] = None
+        super().__init__(self._run, settings.workers)
+
+    def _run(self, task):
+        kind, args = task[0], task[1:]
+        if kind == "grid":
+            if self._grid is None:
+                self._grid = _grid_setup(self.sils, self.settings, self.focal_px)
+            return [_grid_cells(self._grid, self._grid["jobs"][k]) for k in args[0]]
+        if kind == "screen":
+            views, with_features, arrays, radius = args
+            return _screen_scores(self.sils.subset(views), self.features if with_features else (), self.settings,
+                                  _hypotheses_of(arrays), radius).numpy()
+        if kind == "climb":
+            arrays, rows, state, frozen = args
+            return _tangency_climbs(_hypotheses_of(arrays), rows, state, frozen, self.sils, self.features, self.settings, self.log_focal)
+        if kind == "ranked":
+            arrays, fast_cost, radius = args
+            hyp = _hypotheses_of(arrays)
+            coh = silhouette_coherence(self.sils, hyp.cameras(), hyp.focal_px(float(max(self.sils.sizes[0]))), radius)
+            return (torch.from_numpy(fast_cost) + self.settings.coherence_weight * (1 - coh.mean(dim=1))).numpy()
+        if kind == "refined":
+            arrays, rows, state, radius = args
+            return _refinement(_hypotheses_of(arrays), rows, state, radius, self.sils, self.features, self.settings, self.log_focal)
+        raise ValueError(f"unknown search task {kind!r}")
+
+    def climb(self, kind: str, hyp: OrbitHypotheses, gen: torch.Generator, extra: tuple, min_part: int = 1) -> list:
+        """``kind`` ("climb" or "refined") of all hypotheses in contiguous slices of at least ``min_part``,
+        from ``gen``'s state, which is then advanced as one climb of the whole batch would; the slices'
+        results concatenated (fields, then the task's other arrays)."""
+        total = len(hyp.log_focal)
+        spans = torch.tensor_split(torch.arange(total), max(1, min(self.parts, total // min_part)))
+        state = gen.get_state()
+        parts = self.map([(kind, _arrays_of(hyp.select(span)), (int(span[0]), total), state, *extra) for span in spans])
+        gen.set_state(parts[0][-1])
+        return [np.concatenate([p[k] for p in parts]) for k in range(len(parts[0]) - 1)]
 
 
 def estimate_orbit_poses(
@@ -1073,7 +1208,8 @@ def estimate_orbit_poses(
     4. the ``candidates`` best distinct ones refined on that score in the full model (per-camera
        roll, off-centre tilt, distance, shared focal), the best returned.
 
-    ``focal_px``, when known, fixes the focal length.
+    ``focal_px``, when known, fixes the focal length. The work is shared with forked workers
+    (``settings.workers``; :class:`_SearchWorkers`), which changes no result.
     """
     import time
 
@@ -1086,85 +1222,34 @@ def estimate_orbit_poses(
     v = len(sils)
     longer = float(max(sils.sizes[0]))
     gen = torch.Generator().manual_seed(settings.seed)
-    log_fixed = None if focal_px is None else float(np.log(focal_px / longer))
-
-    def fix_focal(h):
-        if log_fixed is not None:
-            h.log_focal[:] = log_fixed
-        return h
-
     anchors = [fc for fc in features if fc.fmat is not None]
     frozen: List[int] = []
-    if anchors:
-        anchor = max(anchors, key=lambda fc: len(fc.x_i))
-        frozen = [anchor.i, anchor.j]
-        hyp = _screen_by_coherence(_anchored_hypotheses(sils, anchor, settings, focal_px), sils, features, settings,
-                                   settings.screen_keep)
-    else:
-        # With further views, more triples are kept: each is placed around by its own grid.
-        keep = settings.screen_keep if v == 3 else settings.extend_keep
-        hyp = _screen_by_coherence(_grid_triple(sils, settings, focal_px), sils.subset([0, 1, 2]), (), settings, keep)
-        if v > 3:  # further views are placed one at a time around the best triples
-            for _ in range(3, v):
+    with _SearchWorkers(sils, features, settings, focal_px) as slices:
+        if anchors:
+            anchor = max(anchors, key=lambda fc: len(fc.x_i))
+            frozen = [anchor.i, anchor.j]
+            hyp = _screen_by_coherence(_anchored_hypotheses(sils, anchor, settings, focal_px), sils, features, settings,
+                                       settings.screen_keep, slices, list(range(v)))
+        else:
+            # With further views, more triples are kept: each is placed around by its own grid.
+            keep = settings.screen_keep if v == 3 else settings.extend_keep
+            hyp = _screen_by_coherence(_grid_triple(sils, settings, focal_px, slices), sils.subset([0, 1, 2]), (), settings,
+                                       keep, slices, [0, 1, 2])
+            for _ in range(3, v):  # further views are placed one at a time around the best triples
                 hyp = _extend_view(hyp, sils, settings)
-    t_grid = time.perf_counter() - t0
-    # Each hypothesis climbs alone: the batch is climbed in slices, one here and the others in forked
-    # workers, each drawing the whole batch's proposals (so neither the result nor this process'
-    # generator depends on the split); the focal is fixed here, not in them.
-    def climbed(span):
-        """Both tangency climbs of rows ``span[0]:span[1]``: their fields, climbed and fixed-focal costs."""
-        start, stop = span
-        part = hyp.select(slice(start, stop))
-        part = OrbitHypotheses(*(getattr(part, n).clone() for n in _FIELDS))
+        t_grid = time.perf_counter() - t0
+        climbed = slices.climb("climb", hyp, gen, (frozen,), min_part=16)
+        hyp = _hypotheses_of(climbed[: len(_FIELDS)])
+        cost, fast_cost = (torch.from_numpy(a) for a in climbed[len(_FIELDS):])
+        t_climb = time.perf_counter() - t0 - t_grid
 
-        def fast(h):
-            return _fast_cost(fix_focal(h), sils, longer, features, settings)
-
-        rows = (start, len(hyp.log_focal))
-        # The focal (and, in the first climb, the anchored views) stays at its grid value here: moving
-        # it alone breaks the anchor pair's feature geometry, so the ranking compares the grid's focals.
-        part, _ = _climb(part, fast, settings.climb_iterations, (np.radians(6.0), np.radians(0.5)), False, gen,
-                         frozen, bool(frozen), rows)
-        part, cost = _climb(part, fast, settings.climb_iterations, (np.radians(3.0), np.radians(0.3)), True, gen,
-                            (), bool(frozen), rows)
-        final = fast(part)  # (a known focal is set on the hypotheses here)
-        return [getattr(part, n).numpy() for n in _FIELDS] + [cost.numpy(), final.numpy()]
-
-    with ForkedSlices(climbed, settings.workers) as slices:
-        bounds = torch.tensor_split(torch.arange(len(hyp.log_focal)), max(1, min(slices.parts, len(hyp.log_focal) // 16)))
-        parts = slices.map([(int(b[0]), int(b[-1]) + 1) for b in bounds])
-    hyp = _hypotheses_of([np.concatenate([p[k] for p in parts]) for k in range(len(_FIELDS))])
-    cost, fast_cost = (torch.from_numpy(np.concatenate([p[k] for p in parts])) for k in (-2, -1))
-    t_climb = time.perf_counter() - t0 - t_grid
-
-    radius = _hypotheses_radius(sils, hyp)
-    cams = hyp.cameras()
-    focals = hyp.focal_px(longer)
-
-    def full_cost(h: OrbitHypotheses) -> Tuple[torch.Tensor, torch.Tensor]:
-        """``(B,)`` ranking cost (tangency, features, priors and coherence) and ``(B, V)`` coherence."""
-        coh = silhouette_coherence(sils, h.cameras(), h.focal_px(longer), radius)
-        return _fast_cost(h, sils, longer, features, settings) + settings.coherence_weight * (1 - coh.mean(dim=1)), coh
-
-    def task(job):
-        """``("ranked", indices)``: the ranking scores of climbed hypotheses; ``("refined", candidates,
-        start, stop)``: the refinement climb of ``candidates[start:stop]`` (each climbs alone, drawing
-        every candidate's proposals, as the tangency climbs do), their fields, costs and coherence."""
-        if job[0] == "ranked":
-            idx = torch.from_numpy(job[1])
-            coh = silhouette_coherence(sils, cams[idx], focals[idx], radius)
-            return (fast_cost[idx] + settings.coherence_weight * (1 - coh.mean(dim=1))).numpy()
-        _, candidates, start, stop = job
-        part = hyp.select(torch.as_tensor(candidates[start:stop]))
-        part = OrbitHypotheses(*(getattr(part, n).clone() for n in _FIELDS))
-        part, final = _climb(part, lambda h: full_cost(fix_focal(h))[0], settings.refine_iterations,
-                             (np.radians(3.0), np.radians(0.2)), True, gen, rows=(start, len(candidates)))
-        return [getattr(part, n).numpy() for n in _FIELDS] + [final.numpy(), full_cost(part)[1].numpy()]
-
-    with ForkedSlices(task, settings.workers) as slices:
+        radius = _hypotheses_radius(sils, hyp)
+        cams = hyp.cameras()
+        focals = hyp.focal_px(longer)
 
         def coherence_score(idx: torch.Tensor) -> torch.Tensor:
-            parts = [("ranked", part.numpy()) for part in torch.tensor_split(idx, slices.parts) if len(part)]
+            parts = [("ranked", _arrays_of(hyp.select(part)), fast_cost[part].numpy(), radius)
+                     for part in torch.tensor_split(idx, slices.parts) if len(part)]
             return torch.from_numpy(np.concatenate(slices.map(parts)))
 
         if settings.keep_debug:
@@ -1175,11 +1260,10 @@ def estimate_orbit_poses(
         else:
             keep, debug = _rank_by_coherence(fast_cost, coherence_score, cams, settings.candidates), {}
         t_rank = time.perf_counter() - t0 - t_grid - t_climb
-        spans = torch.tensor_split(torch.arange(len(keep)), min(slices.parts, len(keep)))
-        parts = slices.map([("refined", list(keep), int(span[0]), int(span[-1]) + 1) for span in spans])
-    refined = _hypotheses_of([np.concatenate([p[k] for p in parts]) for k in range(len(_FIELDS))])
-    final = torch.from_numpy(np.concatenate([p[-2] for p in parts]))
-    coh = torch.from_numpy(np.concatenate([p[-1] for p in parts])).float()
+        refined = slices.climb("refined", hyp.select(torch.as_tensor(keep)), gen, (radius,))
+    final = torch.from_numpy(refined[len(_FIELDS)])
+    coh = torch.from_numpy(refined[len(_FIELDS) + 1]).float()
+    refined = _hypotheses_of(refined[: len(_FIELDS)])
     best = int(torch.argmin(final))
     cams_ref = refined.cameras()
     others = [float(final[k] - final[best]) for k in range(len(final)) if k != best and _rotation_distance_deg(cams_ref[k], cams_ref[best]) > 15.0]
@@ -1268,9 +1352,8 @@ def register_object_centric(
     sizes = {img.shape[:2] for img in images}
     if len(sizes) != 1:
         return None, "object-centric fallback skipped: the images differ in size"
-    # Side by side in forked processes (about 70 ms each at 800 x 800; the forks cost 40).
-    sil = map_forked(lambda k: foreground_silhouette(images[k], load_alpha(image_paths[k], (images[k].shape[1], images[k].shape[0]))),
-                     list(range(len(images))), pool_size(len(images), usable_cpus()))
+    # (In a row: side by side in forked processes, about 70 ms each at 800 x 800 would save what the forks cost.)
+    sil = [foreground_silhouette(img, load_alpha(p, (img.shape[1], img.shape[0]))) for p, img in zip(image_paths, images)]
     bad = [getattr(p, "name", str(p)) for p, s in zip(image_paths, sil) if not s.usable]
     if bad:
         return None, f"object-centric fallback skipped: no clean object silhouette in {', '.join(bad)}"

@@ -1,9 +1,10 @@
 """Independent front-end jobs side by side in forked processes.
 
-- :func:`map_forked`: a list of jobs, one pool per call (SIFT per photo, SfM per focal start, the
-  silhouette search's orbit grid per roll and focal);
+- :func:`map_forked`: a list of jobs, one pool per call (SIFT per photo, SfM per focal start, an
+  anchored silhouette search's placements);
 - :class:`ForkedSlices`: one function on many batches, each split between this process and
-  persistent workers (the silhouette search's hill climbs: hundreds of evaluations of 5-30 ms).
+  persistent workers (the silhouette search's grid, screen, climbs and refinement: forked once for
+  all of them, about 30 ms, where a pool per stage cost 40-50 ms each).
 
 The jobs are CPU-bound Python and pybind11 calls that hold the GIL, so threads do not overlap them
 (measured: SIFT of 3 photos in 2 threads took as long as in one); forked processes do, and they

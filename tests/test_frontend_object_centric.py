@@ -213,9 +213,9 @@ def test_grid_keeps_the_cells_an_exhaustive_ranking_keeps(toy_views):
     from sparsepose_method.frontend.object_centric import _grid_triple, _tangency_of, _pair_geometry
 
     _, sils = toy_views
-    settings = ObjectCentricSettings(grid_step_deg=15.0, focal_starts=(1.2,), grid_keep=40, workers=0)
+    settings = ObjectCentricSettings(grid_step_deg=20.0, focal_starts=(1.2,), grid_keep=40, workers=0)
     found = _grid_triple(sils, settings, None)
-    step, (lo, hi) = np.radians(15.0), np.radians(settings.elevation_range_deg)
+    step, (lo, hi) = np.radians(settings.grid_step_deg), np.radians(settings.elevation_range_deg)
     els = torch.arange(lo, hi + 1e-9, step, dtype=torch.float64)
     azs = torch.arange(0.0, 2 * np.pi - 1e-9, step, dtype=torch.float64)
     n_el, n_az, longer = len(els), len(azs), float(max(SIZE))

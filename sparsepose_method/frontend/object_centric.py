@@ -306,6 +306,14 @@ TANGENCY_CAP = 0.05
 """Largest point-line distance (fraction of the longer image side) a tangency error counts."""
 
 
+def _centred_hulls(sils: SilhouetteSet, principal: Optional[Sequence[float]] = None,
+                   dtype: torch.dtype = torch.float64) -> List[torch.Tensor]:
+    """Each view's hull in pixels relative to the principal point (``principal``, or the image centre),
+    as :func:`_pair_tangency` reads them."""
+    centre = np.asarray(sils.sizes[0], dtype=np.float64) / 2.0 if principal is None else np.asarray(principal, dtype=np.float64)
+    return [torch.as_tensor(h - centre, dtype=dtype) for h in sils.hulls]
+
+
 def _pair_geometry(cam_to_world: torch.Tensor, first: Sequence[int], second: Sequence[int]):
     r"""Epipolar geometry of the ``P`` view pairs ``(first[p], second[p])`` of ``(B, V, 4, 4)``
     camera-to-world hypotheses, all pairs in one batch, in normalized camera coordinates (no
@@ -415,8 +423,7 @@ def tangency_errors(
     distance to the object, about 9 degrees), gets ``cap / 2`` (neither evidence for nor against).
     """
     v = cam_to_world.shape[1]
-    centre = np.asarray(sils.sizes[0], dtype=np.float64) / 2.0 if principal is None else np.asarray(principal, dtype=np.float64)
-    hulls = [torch.as_tensor(h - centre, dtype=torch.float64) for h in sils.hulls]
+    hulls = _centred_hulls(sils, principal)
     pairs = list(pairs) if pairs is not None else [(i, j) for i in range(v) for j in range(i + 1, v)]
     geometry = _pair_geometry(cam_to_world, [i for i, _ in pairs], [j for _, j in pairs])
     return _tangency_of(geometry, focal, hulls, pairs, float(max(sils.sizes[0])), cap)
@@ -822,7 +829,7 @@ def _grid_setup(sils: SilhouetteSet, settings: ObjectCentricSettings, focal_px: 
         "pair_az": torch.stack([torch.zeros_like(da), da], -1).reshape(-1, 2), "pair_el": torch.stack([e1, e2], -1).reshape(-1, 2),
         "diff": (torch.arange(n_az)[None, :] - torch.arange(n_az)[:, None]) % n_az,  # [a1, a2] -> a2 - a1
         "per_chunk": max(1, settings.grid_keep // n_el),
-        "hulls": [torch.as_tensor(h - sils.sizes[0] / 2.0, dtype=torch.float32) for h in sils.hulls],
+        "hulls": _centred_hulls(sils, dtype=torch.float32),
         "jobs": [(roll, f_rel) for roll in (0.0, np.pi / 2, np.pi, -np.pi / 2) for f_rel in focals],
     }
 
@@ -862,7 +869,7 @@ def _grid_triple(sils: SilhouetteSet, settings: ObjectCentricSettings, focal_px:
     """Exhaustive orbit grid of views 0-2: pair tangency errors on ``(el_i, el_j, d_azimuth)`` grids,
     summed over the three pairs for every ``(el_0, el_1, el_2, az_1, az_2)``, per shared roll and
     focal start; the ``grid_keep`` best are returned. The jobs are shared with ``slices``' workers."""
-    setup = _grid_setup(sils, settings, focal_px)
+    setup = _grid_setup(sils, settings, focal_px) if slices is None else slices.grid_setup()
     jobs = setup["jobs"]
     if slices is None:
         found = [_grid_cells(setup, job) for job in jobs]
@@ -1160,9 +1167,8 @@ class _SearchWorkers(ForkedSlices):
     def _run(self, task):
         kind, args = task[0], task[1:]
         if kind == "grid":
-            if self._grid is None:
-                self._grid = _grid_setup(self.sils, self.settings, self.focal_px)
-            return [_grid_cells(self._grid, self._grid["jobs"][k]) for k in args[0]]
+            setup = self.grid_setup()
+            return [_grid_cells(setup, setup["jobs"][k]) for k in args[0]]
         if kind == "screen":
             views, with_features, arrays, radius = args
             return _screen_scores(self.sils.subset(views), self.features if with_features else (), self.settings,
@@ -1179,6 +1185,12 @@ class _SearchWorkers(ForkedSlices):
             arrays, rows, state, radius = args
             return _refinement(_hypotheses_of(arrays), rows, state, radius, self.sils, self.features, self.settings, self.log_focal)
         raise ValueError(f"unknown search task {kind!r}")
+
+    def grid_setup(self) -> dict:
+        """:func:`_grid_setup` of the search's inputs, made once per process."""
+        if self._grid is None:
+            self._grid = _grid_setup(self.sils, self.settings, self.focal_px)
+        return self._grid
 
     def climb(self, kind: str, hyp: OrbitHypotheses, gen: torch.Generator, extra: tuple, min_part: int = 1) -> list:
         """``kind`` ("climb" or "refined") of all hypotheses in contiguous slices of at least ``min_part``,

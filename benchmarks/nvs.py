@@ -94,7 +94,7 @@ def settings_for(scene_name: str, protocol: str, seconds: float, args, out: Path
         rays_per_batch=args.rays,
         eval_points=args.eval_points,
         sampled_pixels=args.sampled_pixels,
-        final_full_eval=args.final_eval == "full",
+        final_eval=args.final_eval,
         refine_test_steps=args.refine_steps if posefree else 0,
         seed=args.seed,
         frontend_focal=reference_focal(scene) if posefree and args.known_focal else None,
@@ -173,10 +173,11 @@ def main() -> None:
     parser.add_argument("--sampled-pixels", type=int, default=8192,
                         help="intermediate evaluations: PSNR on this many held-out pixels (the last one is full)")
     parser.add_argument("--refine-steps", type=int, default=100, help="posefree: test-time pose refinement steps")
-    parser.add_argument("--final-eval", choices=["full", "sampled"], default="full",
+    parser.add_argument("--final-eval", choices=["full", "budgeted", "sampled"], default="full",
                         help="sampled: the run's last evaluation is PSNR on the --sampled-pixels held-out pixels "
                              "only (psnr_sampled; no SSIM/LPIPS), for methods whose full evaluation would take "
-                             "hours on a CPU (nerfacto renders ~350 rays/s here)")
+                             "hours on a CPU (nerfacto renders ~350 rays/s here); budgeted: the held-out views at "
+                             "the size that keeps evaluations within 20%% of training (eval_scale)")
     parser.add_argument("--max-iterations", type=int, default=10**6, help="cap of the budget's iteration count")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--known-focal", action="store_true",

@@ -52,7 +52,7 @@ def main() -> None:
     settings = bench.BenchSettings(
         data=args.data, out=args.out, train_views=("3",), max_image_side=504, iterations=args.iterations,
         rays_per_batch=args.rays, eval_points=args.eval_points, sampled_pixels=args.sampled_pixels, time_render=True,
-        final_full_eval=False,  # hours for nerfacto on this CPU at 504x378; the sampled PSNR is the measure here
+        final_eval="sampled",  # hours for nerfacto on this CPU at 504x378; the sampled PSNR is the measure here
     )
     result = bench.run_benchmark(settings, ["nerfacto", "sparsepose"], command=command)
     finals = {f["method"]: f for f in result["finals"]}

@@ -60,7 +60,8 @@ def cpu_defaults_description() -> str:
     return (
         f"no CUDA device, so the CPU defaults apply: a training time budget of {CPU_TIME_BUDGET_S:g} s, "
         f"{CPU_RAYS_PER_BATCH} rays per batch, progress evaluations on {CPU_PROGRESS_SAMPLED_PIXELS} held-out "
-        "pixels, nerfstudio's periodic evaluations off. Any option you pass overrides its default "
+        "pixels and a final one sized to keep all evaluations within 20% of the training time "
+        "(--pipeline.final-eval full: every held-out view at full size), nerfstudio's periodic evaluations off. Any option you pass overrides its default "
         "(--max-num-iterations N alone trains exactly N iterations; --pipeline.time-budget-s S sets the budget)."
     )
 
@@ -71,6 +72,7 @@ def apply_cpu_defaults(config: TrainerConfig) -> TrainerConfig:
     config.pipeline.time_budget_s = CPU_TIME_BUDGET_S
     config.pipeline.datamanager.train_num_rays_per_batch = CPU_RAYS_PER_BATCH
     config.pipeline.progress_sampled_pixels = CPU_PROGRESS_SAMPLED_PIXELS
+    config.pipeline.final_eval = "budgeted"
     # A full-image render costs tens of seconds on a CPU; the progress recorder evaluates instead.
     config.steps_per_eval_batch = config.steps_per_eval_image = config.steps_per_eval_all_images = 10**9
     for group in config.optimizers.values():

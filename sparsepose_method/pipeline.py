@@ -19,7 +19,7 @@ from torch.cuda.amp.grad_scaler import GradScaler
 from torch.nn.parallel import DistributedDataParallel as DDP
 
 from sparsepose_method.nerfstudio_compat import make_checkpoint_saving_atomic
-from sparsepose_method.eval.progress import TrainingProgress, log_spaced_steps
+from sparsepose_method.eval.progress import FinalEval, TrainingProgress, log_spaced_steps
 from sparsepose_method.data.scene_plan import ScenePlan, apply_plan, frustum_corners, make_plan, scene_facts
 from sparsepose_method.training_budget import SCHEDULE_MIN_STEPS, TrainingTimeBudget, resolve_budget
 
@@ -36,7 +36,17 @@ class SparsePosePipelineConfig(VanillaPipelineConfig):
     (PSNR, SSIM, LPIPS, depth error vs the prior, against training wall time); 0 turns it off."""
     progress_sampled_pixels: Optional[int] = None
     """Intermediate progress evaluations compute PSNR on this many fixed held-out pixels only; the last
-    one renders every held-out view in full. None: every evaluation is full."""
+    one is as ``final_eval`` says. None: every evaluation renders every held-out view in full."""
+    progress_train_pixels: int = 4096
+    """Every progress evaluation also computes PSNR on this many fixed pixels of the training views
+    (``psnr_train_sampled``: a low value means the model has not fitted its own photos); 0: off."""
+    final_eval: FinalEval = "full"
+    """With progress_sampled_pixels, the last progress evaluation: ``full`` renders every held-out view at
+    full size; ``budgeted`` at the largest size that keeps all evaluations within ``eval_time_fraction``
+    of the training time (the CPU default: a full-size render of a few 540x960 views takes longer than
+    training); ``sampled`` only the sampled pixels. ``ns-eval`` always evaluates in full."""
+    eval_time_fraction: float = 0.2
+    """``final_eval budgeted``: the share of the training time all progress evaluations may take."""
     time_budget_s: Optional[float] = None
     """Train for this many seconds instead of a fixed count: the time per step is measured over the first
     steps and the iteration count (at most --max-num-iterations) set so that every schedule spans the
@@ -174,6 +184,10 @@ class SparsePosePipeline(VanillaPipeline):
                 depth_maps=self.datamanager.train_dataparser_outputs.metadata.get("depth_maps"),
                 sampled_pixels=self.config.progress_sampled_pixels,
                 last_step=start + trainer.config.max_num_iterations - 1,
+                final_eval=self.config.final_eval,
+                train_sampled_pixels=self.config.progress_train_pixels,
+                eval_time_fraction=self.config.eval_time_fraction,
+                announce=lambda line: CONSOLE.print(f"sparsepose: {line}", markup=False, highlight=False),
             )
             if self.time_budget is not None:
                 progress = self.progress

@@ -245,8 +245,10 @@ class BenchSettings:
     sampled_pixels: Optional[int] = None
     """Intermediate evaluations compute PSNR on this many fixed held-out pixels only (the final one is
     full); None: every evaluation is full."""
-    final_full_eval: bool = True
-    """With sampled_pixels: also evaluate every held-out image in full at the end."""
+    final_eval: str = "full"
+    """With sampled_pixels, the last evaluation (``eval.progress.FinalEval``): ``full`` every held-out
+    image at full size, ``budgeted`` at the size that keeps evaluations within 20% of training,
+    ``sampled`` the sampled pixels only."""
     time_render: bool = False
     """Also time the rendering of the first held-out view at full resolution."""
     refine_test_steps: int = 0
@@ -355,7 +357,7 @@ def run_method(method: str, settings: BenchSettings) -> Dict:
             depth_maps=depth_maps,
             sampled_pixels=settings.sampled_pixels,
             last_step=settings.iterations - 1,
-            final_full_eval=settings.final_full_eval,
+            final_eval=settings.final_eval,
         )
         if budget is not None:
             budget.listeners.append(lambda total: progress.reschedule(total, settings.eval_points))
@@ -425,7 +427,8 @@ def machine_description() -> str:
 
 FINAL_COLUMNS = (
     "method", "status", "iterations", "train_seconds", "rays_per_second", "render_seconds", "psnr", "ssim", "lpips",
-    "psnr_refined", "ssim_refined", "lpips_refined", "psnr_sampled", "depth_abs_rel_vs_prior", "time_ratio_vs_first",
+    "psnr_refined", "ssim_refined", "lpips_refined", "psnr_sampled", "psnr_train_sampled", "eval_scale",
+    "depth_abs_rel_vs_prior", "time_ratio_vs_first",
 )
 
 

@@ -3,19 +3,26 @@
 :class:`TrainingProgress` wraps a nerfstudio ``Trainer``'s ``train_iteration`` (so it works for
 sparsepose and for baselines such as nerfacto alike). It accumulates the wall time spent inside
 training iterations only, and at log-spaced steps evaluates the held-out views (PSNR, SSIM, LPIPS when
-available) and the rendered depth against the prior on training rays, outside the timed region.
+available), the fit of the training views on sampled pixels (underfit or overfit: both PSNRs side by
+side) and the rendered depth against the prior on training rays, outside the timed region.
 Rows go to ``progress.csv`` (fixed columns, :data:`PROGRESS_COLUMNS`) and ``progress.jsonl`` (every
 loss term) in the run folder.
+
+Map: :func:`log_spaced_steps` (when), :func:`depth_error_against_prior`, :func:`sampled_squared_errors`
+/ :func:`sampled_psnr` (held-out or training pixels), :func:`evaluation_scale` and
+:func:`image_metrics_at_scale` (a final evaluation sized to a share of the training time, for a CPU),
+:class:`TrainingProgress` (the recorder), :func:`read_progress`.
 """
 
 from __future__ import annotations
 
+import copy
 import csv
 import json
 import math
 import time
 from pathlib import Path
-from typing import Dict, List, Optional, Sequence
+from typing import Dict, List, Literal, Optional, Sequence
 
 import numpy as np
 import torch
@@ -38,11 +45,27 @@ PROGRESS_COLUMNS = (
     "ssim",
     "lpips",
     "psnr_sampled",
+    "psnr_train_sampled",
+    "eval_scale",
     "depth_abs_rel_vs_prior",
 )
 """Columns of ``progress.csv``; a value a method does not have is left empty. ``psnr_sampled`` is the
 PSNR over a fixed random set of held-out pixels (the same set for every method of a benchmark), a cheap
-estimate used between full evaluations on a CPU."""
+estimate used between full evaluations on a CPU. ``psnr_train_sampled`` is the same on the training
+views' pixels: far above ``psnr_sampled`` means the held-out views limit the result (overfit), low
+means the model has not fitted its own photos (underfit). ``eval_scale`` is the image size of the row's
+``psnr`` / ``ssim`` / ``lpips`` as a fraction of the held-out views' own (1 = full size; empty where the
+row has no image metrics)."""
+
+MIN_EVAL_SIDE = 32
+"""A budgeted final evaluation whose held-out views would be smaller than this (shorter side, px) reports
+the sampled PSNRs only: SSIM's 11-px window and LPIPS see little in a smaller image."""
+
+FinalEval = Literal["full", "budgeted", "sampled"]
+"""What the last evaluation of a run renders: every held-out view at full size (``full``, nerfstudio's
+``get_average_eval_image_metrics``); the held-out views at the largest size whose predicted render time
+fits what is left of the evaluation share of the training time (``budgeted``, see
+:func:`evaluation_scale`); or only the sampled pixels (``sampled``)."""
 
 
 def log_spaced_steps(total_steps: int, count: int) -> List[int]:
@@ -106,12 +129,33 @@ def depth_error_against_prior(
     return float(((z - prior_t).abs() / prior_t).median().item())
 
 
-def sampled_squared_errors(pipeline, num_pixels: int, seed: int = 0, chunk: int = 4096) -> List[torch.Tensor]:
-    """Per held-out image, the ``(P,)`` squared colour errors (mean over RGB) of the model at ``P =
-    num_pixels // images`` pixels drawn with ``seed`` (same pixels for any model on the same eval images),
-    rendered in eval mode without gradients."""
+def _training_rays_as_trained(model, bundle) -> None:
+    """Apply the corrections the model trains into its training cameras (pose refinement, a learned focal)
+    to ``bundle`` in place, as its training forward pass does: renders of the training views then show
+    what training fitted. sparsepose's model names them in ``apply_training_ray_corrections``; nerfstudio
+    models carry a ``camera_optimizer`` that only acts in training mode."""
+    correct = getattr(model, "apply_training_ray_corrections", None)
+    if correct is not None:
+        correct(bundle)
+    elif getattr(model, "camera_optimizer", None) is not None:
+        model.camera_optimizer.apply_to_raybundle(bundle)
+
+
+def sampled_squared_errors(
+    pipeline, num_pixels: int, seed: int = 0, chunk: int = 4096, views: Literal["held_out", "training"] = "held_out"
+) -> List[torch.Tensor]:
+    """Per image of ``views``, the ``(P,)`` squared colour errors (mean over RGB) of the model at ``P =
+    num_pixels // images`` pixels drawn with ``seed`` (same pixels for any model on the same images),
+    rendered in eval mode without gradients.
+
+    ``views="held_out"`` reads the datamanager's eval dataset; ``"training"`` its train dataset, with the
+    training-time ray corrections applied (:func:`_training_rays_as_trained`), so the error is the fit of
+    the photos the model was trained on.
+
+    Convention: ``num_pixels`` below the number of images still draws one pixel per image.
+    """
     model = getattr(pipeline.model, "module", pipeline.model)
-    dataset = pipeline.datamanager.eval_dataset
+    dataset = pipeline.datamanager.eval_dataset if views == "held_out" else pipeline.datamanager.train_dataset
     generator = np.random.default_rng(seed)
     per_image = max(1, num_pixels // len(dataset))
     errors = []
@@ -126,15 +170,60 @@ def sampled_squared_errors(pipeline, num_pixels: int, seed: int = 0, chunk: int 
         cams = torch.full((per_image, 1), i, dtype=torch.long)
         bundle = dataset.cameras.to(model.device).generate_rays(camera_indices=cams.to(model.device), coords=coords.to(model.device))
         with torch.no_grad():
+            if views == "training":
+                _training_rays_as_trained(model, bundle)
             rgb = torch.cat([model(bundle[k : k + chunk])["rgb"] for k in range(0, per_image, chunk)])
         errors.append(((rgb.cpu().clamp(0, 1) - image[torch.from_numpy(ys), torch.from_numpy(xs)]) ** 2).mean(dim=-1))
     model.train(was_training)
     return errors
 
 
-def sampled_psnr(pipeline, num_pixels: int, seed: int = 0, chunk: int = 4096) -> float:
-    """PSNR of the model over the held-out pixels of :func:`sampled_squared_errors`, all images together."""
-    return float(psnr_from_mse(torch.cat(sampled_squared_errors(pipeline, num_pixels, seed, chunk)).mean()))
+def sampled_psnr(
+    pipeline, num_pixels: int, seed: int = 0, chunk: int = 4096, views: Literal["held_out", "training"] = "held_out"
+) -> float:
+    """PSNR of the model over the pixels of :func:`sampled_squared_errors`, all images together."""
+    return float(psnr_from_mse(torch.cat(sampled_squared_errors(pipeline, num_pixels, seed, chunk, views)).mean()))
+
+
+def evaluation_scale(full_pixels: int, rays_per_second: float, seconds_allowed: float) -> float:
+    """Linear image scale at which rendering ``full_pixels`` pixels (all held-out views at full size)
+    takes about ``seconds_allowed`` at ``rays_per_second``: ``min(1, sqrt(rate * seconds / pixels))``.
+
+    Convention: no time allowed, a rate of 0 or no pixels give 0 (nothing fits); never above 1 (a final
+    evaluation is never rendered above the views' own size).
+    """
+    if full_pixels <= 0 or not rays_per_second > 0 or not seconds_allowed > 0:
+        return 0.0
+    return float(min(1.0, math.sqrt(rays_per_second * seconds_allowed / full_pixels)))
+
+
+def image_metrics_at_scale(pipeline, scale: float) -> Dict[str, float]:
+    """PSNR / SSIM / LPIPS of every held-out view rendered at ``scale`` times its size, against the photo
+    resized to the same size by area averaging (what a camera of that size would record), averaged over
+    the views like nerfstudio's ``get_average_eval_image_metrics``.
+
+    The cameras are copied and rescaled (``Cameras.rescale_output_resolution``: focal, principal point
+    and size; the lens distortion is in normalized coordinates and stays); ``scale = 1`` renders full size.
+    """
+    model = getattr(pipeline.model, "module", pipeline.model)
+    dataset = pipeline.datamanager.eval_dataset
+    cameras = copy.deepcopy(dataset.cameras)
+    cameras.rescale_output_resolution(scale)
+    totals: Dict[str, List[float]] = {}
+    was_training = model.training
+    model.eval()
+    for i in range(len(dataset)):
+        image = dataset[i]["image"]
+        size = (int(cameras.height[i]), int(cameras.width[i]))
+        if size != tuple(image.shape[:2]):
+            image = torch.nn.functional.interpolate(image.permute(2, 0, 1)[None].float(), size=size, mode="area")[0].permute(1, 2, 0)
+        with torch.no_grad():
+            outputs = model.get_outputs_for_camera(cameras[i : i + 1].to(model.device))
+            metrics, _ = model.get_image_metrics_and_images(outputs, {"image": image})
+        for key, value in metrics.items():
+            totals.setdefault(key, []).append(float(value))
+    model.train(was_training)
+    return {key: float(np.mean(values)) for key, values in totals.items()}
 
 
 class TrainingProgress:
@@ -147,9 +236,15 @@ class TrainingProgress:
         method: the method's name written in every row.
         depth_maps: prior depth of the training views (normalized), for ``depth_abs_rel_vs_prior``.
         sampled_pixels: when set, intermediate evaluations compute only ``psnr_sampled`` on this many
-            held-out pixels; the last one (the last step) is a full evaluation too.
+            held-out pixels; the last evaluation (the last step) is then as ``final_eval`` says.
         last_step: the final step of the run (for ``sampled_pixels``).
-        final_full_eval: with ``sampled_pixels``, evaluate the last point in full as well.
+        final_eval: with ``sampled_pixels``, what the last evaluation renders (:data:`FinalEval`).
+        train_sampled_pixels: every evaluation also computes ``psnr_train_sampled`` on this many pixels
+            of the training views; 0 turns it off.
+        eval_time_fraction: ``budgeted``: all evaluations of the run together take about this share of
+            its training time (the final one gets what the earlier ones left, its size from their
+            measured render rate).
+        announce: called with one line saying what the final evaluation measured and how long it took.
     """
 
     def __init__(
@@ -161,18 +256,31 @@ class TrainingProgress:
         depth_maps: Optional[Sequence[np.ndarray]] = None,
         sampled_pixels: Optional[int] = None,
         last_step: Optional[int] = None,
-        final_full_eval: bool = True,
+        final_eval: FinalEval = "full",
+        train_sampled_pixels: int = 4096,
+        eval_time_fraction: float = 0.2,
+        announce=None,
     ):
+        if final_eval not in ("full", "budgeted", "sampled"):
+            raise ValueError(f"final_eval must be 'full', 'budgeted' or 'sampled', got {final_eval!r}")
         self.sampled_pixels = sampled_pixels
-        self.final_full_eval = final_full_eval
+        self.final_eval = final_eval
+        self.train_sampled_pixels = int(train_sampled_pixels)
+        self.eval_time_fraction = float(eval_time_fraction)
         self.last_step = last_step
         self.trainer = trainer
+        self.announce = announce
         self.out_dir = Path(out_dir)
         self.eval_steps = set(int(s) for s in eval_steps)
         self.method = method
         self.depth_maps = depth_maps
         self.train_seconds = 0.0
         self.eval_seconds = 0.0
+        self.rendered_rays = 0
+        """Rays the evaluations rendered so far (with ``render_seconds``: the measured render rate)."""
+        self.render_seconds = 0.0
+        self.last_description = ""
+        """What the last evaluation measured, in words (printed at the end of a run)."""
         self.rows: List[Dict] = []
         self.out_dir.mkdir(parents=True, exist_ok=True)
         self.csv_path = self.out_dir / "progress.csv"
@@ -192,8 +300,17 @@ class TrainingProgress:
         due = step in self.eval_steps
         final = step == self.last_step
         if due or final:
-            full = self.sampled_pixels is None or (final and self.final_full_eval)
-            self.evaluate(step, {"loss_total": loss, **loss_dict}, full=full)
+            kind = "full" if self.sampled_pixels is None else (self.final_eval if final else "sampled")
+            row = self.evaluate(step, {"loss_total": loss, **loss_dict}, kind=kind)
+            if final and self.announce is not None:
+                self.announce(
+                    f"final evaluation at step {step}: {self.last_description}; evaluations took "
+                    f"{self.eval_seconds:.0f} s in all against {self.train_seconds:.0f} s of training "
+                    f"(progress.csv in {self.out_dir})"
+                    + (f"; held-out PSNR {row['psnr']:.2f}" if row.get("psnr") is not None else "")
+                    + (f", sampled {row['psnr_sampled']:.2f}" if row.get("psnr_sampled") is not None else "")
+                    + (f", training views {row['psnr_train_sampled']:.2f} (sampled)" if row.get("psnr_train_sampled") is not None else "")
+                )
         return loss, loss_dict, metrics_dict
 
     def reschedule(self, total_steps: int, count: int, first_step: int = 0) -> None:
@@ -203,15 +320,54 @@ class TrainingProgress:
         self.eval_steps = set(s for s in log_spaced_steps(total_steps, count) if s >= first_step)
         self.last_step = int(total_steps) - 1
 
-    def evaluate(self, step: int, losses: Dict[str, torch.Tensor], full: bool = True) -> Dict:
-        """Evaluate now and append a row (not counted as training time)."""
+    def _timed_sampled_psnr(self, pipeline, num_pixels: int, views: Literal["held_out", "training"]) -> float:
+        """:func:`sampled_psnr`, counting its rays and seconds into the measured render rate."""
+        dataset = pipeline.datamanager.eval_dataset if views == "held_out" else pipeline.datamanager.train_dataset
+        start = time.perf_counter()
+        value = sampled_psnr(pipeline, num_pixels, views=views)
+        self.render_seconds += time.perf_counter() - start
+        self.rendered_rays += max(1, num_pixels // len(dataset)) * len(dataset)
+        return value
+
+    def _budgeted_scale(self, pipeline) -> float:
+        """The image scale of a ``budgeted`` final evaluation (:func:`evaluation_scale`) from the render
+        rate the earlier evaluations measured and the share of the training time they left."""
+        cameras = pipeline.datamanager.eval_dataset.cameras
+        full_pixels = int((cameras.width * cameras.height).sum())
+        rate = self.rendered_rays / self.render_seconds if self.render_seconds > 0 else 0.0
+        allowed = self.eval_time_fraction * self.train_seconds - self.eval_seconds
+        return evaluation_scale(full_pixels, rate, allowed)
+
+    def evaluate(self, step: int, losses: Dict[str, torch.Tensor], kind: FinalEval = "full") -> Dict:
+        """Evaluate now and append a row (not counted as training time). ``kind``: ``full`` renders every
+        held-out view at full size, ``budgeted`` at the size :meth:`_budgeted_scale` allows, ``sampled``
+        only the sampled pixels (``psnr_sampled`` when ``sampled_pixels`` is set)."""
         start = time.perf_counter()
         pipeline = self.trainer.pipeline
         pipeline.eval()
+        said: List[str] = []
         try:
-            metrics = pipeline.get_average_eval_image_metrics(step=step) if full else {}
+            metrics: Dict[str, float] = {}
             if self.sampled_pixels:
-                metrics["psnr_sampled"] = sampled_psnr(pipeline, self.sampled_pixels)
+                metrics["psnr_sampled"] = self._timed_sampled_psnr(pipeline, self.sampled_pixels, "held_out")
+                said.append(f"PSNR on {self.sampled_pixels} sampled held-out pixels")
+            if self.train_sampled_pixels > 0:
+                metrics["psnr_train_sampled"] = self._timed_sampled_psnr(pipeline, self.train_sampled_pixels, "training")
+                said.append(f"on {self.train_sampled_pixels} sampled training pixels")
+            scale = 1.0 if kind == "full" else self._budgeted_scale(pipeline) if kind == "budgeted" else 0.0
+            if kind == "full":
+                metrics.update(pipeline.get_average_eval_image_metrics(step=step))
+                said.append("PSNR/SSIM/LPIPS of every held-out view at full size")
+            elif kind == "budgeted" and scale * float(pipeline.datamanager.eval_dataset.cameras.height.min()) >= MIN_EVAL_SIDE:
+                metrics.update(image_metrics_at_scale(pipeline, scale))
+                said.append(f"PSNR/SSIM/LPIPS of every held-out view at {scale:.2f}x its size (the size whose render "
+                            f"fits {self.eval_time_fraction:.0%} of the training time with the evaluations before)")
+            elif kind == "budgeted":
+                scale = 0.0
+                said.append(f"no full-view metrics: held-out views small enough to fit {self.eval_time_fraction:.0%} of the "
+                            f"training time would be under {MIN_EVAL_SIDE} px")
+            if scale > 0:
+                metrics["eval_scale"] = scale
             model = getattr(pipeline.model, "module", pipeline.model)
             if self.depth_maps is not None:
                 error = depth_error_against_prior(model, pipeline.datamanager.train_dataset.cameras, self.depth_maps)
@@ -220,6 +376,7 @@ class TrainingProgress:
         finally:
             pipeline.train()
         self.eval_seconds += time.perf_counter() - start
+        self.last_description = "; ".join(said)
         row = {
             "method": self.method,
             "step": step,
@@ -232,7 +389,7 @@ class TrainingProgress:
         with open(self.csv_path, "a", newline="") as handle:
             csv.writer(handle).writerow(["" if row.get(c) is None else _fmt(row.get(c, "")) for c in PROGRESS_COLUMNS])
         with open(self.jsonl_path, "a") as handle:
-            handle.write(json.dumps(row) + "\n")
+            handle.write(json.dumps({**row, "evaluated": self.last_description}) + "\n")
         return row
 
 

@@ -29,7 +29,7 @@ from nerfstudio.models.base_model import Model, ModelConfig
 from nerfstudio.utils import colormaps
 from torch.nn import Parameter
 
-from sparsepose_method.image_metrics import LazyLPIPS, psnr, ssim
+from sparsepose_method.image_metrics import LazyLPIPS, masked_image_metrics, psnr
 from sparsepose_method.model.field import ProposalDensityField, SparsePoseField
 from sparsepose_method.model.focal_refinement import scale_ray_focal
 from sparsepose_method.model.losses import (
@@ -400,12 +400,18 @@ class SparsePoseModel(Model):
             outputs["unseen_expected_depth"] = unseen_depth
         return outputs
 
+    def apply_training_ray_corrections(self, ray_bundle: RayBundle) -> None:
+        """Apply what training learns about the training cameras (the shared focal's scale, the pose
+        refinement) to rays of the training views, in place. Training applies it to every batch; an
+        evaluation of the training views' fit (``eval.progress``, eval mode) calls it itself."""
+        if self.log_focal_scale is not None and ray_bundle.camera_indices is not None:
+            cams = ray_bundle.camera_indices[..., 0].long()
+            ray_bundle.directions = scale_ray_focal(ray_bundle.directions, self.train_rotations[cams], self.log_focal_scale)
+        self.camera_optimizer.apply_to_raybundle(ray_bundle)
+
     def _render(self, ray_bundle: RayBundle) -> Dict[str, torch.Tensor]:
         if self.training:
-            if self.log_focal_scale is not None and ray_bundle.camera_indices is not None:
-                cams = ray_bundle.camera_indices[..., 0].long()
-                ray_bundle.directions = scale_ray_focal(ray_bundle.directions, self.train_rotations[cams], self.log_focal_scale)
-            self.camera_optimizer.apply_to_raybundle(ray_bundle)
+            self.apply_training_ray_corrections(ray_bundle)
         ray_samples, weights_list, ray_samples_list = self.proposal_sampler(ray_bundle, density_fns=self.density_fns)
         field_outputs = self.field.forward(ray_samples)
         weights = ray_samples.get_weights(field_outputs[FieldHeadNames.DENSITY])
@@ -512,12 +518,8 @@ class SparsePoseModel(Model):
         depth = colormaps.apply_depth_colormap(outputs["depth"], accumulation=outputs["accumulation"])
         gt_chw = torch.moveaxis(gt_rgb, -1, 0)[None]
         pred_chw = torch.moveaxis(predicted_rgb, -1, 0)[None]
-        metrics: Dict[str, float] = {
-            "psnr": float(psnr(pred_chw, gt_chw).item()),
-            "ssim": float(ssim(pred_chw, gt_chw).item()),
-        }
-        lpips = self.lpips(pred_chw, gt_chw)
-        if lpips is not None:
-            metrics["lpips"] = float(lpips.item())
+        mask = batch.get("mask")  # nerfstudio's mask: its False pixels are not scored
+        mask_chw = None if mask is None else torch.moveaxis(mask.to(self.device).bool(), -1, 0)[None]
+        metrics: Dict[str, float] = masked_image_metrics(pred_chw, gt_chw, mask_chw, self.lpips)
         images = {"img": torch.cat([gt_rgb, predicted_rgb], dim=1), "accumulation": acc, "depth": depth}
         return metrics, images

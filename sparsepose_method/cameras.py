@@ -34,6 +34,10 @@ class PosedViews:
             ``pinhole``.
         distortion: ``(N, 6)`` coefficients ``(k1, k2, k3, k4, p1, p2)`` of each view's lens
             (:mod:`sparsepose_method.lens`; unchanged by resizing); None: all zero.
+        mask_paths: ``N`` mask image files or None per view (nerfstudio's convention: 0 marks a pixel
+            to ignore, any other value one to use; any size, resized to the image's); None: no masks.
+        depth_paths: ``N`` sensor depth files or None per view (16-bit PNG or ``.npy`` z-depth in the
+            dataset's depth unit, 0 = unknown, as nerfstudio's ``depth_file_path``); None: no sensor depth.
 
     Convention: the intrinsics with the lens describe the photos as stored (distorted), never an
     undistorted copy of them.
@@ -49,6 +53,8 @@ class PosedViews:
     splits: Dict[str, List[int]] = field(default_factory=dict)
     lens_models: Optional[List[str]] = None
     distortion: Optional[np.ndarray] = None
+    mask_paths: Optional[List[Optional[Path]]] = None
+    depth_paths: Optional[List[Optional[Path]]] = None
 
     def __post_init__(self) -> None:
         from sparsepose_method.lens import check_lens
@@ -68,6 +74,9 @@ class PosedViews:
         }
         if self.depth_bounds is not None:
             checks["depth_bounds (N, 2)"] = self.depth_bounds.shape == (n, 2)
+        for key in ("mask_paths", "depth_paths"):
+            if getattr(self, key) is not None:
+                checks[f"{key} (N)"] = len(getattr(self, key)) == n
         bad = [k for k, ok in checks.items() if not ok]
         if bad:
             raise ValueError(f"PosedViews with {n} names has inconsistent fields: {', '.join(bad)}")
@@ -127,6 +136,8 @@ class PosedViews:
             splits={},
             lens_models=[self.lens_models[i] for i in idx],
             distortion=self.distortion[idx],
+            mask_paths=None if self.mask_paths is None else [self.mask_paths[i] for i in idx],
+            depth_paths=None if self.depth_paths is None else [self.depth_paths[i] for i in idx],
         )
 
     def index_of(self, name: str) -> int:

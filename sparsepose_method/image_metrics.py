@@ -9,7 +9,7 @@ from __future__ import annotations
 import os
 import socket
 from pathlib import Path
-from typing import Callable, Optional
+from typing import Callable, Dict, Optional
 
 import torch
 
@@ -50,6 +50,49 @@ def ssim(pred: torch.Tensor, target: torch.Tensor, data_range: float = 1.0) -> t
     if pred.ndim != 4 or pred.shape != target.shape:
         raise ValueError(f"pred and target must both be (B, C, H, W), got {tuple(pred.shape)} and {tuple(target.shape)}")
     return structural_similarity_index_measure(pred.float(), target.float(), data_range=data_range)
+
+
+def masked_image_metrics(
+    pred: torch.Tensor, target: torch.Tensor, mask: Optional[torch.Tensor], lpips: Optional[Callable] = None
+) -> Dict[str, float]:
+    r"""PSNR, SSIM and (with ``lpips``) LPIPS of an image that ignore its masked pixels.
+
+    Args:
+        pred, target: ``(B, 3, H, W)`` in [0, 1].
+        mask: ``(B, 1, H, W)`` bool, True where a pixel is scored (nerfstudio's masks), or None: all.
+        lpips: a callable of ``(pred, target)`` returning a 0-d tensor or None (:class:`LazyLPIPS`).
+
+    Returns:
+        ``psnr`` from the mean squared error over the scored pixels; ``ssim`` the mean of SSIM's map over
+        them; ``lpips`` of ``target`` with its masked pixels replaced by ``pred``'s (LPIPS has no map to
+        average), when available.
+
+    Convention: the masked pixels of ``target`` change none of the three; a mask with no scored pixel
+    gives NaN for PSNR and SSIM.
+    """
+    from torchmetrics.functional import structural_similarity_index_measure
+
+    if pred.ndim != 4 or pred.shape != target.shape:
+        raise ValueError(f"pred and target must both be (B, C, H, W), got {tuple(pred.shape)} and {tuple(target.shape)}")
+    if mask is None:
+        mask = torch.ones_like(pred[:, :1], dtype=torch.bool)
+    if mask.shape != (pred.shape[0], 1, *pred.shape[2:]):
+        raise ValueError(f"mask must be (B, 1, H, W) = {(pred.shape[0], 1, *pred.shape[2:])}, got {tuple(mask.shape)}")
+    pred, mask = pred.float(), mask.bool()
+    # Masked pixels of the target take the prediction's values, so that nothing depends on them.
+    target = torch.where(mask, target.float(), pred)
+    scored = mask.expand_as(pred)
+    squared = (pred - target) ** 2
+    mse = squared[scored].mean() if scored.any() else torch.tensor(float("nan"))
+    _, ssim_map = structural_similarity_index_measure(pred, target, data_range=1.0, return_full_image=True)
+    metrics = {
+        "psnr": float(psnr_from_mse(mse).item()),
+        "ssim": float(ssim_map[scored].mean().item()) if scored.any() else float("nan"),
+    }
+    value = lpips(pred, target) if lpips is not None else None
+    if value is not None:
+        metrics["lpips"] = float(value.item())
+    return metrics
 
 
 def alexnet_weights_path() -> Path:

@@ -203,7 +203,7 @@ def test_truncated_jpeg_is_found_when_decoded(tmp_path: Path, fern_dir: Path):
 def test_mixed_sizes_under_one_calibration(fern_dir: Path, tmp_path: Path):
     scene = _llff_copy(fern_dir, tmp_path)
     Image.open(scene / "images_8" / "image019.png").resize((252, 189)).save(scene / "images_8" / "image019.png")
-    with pytest.raises(SparsePoseInputError, match="describes 504x378 images but image019.png"):
+    with pytest.raises(SparsePoseInputError, match=r"19 of 20 are 504x378, but image019\.png \(252x189\) is not"):
         outputs(scene)
 
 

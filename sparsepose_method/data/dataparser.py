@@ -27,9 +27,6 @@ from sparsepose_method.frontend.bounds import near_far_from_points
 from sparsepose_method.frontend.images import scale_intrinsics, working_size
 from sparsepose_method.frontend.scene_prior import ScenePrior, load_prior
 
-# Formats whose files describe one calibration for all images: mixed sizes there mean a wrong pose file.
-_SHARED_CALIBRATION_FORMATS = ("llff", "dtu")
-
 
 @dataclass
 class SparsePoseDataParserConfig(DataParserConfig):
@@ -49,10 +46,16 @@ class SparsePoseDataParserConfig(DataParserConfig):
     test_every: int = 8
     """Hold out every N-th image for testing (LLFF convention); ignored when the scene defines a test
     split (Blender) or --test-views is given. 0 holds out nothing."""
-    test_views: Tuple[int, ...] = ()
-    """Explicit held-out test view indices (overrides --test-every)."""
+    test_views: Tuple[str, ...] = ()
+    """Explicit held-out test views (overrides --test-every): indices into the image list sorted by name
+    (e.g. 0 8 16) or image file names (e.g. 0019.jpg), as --train-views takes them."""
+    downscale_factor: Optional[int] = None
+    """Posed datasets with downscaled copies (transforms.json, COLMAP, LLFF: images_2/, images_4/, ... as
+    ns-process-data writes them): read the images from images_N/ with N this factor, as nerfstudio's
+    --downscale-factor; the intrinsics are scaled to them. None: the largest images/ or images_N/ folder
+    whose longer side is at most --max-image-side (the smallest when none is); images/ need not exist."""
     images_subdir: Optional[str] = None
-    """LLFF: images folder to use (default: the largest images* folder with sides <= 1600 px)."""
+    """LLFF: images folder to use (overrides --downscale-factor's choice)."""
     depth_prior: str = "auto"
     """Depth prior: auto (the prior of a photo folder or prior folder; for a posed dataset, dense depth
     estimated on its poses by the front end's given backend, cached), none, or a prior folder path."""
@@ -79,6 +82,16 @@ class SparsePoseDataParserConfig(DataParserConfig):
     """Margin xi added to the cloud's depth range on both sides for near/far (paper: 5%)."""
     max_image_side: int = 1600
     """Images with a longer side are downscaled to this (with a message); the prior is resized alike."""
+    sensor_depth: Literal["use", "ignore"] = "use"
+    """transforms.json frames with depth_file_path (Record3D, Polycam and other depth sensors through
+    ns-process-data): use the sensor's depth maps as the depth prior instead of the plane sweep's, or
+    ignore them."""
+    depth_unit_scale_factor: float = 1e-3
+    """Sensor depth files' values times this are the dataset's length unit (nerfstudio's default 1e-3:
+    16-bit PNGs in millimetres, poses in metres)."""
+    sensor_depth_confidence: float = 0.9
+    """Confidence of every sensor depth pixel with a value (0 where the file has none), in the [0, 1]
+    units of the plane sweep's confidence that the depth losses weigh by."""
     test_poses_from: Optional[Path] = None
     """Pose-free protocol: a posed dataset (any format above) holding ground truth for the held-out views.
     The prior's training cameras are aligned to their ground truth by Sim(3) (matched by file name), and
@@ -125,7 +138,7 @@ class SparsePoseDataParser(DataParser):
       only, when a prior exists),
     - ``near_far``: ``(N, 2)`` z-depth bounds per camera (also in ``cameras.metadata``),
     - ``prior_points``: ``(M, 3)`` normalized fused cloud or None, ``prior_backend``: its source,
-    - ``scene_format``, ``view_names``.
+    - ``scene_format``, ``view_names``, ``mask_paths`` (per image a mask file or None; None: no masks).
     """
 
     config: SparsePoseDataParserConfig
@@ -140,7 +153,9 @@ class SparsePoseDataParser(DataParser):
             return self._inputs
         data = Path(self.config.data)
         scene_format = detect_scene_format(data) if self.config.scene_format == "auto" else self.config.scene_format
-        gt = read_posed_views(Path(self.config.test_poses_from)) if self.config.test_poses_from is not None else None
+        folder_choice = {"downscale_factor": self.config.downscale_factor, "max_side": self.config.max_image_side}
+        gt = (read_posed_views(Path(self.config.test_poses_from), **folder_choice)
+              if self.config.test_poses_from is not None else None)
         prior: Optional[ScenePrior] = None
         train_chosen = False
         if scene_format == "images":
@@ -153,7 +168,7 @@ class SparsePoseDataParser(DataParser):
             views = prior.as_posed_views()
         else:
             kwargs = {"images_subdir": self.config.images_subdir} if scene_format == "llff" else {}
-            views = read_posed_views(data, scene_format, **kwargs)
+            views = read_posed_views(data, scene_format, **folder_choice, **kwargs)
             if scene_format == "llff" and self.config.scene_format == "auto" and colmap_model_dir(data) is not None:
                 CONSOLE.print(
                     f"[yellow]sparsepose: {data} holds both poses_bounds.npy (read, pinhole cameras) and a COLMAP "
@@ -178,6 +193,8 @@ class SparsePoseDataParser(DataParser):
             prior = None
         elif self.config.depth_prior != "auto":
             prior = load_prior(Path(self.config.depth_prior))
+        elif prior is None and views.depth_paths is not None and self.config.sensor_depth == "use":
+            prior = self._prior_from_sensor_depth(views, scene_format)
         elif prior is None:
             prior = self._prior_on_dataset_poses(data, views, scene_format)
         if prior is not None and scene_format == "prior":
@@ -272,17 +289,17 @@ class SparsePoseDataParser(DataParser):
         self.prior_dir = prior_dir
         return prior
 
-    def _check_sizes(self, inputs: _SceneInputs, indices: List[int]) -> None:
-        sizes = inputs.views.image_sizes[indices]
-        if inputs.scene_format in _SHARED_CALIBRATION_FORMATS and len(np.unique(sizes, axis=0)) > 1:
-            described = tuple(sizes[0])
-            odd = [inputs.views.names[i] for i, s in zip(indices, sizes) if tuple(s) != described]
-            raise SparsePoseInputError(
-                f"The {inputs.scene_format} calibration describes {described[0]}x{described[1]} images but "
-                f"{', '.join(odd)} {'has' if len(odd) == 1 else 'have'} another size.",
-                "Use the images the poses were computed for (same resolution for all), or re-run the pose "
-                "estimation on the current images.",
-            )
+    def _prior_from_sensor_depth(self, views: PosedViews, scene_format: str) -> ScenePrior:
+        """The training views' sensor depth (``depth_file_path``) as the depth prior."""
+        from sparsepose_method.data.sensor_depth import sensor_depth_prior
+
+        train = self._splits(views, scene_format)["train"]
+        CONSOLE.print(
+            f"sparsepose: the dataset has sensor depth; using it as the depth prior of the {len(train)} training "
+            f"views (x {self.config.depth_unit_scale_factor:g} to the poses' unit, confidence "
+            f"{self.config.sensor_depth_confidence:g}) instead of the plane sweep"
+        )
+        return sensor_depth_prior(views, train, self.config.depth_unit_scale_factor, self.config.sensor_depth_confidence)
 
     def _prior_for_views(self, prior: ScenePrior, names: List[str]) -> Dict[str, int]:
         lookup = {n: i for i, n in enumerate(prior.names)}
@@ -309,7 +326,6 @@ class SparsePoseDataParser(DataParser):
                 "[yellow]sparsepose: no held-out views in this scene; evaluation metrics are computed on the "
                 "training views."
             )
-        self._check_sizes(inputs, sorted(set(train_idx) | set(split_idx)))
 
         prior = inputs.prior
         prior_index: Dict[str, int] = {}
@@ -382,6 +398,8 @@ class SparsePoseDataParser(DataParser):
             "prior_backend": None if prior is None else prior.backend,
             "scene_format": inputs.scene_format,
             "view_names": [views.names[i] for i in split_idx],
+            # nerfstudio's masks (0 = ignore): never sampled for training, never scored.
+            "mask_paths": None if views.mask_paths is None else [views.mask_paths[i] for i in split_idx],
             "image_sizes": new_sizes,
             "test_pose_alignment": self.test_alignment,
             # How well estimated training poses fit their images (the plan's pose-refinement decision).
@@ -553,6 +571,7 @@ def views_with_aligned_test_poses(
         splits={"train": list(range(num_train)), "test": list(range(num_train, num_train + len(gt_test)))},
         lens_models=list(prior_views.lens_models) + test_lenses,
         distortion=np.concatenate([prior_views.distortion, test_distortion]),
+        mask_paths=None if gt.mask_paths is None else [None] * num_train + [gt.mask_paths[i] for i in gt_test],
     )
     alignment = {
         "scale": float(sim.scale),

@@ -30,11 +30,27 @@ def load_camera_sized_image(dataset: InputDataset, image_idx: int) -> npt.NDArra
     return load_image_uint8(dataset._dataparser_outputs.image_filenames[image_idx], size=(width, height))
 
 
+def load_mask(path, height: int, width: int) -> torch.Tensor:
+    """A nerfstudio mask file as ``(height, width, 1)`` bool, True where the pixel is used: any non-zero
+    value (of any channel) keeps it, 0 ignores it; resized by nearest neighbour to the image's size.
+
+    Raises:
+        SparsePoseInputError: the file cannot be decoded.
+    """
+    from sparsepose_method.image_files import load_image_uint8
+
+    values = load_image_uint8(path, keep_alpha=False)
+    used = (values.max(axis=-1) > 0).astype(np.float32)
+    return torch.from_numpy(resize_map_nearest(used, height, width) > 0.5)[..., None]
+
+
 class SparsePoseDataset(InputDataset):
-    """Per image: ``image`` ``(H, W, 3)`` float; with a prior also ``depth`` ``(H, W, 1)`` (normalized
-    z-depth, NaN where unknown), ``confidence`` ``(H, W, 1)``, ``low_frequency`` ``(H, W, 1)`` bool and
-    ``depth_patch_region`` ``(H, W, 1)`` bool: the low-frequency pixels whose prior confidence is at least
-    ``depth_patch_min_confidence`` (where a depth patch may lie)."""
+    """Per image: ``image`` ``(H, W, 3)`` float; with a mask (``metadata["mask_paths"]``) ``mask``
+    ``(H, W, 1)`` bool, False on pixels never trained on nor scored; with a prior also ``depth``
+    ``(H, W, 1)`` (normalized z-depth, NaN where unknown), ``confidence`` ``(H, W, 1)`` (0 on masked
+    pixels), ``low_frequency`` ``(H, W, 1)`` bool and ``depth_patch_region`` ``(H, W, 1)`` bool: the
+    unmasked low-frequency pixels whose prior confidence is at least ``depth_patch_min_confidence``
+    (where a depth patch may lie)."""
 
     low_frequency_threshold: float = 0.035
     depth_patch_min_confidence: float = 0.0
@@ -43,18 +59,24 @@ class SparsePoseDataset(InputDataset):
         return load_camera_sized_image(self, image_idx)
 
     def get_metadata(self, data: Dict) -> Dict:
-        depth_maps = self.metadata.get("depth_maps")
-        if depth_maps is None:
-            return {}
         idx = data["image_idx"]
         height, width = data["image"].shape[:2]
+        out: Dict = {}
+        mask_paths = self.metadata.get("mask_paths")
+        if mask_paths is not None and mask_paths[idx] is not None:
+            out["mask"] = load_mask(mask_paths[idx], height, width)
+        depth_maps = self.metadata.get("depth_maps")
+        if depth_maps is None:
+            return out
+        used = out["mask"][..., 0].numpy() if "mask" in out else np.ones((height, width), dtype=bool)
         depth = resize_map_nearest(depth_maps[idx], height, width)
         confidence = resize_map_nearest(self.metadata["confidence_maps"][idx], height, width)
-        confidence = torch.from_numpy(np.where(np.isfinite(depth), confidence, 0.0).astype(np.float32))
-        region = low_frequency_map(data["image"], threshold=self.low_frequency_threshold)
-        return {
+        confidence = torch.from_numpy(np.where(np.isfinite(depth) & used, confidence, 0.0).astype(np.float32))
+        region = low_frequency_map(data["image"], threshold=self.low_frequency_threshold) & torch.from_numpy(used)
+        out.update({
             "depth": torch.from_numpy(depth.astype(np.float32))[..., None],
             "confidence": confidence[..., None],
             "low_frequency": region[..., None],
             "depth_patch_region": (region & (confidence >= self.depth_patch_min_confidence))[..., None],
-        }
+        })
+        return out

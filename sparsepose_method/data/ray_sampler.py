@@ -7,6 +7,7 @@ from typing import Dict, List, Optional, Sequence
 import torch
 
 from sparsepose_method.data.low_frequency import patch_origins
+from sparsepose_method.errors import SparsePoseInputError
 
 # Per-pixel entries copied from the image dicts into ray batches (when present).
 PIXEL_KEYS = ("image", "depth", "confidence")
@@ -18,8 +19,10 @@ class PixelPool:
 
     Args:
         images: per-image dicts with ``image`` ``(H_i, W_i, C)`` and optionally ``depth``,
-            ``confidence`` ``(H_i, W_i, 1)`` and a patch region ``(H_i, W_i, 1)`` bool:
-            ``depth_patch_region`` or, without it, ``low_frequency``.
+            ``confidence`` ``(H_i, W_i, 1)``, a patch region ``(H_i, W_i, 1)`` bool:
+            ``depth_patch_region`` or, without it, ``low_frequency``, and ``mask`` ``(H_i, W_i, 1)`` bool
+            (nerfstudio's: random rays are drawn from its True pixels only, as nerfstudio's pixel
+            sampler does, and patches lie inside them).
         camera_indices: dataset index of each image (written into ``indices[:, 0]``).
         patch_size: ``P``; patch origins are precomputed inside each image's patch region.
     """
@@ -37,11 +40,26 @@ class PixelPool:
         for key in PIXEL_KEYS:
             if all(key in d for d in images):
                 self.values[key] = torch.cat([d[key].reshape(-1, d[key].shape[-1]) for d in images])
+        # Flat indices of the pixels random rays may hit: all of them unless an image has a mask.
+        self.usable_pixels: Optional[torch.Tensor] = None
+        if any("mask" in d for d in images):
+            self.usable_pixels = torch.cat([
+                self.offsets[i] + (torch.flatten(d["mask"][..., 0].bool()).nonzero()[:, 0] if "mask" in d
+                                   else torch.arange(int(counts[i])))
+                for i, d in enumerate(images)
+            ])
+            if len(self.usable_pixels) == 0:
+                raise SparsePoseInputError(
+                    "Every pixel of these images is masked out (0 everywhere in their masks).",
+                    "Check the masks: nerfstudio's convention is 0 for a pixel to ignore, any other value for one to use.",
+                )
         origins: List[torch.Tensor] = []
         for i, d in enumerate(images):
             region = d.get("depth_patch_region", d.get("low_frequency"))
             if region is None:
                 continue
+            if "mask" in d:
+                region = region & d["mask"]
             yx = patch_origins(region[..., 0].bool(), patch_size)
             origins.append(torch.cat([torch.full((len(yx), 1), i, dtype=torch.long), yx], dim=1))
         self.patch_origins = torch.cat(origins) if origins else torch.zeros((0, 3), dtype=torch.long)
@@ -90,7 +108,10 @@ class PixelPool:
             parts_y.append((origin[:, 1:2] + self._patch_dy).reshape(-1))
             parts_x.append((origin[:, 2:3] + self._patch_dx).reshape(-1))
         num_random = num_rays - num_patches * patch_rays
-        flat = torch.randint(self.num_pixels, (num_random,), generator=generator)
+        if self.usable_pixels is None:
+            flat = torch.randint(self.num_pixels, (num_random,), generator=generator)
+        else:
+            flat = self.usable_pixels[torch.randint(len(self.usable_pixels), (num_random,), generator=generator)]
         image = torch.searchsorted(self.offsets, flat, right=True) - 1
         local = flat - self.offsets[image]
         parts_image.append(image)

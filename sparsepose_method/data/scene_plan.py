@@ -70,6 +70,10 @@ class SceneFacts:
     chose between them; ``quality.only_rival_focals``)."""
     focal_reliable: Optional[bool] = None
     """Whether the front end's matches pinned the focal length (``quality.focal_reliable``)."""
+    depth_source: Optional[str] = None
+    """Where the depth prior comes from: the backend that made it (``sensor``: the dataset's own depth
+    files, ``given``: the plane sweep on the dataset's poses, ``classical``, ``mast3r``, ...); None
+    without a depth prior."""
 
 
 @dataclass
@@ -258,6 +262,7 @@ def scene_facts(
         pose_unreliable_reasons=list(pose_unreliable_reasons or []),
         only_rival_focals=bool(only_rival_focals),
         focal_reliable=focal_reliable,
+        depth_source=(prior_backend or "unknown") if has_depth_prior else None,
     )
 
 
@@ -268,6 +273,19 @@ def _decide(name: str, explicit: Any, auto_value: Any, reason: str) -> PlanDecis
     if explicit is not None:
         return PlanDecision(name, explicit, f"(automatic choice would be {auto_value}: {reason})", overridden=True)
     return PlanDecision(name, auto_value, reason)
+
+
+def depth_source_reason(depth_source: Optional[str]) -> str:
+    """Why the depth prior is what it is, for the plan's ``depth_prior`` line (``depth_source`` as in
+    :class:`SceneFacts`)."""
+    if depth_source is None:
+        return "no depth prior: none asked for (--depth-prior none) or none could be made"
+    if depth_source == "sensor":
+        return ("the dataset's sensor depth (transforms.json depth_file_path), with its own confidence, "
+                "instead of the plane sweep")
+    if depth_source == "given":
+        return "dense depth by plane sweep on the dataset's poses (the dataset has no sensor depth)"
+    return f"dense depth from the {depth_source} front end"
 
 
 def make_plan(facts: SceneFacts, model_config) -> ScenePlan:
@@ -283,6 +301,7 @@ def make_plan(facts: SceneFacts, model_config) -> ScenePlan:
             else f"poses estimated by the {facts.pose_source.split(':', 1)[1]} front end",
         )
     )
+    decisions.append(PlanDecision("depth_prior", facts.depth_source or "none", depth_source_reason(facts.depth_source)))
     if facts.has_depth_prior:
         lf = facts.low_frequency_fraction or 0.0
         region = facts.patch_region_fraction if facts.patch_region_fraction is not None else lf

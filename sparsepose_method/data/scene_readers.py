@@ -13,20 +13,26 @@ format     files
 ========== ====================================================================================
 prior      ``manifest.json`` written by ``sparsepose-estimate`` (see ``frontend/scene_prior.py``)
 blender    ``transforms_train.json`` (+ ``transforms_val.json``, ``transforms_test.json``)
-nerfstudio ``transforms.json``
-llff       ``poses_bounds.npy`` + ``images*/``
-colmap     ``sparse/0/`` (or ``sparse/``, ``colmap/sparse/0``) + ``images/``
+nerfstudio ``transforms.json`` (+ ``images_N/``, per-frame ``mask_path``, ``depth_file_path``)
+llff       ``poses_bounds.npy`` + ``images*/`` (+ ``masks/``)
+colmap     ``sparse/0/`` (or ``sparse/``, ``colmap/sparse/0``) + ``images*/`` (+ ``masks/``)
 dtu        ``cameras.npz`` (``world_mat_i``) + ``image/``
 middlebury ``*_par.txt`` + the images it names
 images     a plain folder of photos (no poses: the front end estimates them)
 ========== ====================================================================================
+
+Image folders follow nerfstudio's conventions: ``images_N/`` holds the photos downscaled N times (as
+``ns-process-data`` writes them, also when ``images/`` itself was not kept), masks and depth maps
+downscaled alike live in ``masks_N/`` and ``depths_N/``. Which factor is read is
+:func:`choose_downscale_factor`'s rule; the intrinsics are scaled from the size the calibration states
+to the size of the files read.
 """
 
 from __future__ import annotations
 
 import json
 import re
-from pathlib import Path
+from pathlib import Path, PurePath
 from typing import Dict, List, Literal, Optional, Sequence, Tuple
 
 import numpy as np
@@ -58,6 +64,155 @@ def _world_to_cam_to_c2w(rotation: np.ndarray, translation: np.ndarray) -> np.nd
     c2w[:3, :3] = rotation.T
     c2w[:3, 3] = -rotation.T @ translation
     return c2w
+
+
+# ------------------------------------------------------------------------------- image folders, sizes
+
+DEFAULT_MAX_SIDE = 1600
+"""nerfstudio's ``MAX_AUTO_RESOLUTION``: the longest image side its parser reads without being told."""
+
+
+def downscale_factor_of(folder_name: str, base: str = "images") -> Optional[int]:
+    """The downscale factor a folder's name says in nerfstudio's convention: 1 for ``base``, ``N`` for
+    ``base_N`` (``N >= 1``), None for any other name."""
+    if folder_name == base:
+        return 1
+    match = re.fullmatch(re.escape(base) + r"_(\d+)", folder_name)
+    return int(match.group(1)) if match and int(match.group(1)) >= 1 else None
+
+
+def choose_downscale_factor(
+    sizes: Dict[int, Tuple[int, int]], requested: Optional[int] = None, max_side: int = DEFAULT_MAX_SIDE
+) -> Optional[int]:
+    """Which of the available downscaled copies of a dataset's images to read.
+
+    Args:
+        sizes: downscale factor -> ``(width, height)`` of that folder's images, for the folders present
+            (1: ``images/``, N: ``images_N/``).
+        requested: an explicit factor (``--downscale-factor``), used when present.
+        max_side: the longest image side wanted.
+
+    Returns:
+        ``requested``; else the factor of the largest images whose longer side is at most ``max_side``;
+        else (none is that small) the factor of the smallest images, which the dataparser downscales
+        further on load. None when ``requested`` is not among ``sizes``.
+
+    Convention: nerfstudio's parser takes the factor 1, 2, 4, ... the first of whose images fits
+    ``max_side`` (1600 px), stopping at the first missing folder, and needs ``images/`` to measure; this
+    rule picks the same folder whenever every folder nerfstudio walks through is present, and needs no
+    ``images/``.
+    """
+    if requested is not None:
+        return requested if requested in sizes else None
+    if not sizes:
+        raise ValueError("choose_downscale_factor needs at least one folder")
+    fitting = [factor for factor, (width, height) in sizes.items() if max(width, height) <= max_side]
+    if fitting:
+        return min(fitting, key=lambda f: (-max(sizes[f]), f))
+    return min(sizes, key=lambda f: (max(sizes[f]), f))
+
+
+def image_folders(folder: Path, base: str = "images") -> Dict[int, Path]:
+    """Downscale factor -> folder for the ``base`` and ``base_N`` folders directly in ``folder``."""
+    found = {}
+    for child in sorted(Path(folder).iterdir()):
+        factor = downscale_factor_of(child.name, base) if child.is_dir() else None
+        if factor is not None:
+            found[factor] = child
+    return found
+
+
+def _pick_factor(sizes: Dict[int, Tuple[int, int]], requested: Optional[int], max_side: int, where: str) -> int:
+    """:func:`choose_downscale_factor`, with the error a requested factor without its folder gives."""
+    if not sizes:
+        raise SparsePoseInputError(
+            f"{where} has none of its images in images/ or an images_N/ folder.",
+            "Put the photos (or the copies ns-process-data downscales into images_2/, images_4/, images_8/) "
+            "where the dataset's files say they are.",
+        )
+    factor = choose_downscale_factor(sizes, requested, max_side)
+    if factor is None:
+        have = ", ".join("images/" if f == 1 else f"images_{f}/" for f in sorted(sizes))
+        raise SparsePoseInputError(
+            f"--downscale-factor {requested} asks for the images in images_{requested}/, but {where} has its "
+            f"images in {have} only.",
+            f"Pass one of the factors present ({', '.join(str(f) for f in sorted(sizes))}), or leave "
+            "--downscale-factor out to read the largest images within --max-image-side.",
+        )
+    return factor
+
+
+def aspect_mismatches(measured: np.ndarray, stated: np.ndarray, tolerance_px: float = 1.0) -> List[int]:
+    """Views whose image files are not a uniform scaling of the size their calibration states.
+
+    Args:
+        measured: ``(N, 2)`` ``(width, height)`` of the image files.
+        stated: ``(N, 2)`` or ``(2,)`` ``(width, height)`` the calibration describes.
+        tolerance_px: how far (pixels of the file) the height may be from the stated height scaled by
+            the widths' ratio; downscaling rounds each side on its own.
+
+    Returns:
+        Indices of the views whose aspect differs (e.g. a photo rotated by 90 degrees).
+
+    Convention: a stated size with a zero side matches nothing.
+    """
+    measured = np.asarray(measured, dtype=np.float64).reshape(-1, 2)
+    stated = np.broadcast_to(np.asarray(stated, dtype=np.float64).reshape(-1, 2), measured.shape)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        expected_height = stated[:, 1] * measured[:, 0] / stated[:, 0]
+        off = ~(np.abs(measured[:, 1] - expected_height) <= np.maximum(tolerance_px, 0.01 * measured[:, 1]))
+    return [int(i) for i in np.flatnonzero(off | (stated.min(axis=1) <= 0))]
+
+
+def minority_sizes(measured: np.ndarray) -> Tuple[Tuple[int, int], List[int]]:
+    """The most common ``(width, height)`` of ``(N, 2)`` sizes and the indices of the views of other
+    sizes. Convention: a tie goes to the size that comes first."""
+    measured = np.asarray(measured, dtype=np.int64).reshape(-1, 2)
+    keys = [tuple(int(v) for v in row) for row in measured]
+    counts: Dict[Tuple[int, int], int] = {}
+    for key in keys:
+        counts[key] = counts.get(key, 0) + 1
+    majority = max(counts, key=lambda k: (counts[k], -keys.index(k)))
+    return majority, [i for i, key in enumerate(keys) if key != majority]
+
+
+def _listing(names: Sequence[str], sizes: np.ndarray, indices: Sequence[int], most: int = 6) -> str:
+    shown = [f"{names[i]} ({sizes[i][0]}x{sizes[i][1]})" for i in indices[:most]]
+    more = len(indices) - len(shown)
+    return ", ".join(shown) + (f" and {more} more" if more > 0 else "")
+
+
+def check_image_sizes(
+    names: Sequence[str], measured: np.ndarray, where: str, stated: Optional[np.ndarray] = None, shared: bool = False
+) -> None:
+    """Refuse image files whose size does not fit the calibration, naming them, before anything else runs.
+
+    ``stated``: ``(N, 2)`` or ``(2,)`` sizes the calibration describes (each file may be a uniform
+    downscaling of it); ``shared``: the format has one calibration for all images (LLFF, DTU), so every
+    file must also have the size most of them have.
+    """
+    measured = np.asarray(measured, dtype=np.int64).reshape(-1, 2)
+    if stated is not None:
+        odd = aspect_mismatches(measured, stated)
+        if odd:
+            stated_rows = np.broadcast_to(np.asarray(stated, dtype=np.float64).reshape(-1, 2), measured.shape)
+            first = stated_rows[odd[0]]
+            raise SparsePoseInputError(
+                f"{where} describes {first[0]:g}x{first[1]:g} images (or copies of them downscaled alike), but "
+                f"{_listing(names, measured, odd)} {'has' if len(odd) == 1 else 'have'} another shape.",
+                "Use the images the calibration was made for (a photo turned by 90 degrees, cropped or resized "
+                "to another aspect does not fit it), or remove those from the dataset and its pose file.",
+            )
+    if shared:
+        majority, odd = minority_sizes(measured)
+        if odd:
+            raise SparsePoseInputError(
+                f"{where} describes one camera for all images, and {len(measured) - len(odd)} of {len(measured)} "
+                f"are {majority[0]}x{majority[1]}, but {_listing(names, measured, odd)} "
+                f"{'is' if len(odd) == 1 else 'are'} not.",
+                f"Resize those to {majority[0]}x{majority[1]} (or use the copies the poses were made for), or "
+                "re-run the pose estimation on the current images.",
+            )
 
 
 # --------------------------------------------------------------------------------------------- detect
@@ -104,10 +259,17 @@ def detect_scene_format(folder: Path) -> SceneFormat:
     )
 
 
-def read_posed_views(folder: Path, scene_format: Optional[SceneFormat] = None, **kwargs) -> PosedViews:
-    """Read any supported posed layout. ``kwargs`` go to the format's reader (e.g. ``images_subdir``)."""
+def read_posed_views(
+    folder: Path, scene_format: Optional[SceneFormat] = None, downscale_factor: Optional[int] = None,
+    max_side: int = DEFAULT_MAX_SIDE, **kwargs,
+) -> PosedViews:
+    """Read any supported posed layout. ``downscale_factor`` and ``max_side`` choose the ``images_N/``
+    folder of the formats that have them (transforms.json, LLFF, COLMAP: :func:`choose_downscale_factor`);
+    ``kwargs`` go to the format's reader (e.g. ``images_subdir``)."""
     folder = Path(folder).resolve()
     scene_format = scene_format or detect_scene_format(folder)
+    if scene_format in ("nerfstudio", "llff", "colmap"):
+        kwargs.update(downscale_factor=downscale_factor, max_side=max_side)
     readers = {
         "blender": read_blender,
         "nerfstudio": read_nerfstudio_transforms,
@@ -132,26 +294,60 @@ def read_posed_views(folder: Path, scene_format: Optional[SceneFormat] = None, *
 # ---------------------------------------------------------------------------------------------- llff
 
 
-def _pick_llff_images_dir(folder: Path, images_subdir: Optional[str], max_side: int) -> Path:
+def _first_image_sizes(folders: Dict[int, Path]) -> Dict[int, Tuple[int, int]]:
+    """Factor -> size of the first image (by name) of each folder that holds images."""
+    return {f: image_size(list_images(d)[0]) for f, d in folders.items() if list_images(d)}
+
+
+def pick_images_dir(
+    folder: Path, images_subdir: Optional[str] = None, downscale_factor: Optional[int] = None,
+    max_side: int = DEFAULT_MAX_SIDE,
+) -> Path:
+    """The images folder of an LLFF or COLMAP scene: ``images_subdir`` when given, else the ``images/``
+    or ``images_N/`` folder :func:`choose_downscale_factor` picks."""
     if images_subdir is not None:
         return _require(folder / images_subdir, "The images folder", "Check --images-subdir.")
-    candidates = [d for d in folder.iterdir() if d.is_dir() and re.fullmatch(r"images(_\d+)?", d.name)]
-    candidates = [d for d in candidates if list_images(d)]
-    if not candidates:
+    folders = image_folders(folder)
+    factor = _pick_factor(_first_image_sizes(folders), downscale_factor, max_side, str(folder))
+    return folders[factor]
+
+
+def folder_masks(folder: Path, images_dir: Path, image_names: Sequence[str]) -> Optional[List[Path]]:
+    """The masks of an LLFF or COLMAP scene's images, as nerfstudio's COLMAP parser reads them: for the
+    image ``images[_N]/a/b.jpg``, ``masks_N/a/b.png`` (the copy downscaled alike) or else
+    ``masks/a/b.png`` (or the image's own file name there); None when the scene has no ``masks/`` or
+    ``masks_N/`` folder. 0 in a mask marks a pixel to ignore."""
+    factor = downscale_factor_of(images_dir.name) or 1
+    roots = [folder / f"masks_{factor}"] if factor > 1 else []
+    roots = [r for r in roots + [folder / "masks"] if r.is_dir()]
+    if not roots:
+        return None
+    found, missing = [], []
+    for name in image_names:
+        options = [r / Path(name).with_suffix(".png") for r in roots] + [r / name for r in roots]
+        path = next((p for p in options if p.is_file()), None)
+        found.append(path)
+        if path is None:
+            missing.append(name)
+    if missing:
         raise SparsePoseInputError(
-            f"The LLFF scene {folder} has poses_bounds.npy but no images/ or images_N/ folder with images.",
-            "Put the photos in images/ (or a downscaled copy in images_8/ etc.) next to poses_bounds.npy.",
+            f"{folder} has a masks folder ({roots[-1].name}/), but no mask for {', '.join(missing[:6])}"
+            + (f" and {len(missing) - 6} more" if len(missing) > 6 else "") + ".",
+            "Give every image a mask of its own name with .png (0 where a pixel is to be ignored, e.g. "
+            "masks/IMG_0001.png for images/IMG_0001.jpg), or move the masks folder away to use no masks.",
         )
-    sized = [(max(image_size(list_images(d)[0])), d) for d in candidates]
-    fitting = [s for s in sized if s[0] <= max_side]
-    return max(fitting)[1] if fitting else min(sized)[1]
+    return [p.resolve() for p in found]
 
 
-def read_llff(folder: Path, images_subdir: Optional[str] = None, max_side: int = 1600) -> PosedViews:
+def read_llff(
+    folder: Path, images_subdir: Optional[str] = None, downscale_factor: Optional[int] = None,
+    max_side: int = DEFAULT_MAX_SIDE,
+) -> PosedViews:
     """LLFF ``poses_bounds.npy``: rows of a 3x5 ``[R | C | hwf]`` (columns down, right, back) + near/far.
 
     ``hwf`` refers to the original capture; intrinsics are rescaled to the chosen images folder
-    (``images_subdir``, else the largest ``images*`` folder whose longer side is at most ``max_side``).
+    (``images_subdir``, else :func:`pick_images_dir`'s). Every image must have one size, of the
+    aspect ``hwf`` states (:func:`check_image_sizes`). Masks: :func:`folder_masks`.
     """
     folder = Path(folder)
     raw = np.load(folder / "poses_bounds.npy")
@@ -160,7 +356,7 @@ def read_llff(folder: Path, images_subdir: Optional[str] = None, max_side: int =
             f"{folder / 'poses_bounds.npy'} has shape {raw.shape}; LLFF expects (N, 17).",
             "Regenerate it with LLFF's imgs2poses.py, or use another pose format.",
         )
-    images_dir = _pick_llff_images_dir(folder, images_subdir, max_side)
+    images_dir = pick_images_dir(folder, images_subdir, downscale_factor, max_side)
     paths = list_images(images_dir)
     if len(paths) != raw.shape[0]:
         raise SparsePoseInputError(
@@ -171,6 +367,8 @@ def read_llff(folder: Path, images_subdir: Optional[str] = None, max_side: int =
     mats = raw[:, :15].reshape(-1, 3, 5)
     height0, width0, focal0 = mats[0, :, 4]
     sizes = _sizes(paths)
+    check_image_sizes([p.name for p in paths], sizes, f"The LLFF calibration ({folder / 'poses_bounds.npy'})",
+                      stated=np.array([width0, height0]), shared=True)
     scale = sizes[:, 0] / width0
     # LLFF columns are (down, right, back); OpenCV wants (right, down, forward).
     rot = np.stack([mats[:, :, 1], mats[:, :, 0], -mats[:, :, 2]], axis=-1)
@@ -188,23 +386,65 @@ def read_llff(folder: Path, images_subdir: Optional[str] = None, max_side: int =
         image_sizes=sizes,
         source_format="llff",
         depth_bounds=raw[:, 15:17].astype(np.float64),
+        mask_paths=folder_masks(folder, images_dir, [p.name for p in paths]),
     )
 
 
 # --------------------------------------------------------------------------------- blender/nerfstudio
 
 
-def _frame_image_path(folder: Path, file_path: str) -> Path:
-    path = (folder / file_path).resolve()
+def _existing_image(path: Path) -> Optional[Path]:
+    """``path`` when it is an image file, else ``path`` + an image suffix that exists (instant-ngp's
+    file_path entries may leave the suffix out), else None."""
     if path.suffix.lower() in IMAGE_SUFFIXES and path.exists():
         return path
-    for suffix in IMAGE_SUFFIXES:
-        candidate = path.with_name(path.name + suffix)
-        if candidate.exists():
-            return candidate
+    return next((c for c in (path.with_name(path.name + s) for s in IMAGE_SUFFIXES) if c.exists()), None)
+
+
+def downscaled_path(folder: Path, file_path: str, factor: int, prefix: str = "images") -> Path:
+    """nerfstudio's ``_get_fname``: ``folder / file_path`` at factor 1, else ``folder / f"{prefix}_{factor}"
+    / name`` (ns-process-data keeps one folder per factor, whatever folder ``file_path`` names)."""
+    return (folder / file_path) if factor == 1 else folder / f"{prefix}_{factor}" / PurePath(file_path).name
+
+
+def _frame_image_path(folder: Path, file_path: str, factor: int = 1) -> Path:
+    path = _existing_image(downscaled_path(folder, file_path, factor))
+    if path is None:
+        where = f" (read from images_{factor}/, as the dataset's images are)" if factor > 1 else ""
+        raise SparsePoseInputError(
+            f"The image {file_path!r}{where} listed in {folder}'s transforms file does not exist.",
+            "Fix the file_path entries or restore the missing image.",
+        )
+    return path.resolve()
+
+
+def _transforms_factor(folder: Path, file_path: str, requested: Optional[int], max_side: int) -> int:
+    """The downscale factor a transforms.json dataset is read at, from the images of its first frame
+    (``file_path`` itself and its copies in ``images_N/``)."""
+    candidates = {1: _existing_image(folder / file_path)}
+    for factor in image_folders(folder):
+        if factor > 1:
+            candidates[factor] = _existing_image(downscaled_path(folder, file_path, factor))
+    sizes = {f: image_size(p) for f, p in candidates.items() if p is not None}
+    if not sizes:
+        raise SparsePoseInputError(
+            f"The image {file_path!r} listed in {folder}'s transforms file does not exist, nor a downscaled copy "
+            "of it in an images_N/ folder.",
+            "Fix the file_path entries or restore the missing image (ns-process-data writes images/ and "
+            "images_2/, images_4/, images_8/ copies; any one of them is enough).",
+        )
+    return _pick_factor(sizes, requested, max_side, f"{folder}'s transforms file")
+
+
+def _frame_file(folder: Path, relative: str, factor: int, prefix: str, what: str, key: str) -> Path:
+    """A frame's mask or depth file: its copy downscaled alike (``masks_N/``, ``depths_N/``, nerfstudio's
+    folders) when there is one, else the file as listed (resized on load)."""
+    for path in ([downscaled_path(folder, relative, factor, prefix)] if factor > 1 else []) + [folder / relative]:
+        if path.is_file():
+            return path.resolve()
     raise SparsePoseInputError(
-        f"The image {file_path!r} listed in {folder}'s transforms file does not exist.",
-        "Fix the file_path entries or restore the missing image.",
+        f"The {what} {relative!r} listed as {key} in {folder}'s transforms file does not exist.",
+        f"Restore it, or remove the {key} entries from transforms.json.",
     )
 
 
@@ -277,12 +517,19 @@ def _transforms_lens(meta: dict, frame: dict, where: str) -> Tuple[str, np.ndarr
         ) from exc
 
 
-def read_nerfstudio_transforms(folder: Path) -> PosedViews:
+def read_nerfstudio_transforms(
+    folder: Path, downscale_factor: Optional[int] = None, max_side: int = DEFAULT_MAX_SIDE
+) -> PosedViews:
     """nerfstudio / instant-ngp ``transforms.json`` (OpenGL c2w; intrinsics and lens per frame or shared).
 
     Cameras: ``camera_model`` PINHOLE, OPENCV or OPENCV_FISHEYE (instant-ngp: ``is_fisheye``), distortion
     as ``k1``..``k4``, ``p1``, ``p2`` or nerfstudio's ``distortion_params``; ``fl_x`` or
-    ``camera_angle_x`` (``fl_y`` / ``camera_angle_y``, else ``fl_x``); ``w``/``h`` default to the image's.
+    ``camera_angle_x`` (``fl_y`` / ``camera_angle_y``, else ``fl_x``); ``w``/``h`` describe the images
+    the intrinsics are for (default: the image's size times the downscale factor). The images are read
+    from ``images_N/`` at the factor :func:`choose_downscale_factor` picks (``downscale_factor``, else the
+    largest within ``max_side``), with the intrinsics scaled to them. Per frame, ``mask_path`` (0 =
+    ignore) and ``depth_file_path`` (sensor depth, e.g. Record3D / Polycam through ns-process-data) are
+    kept, from ``masks_N/`` and ``depths_N/`` when those hold copies at the same factor.
     """
     folder = Path(folder)
     where = folder / "transforms.json"
@@ -290,15 +537,17 @@ def read_nerfstudio_transforms(folder: Path) -> PosedViews:
     frames = meta.get("frames", [])
     if not frames:
         raise SparsePoseInputError(f"{where} lists no frames.", "Add frames or point --data at another folder.")
+    factor = _transforms_factor(folder, frames[0]["file_path"], downscale_factor, max_side)
     names, paths, c2ws, intrs, sizes, lenses, coefficients = [], [], [], [], [], [], []
+    stated, masks, depths = [], [], []
     for frame in frames:
         def get(key: str, default=None, frame=frame):
             value = frame.get(key, meta.get(key, default))
             return None if value is None else float(value)
 
-        path = _frame_image_path(folder, frame["file_path"])
+        path = _frame_image_path(folder, frame["file_path"], factor)
         width, height = image_size(path)
-        described_w, described_h = get("w", width), get("h", height)
+        described_w, described_h = get("w", width * factor), get("h", height * factor)
         fl_x = get("fl_x")
         if fl_x is None and get("camera_angle_x") is not None:
             fl_x = 0.5 * described_w / np.tan(0.5 * get("camera_angle_x"))
@@ -318,11 +567,18 @@ def read_nerfstudio_transforms(folder: Path) -> PosedViews:
         c2ws.append(np.asarray(frame["transform_matrix"], dtype=np.float64) @ OPENGL_TO_OPENCV)
         intrs.append(_pinhole(fl_x * sx, fl_y * sy, cx * sx, cy * sy))
         sizes.append((width, height))
+        stated.append((described_w, described_h))
         lenses.append(lens)
         coefficients.append(params)
+        masks.append(_frame_file(folder, frame["mask_path"], factor, "masks", "mask", "mask_path") if "mask_path" in frame else None)
+        depths.append(_frame_file(folder, frame["depth_file_path"], factor, "depths", "depth map", "depth_file_path")
+                      if "depth_file_path" in frame else None)
+    check_image_sizes(names, np.array(sizes), str(where), stated=np.array(stated))
     c2ws = [np.concatenate([c, [[0, 0, 0, 1.0]]]) if c.shape[0] == 3 else c for c in c2ws]
     return PosedViews.from_lists(names, paths, intrs, c2ws, sizes, "nerfstudio", lens_models=lenses,
-                                 distortion=np.stack(coefficients))
+                                 distortion=np.stack(coefficients),
+                                 mask_paths=masks if any(m is not None for m in masks) else None,
+                                 depth_paths=depths if any(d is not None for d in depths) else None)
 
 
 # --------------------------------------------------------------------------------------------- colmap
@@ -364,10 +620,16 @@ def colmap_camera_lens(model: str, params: Sequence[float]) -> Optional[Tuple[np
     return _pinhole(fx, fy, cx, cy), lens, coefficients
 
 
-def read_colmap(folder: Path, model_dir: Optional[Path] = None, images_dir: Optional[Path] = None) -> PosedViews:
+def read_colmap(
+    folder: Path, model_dir: Optional[Path] = None, images_dir: Optional[Path] = None,
+    downscale_factor: Optional[int] = None, max_side: int = DEFAULT_MAX_SIDE,
+) -> PosedViews:
     """A COLMAP model read with pycolmap, one camera per image or shared, with its lens: SIMPLE_PINHOLE,
     PINHOLE, SIMPLE_RADIAL, RADIAL, OPENCV, FULL_OPENCV (k4..k6 zero), OPENCV_FISHEYE,
-    SIMPLE_RADIAL_FISHEYE, RADIAL_FISHEYE (see :func:`colmap_camera_lens`)."""
+    SIMPLE_RADIAL_FISHEYE, RADIAL_FISHEYE (see :func:`colmap_camera_lens`).
+
+    Images: ``images_dir``, else the ``images/`` or ``images_N/`` folder :func:`choose_downscale_factor`
+    picks, with the intrinsics scaled from the cameras' stated size; masks: :func:`folder_masks`."""
     import pycolmap
 
     folder = Path(folder)
@@ -376,10 +638,15 @@ def read_colmap(folder: Path, model_dir: Optional[Path] = None, images_dir: Opti
         raise SparsePoseInputError(
             f"No COLMAP model (sparse/0/images.bin or .txt) under {folder}.", "Run COLMAP's mapper first."
         )
-    images_dir = Path(images_dir) if images_dir is not None else folder / "images"
     recon = pycolmap.Reconstruction(str(model_dir))
     entries = sorted(recon.images.values(), key=lambda im: im.name)
-    names, paths, c2ws, intrs, sizes, lenses, coefficients = [], [], [], [], [], [], []
+    if images_dir is None and entries:
+        folders = image_folders(folder)
+        firsts = {f: d / entries[0].name for f, d in folders.items()}
+        sizes_at = {f: image_size(p) for f, p in firsts.items() if p.is_file()}
+        images_dir = folders[_pick_factor(sizes_at, downscale_factor, max_side, f"The COLMAP scene {folder}")]
+    images_dir = Path(images_dir) if images_dir is not None else folder / "images"
+    names, paths, c2ws, intrs, sizes, lenses, coefficients, stated = [], [], [], [], [], [], [], []
     for image in entries:
         camera = recon.cameras[image.camera_id]
         model = camera.model.name
@@ -403,12 +670,15 @@ def read_colmap(folder: Path, model_dir: Optional[Path] = None, images_dir: Opti
         c2ws.append(_world_to_cam_to_c2w(w2c[:3, :3], w2c[:3, 3]))
         intrs.append(np.diag([sx, sy, 1.0]) @ k)
         sizes.append((width, height))
+        stated.append((camera.width, camera.height))
         lenses.append(lens)
         coefficients.append(params)
     if not names:
         raise SparsePoseInputError(f"The COLMAP model in {model_dir} has no registered images.", "Re-run the mapper.")
+    check_image_sizes(names, np.array(sizes), f"The COLMAP model in {model_dir}", stated=np.array(stated))
     return PosedViews.from_lists(names, paths, intrs, c2ws, sizes, "colmap", lens_models=lenses,
-                                 distortion=np.stack(coefficients))
+                                 distortion=np.stack(coefficients),
+                                 mask_paths=folder_masks(folder, images_dir, [image.name for image in entries]))
 
 
 # --------------------------------------------------------------------------------------------- dtu
@@ -449,6 +719,7 @@ def read_dtu(
             "Each image (sorted by name) needs its world_mat_i; remove extra images or fix the file.",
         )
     sizes = _sizes(paths)
+    check_image_sizes([p.name for p in paths], sizes, f"The DTU calibration ({folder / 'cameras.npz'})", shared=True)
     intrs, c2ws = [], []
     for i, (width, height) in enumerate(sizes):
         k, c2w = _decompose_projection(cams[f"world_mat_{i}"][:3, :4].astype(np.float64))

@@ -36,16 +36,19 @@ def match_views_by_name(prior_names: List[str], prior_paths: List[Path], gt_name
     return out
 
 
-def evaluate_prior_poses(prior_dir: Path, gt_path: Path) -> Dict[str, object]:
+def evaluate_prior_poses(prior_dir: Path, gt_path: Path, downscale_factor: Optional[int] = None,
+                         max_image_side: int = 1600) -> Dict[str, object]:
     """Pose metrics of a prior against a posed dataset, over the views the prior was asked for
-    (its registered views plus those listed as unregistered)."""
+    (its registered views plus those listed as unregistered). ``downscale_factor`` / ``max_image_side``
+    pick the dataset's ``images_N/`` folder as the dataparser does (focal errors are relative to the
+    image size, so any of its folders gives the same metrics)."""
     from sparsepose_method.data.scene_readers import read_posed_views
     from sparsepose_method.eval.pose_metrics import focal_error, pose_metrics
     from sparsepose_method.frontend.scene_prior import load_prior
 
     start = time.perf_counter()
     prior = load_prior(prior_dir, verify_images=False)
-    gt = read_posed_views(Path(gt_path))
+    gt = read_posed_views(Path(gt_path), downscale_factor=downscale_factor, max_side=max_image_side)
     wanted = list(prior.names) + list(prior.unregistered)
     wanted_paths = [Path(prior.images_dir) / n for n in wanted]
     match = match_views_by_name(wanted, wanted_paths, gt.names, gt.image_paths)
@@ -85,10 +88,14 @@ def eval_poses_entrypoint(argv: Optional[List[str]] = None) -> int:
     parser.add_argument("--prior", type=Path, required=True, help="prior folder written by sparsepose-estimate")
     parser.add_argument("--gt", type=Path, required=True, help="posed dataset (LLFF, Blender, transforms.json, COLMAP, DTU, Middlebury)")
     parser.add_argument("--json", type=Path, required=True, help="output JSON file (never overwritten)")
+    parser.add_argument("--downscale-factor", type=int, default=None,
+                        help="read the ground truth's images from images_N/ (default: the largest images/ or "
+                             "images_N/ folder within --max-image-side), as ns-train's --downscale-factor")
+    parser.add_argument("--max-image-side", type=int, default=1600, help="see --downscale-factor")
     args = parser.parse_args(argv)
     if args.json.exists():
         raise SparsePoseInputError(f"{args.json} already exists.", "Choose a new file name; existing files are never overwritten.")
-    metrics = evaluate_prior_poses(args.prior, args.gt)
+    metrics = evaluate_prior_poses(args.prior, args.gt, args.downscale_factor, args.max_image_side)
     args.json.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{args.json.name}.", dir=args.json.parent)
     with os.fdopen(fd, "w") as handle:

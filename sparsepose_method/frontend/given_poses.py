@@ -23,14 +23,16 @@ from sparsepose_method.frontend.sfm import triangulate_with_poses
 
 
 def run_given(paths, images, hashes, settings: FrontendSettings, progress, seconds: Dict[str, float]) -> ScenePrior:
-    from sparsepose_method.data.scene_readers import read_posed_views
+    from sparsepose_method.data.scene_readers import downscale_factor_of, read_posed_views
 
     images_dir = Path(paths[0]).parent
     candidates = [Path(settings.given_poses)] if settings.given_poses else [images_dir, images_dir.parent]
+    # The dataset's cameras for the copies these photos are (images_4/ -> factor 4), whatever it has else.
+    factor = downscale_factor_of(images_dir.name)
     views, errors = None, []
     for folder in candidates:
         try:
-            views = read_posed_views(folder)
+            views = read_posed_views(folder, downscale_factor=factor)
             break
         except SparsePoseInputError as exc:
             errors.append(str(exc))

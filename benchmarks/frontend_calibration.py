@@ -1,29 +1,32 @@
 """Calibration set of the front end's verdict: is "reliable" said only when the cameras are right?
 
-    python benchmarks/frontend_calibration.py [--data ../shared/data] [--only SUBSTRING] [--fresh]
+    python benchmarks/frontend_calibration.py [--data ../shared/data] [--only SUBSTRING] [--fresh] [--before REV]
 
-Cases come from every shared scene (``sparsepose_method.eval.splits``: the five paper scenes and the
-three phone captures) and from variants made of them on the fly in a temporary folder (nothing under
-``--data`` is written):
+Cases come from every shared scene (``sparsepose_method.eval.splits``: the five paper scenes, the
+three phone walks and the two EXIF captures) and from variants made of them on the fly in a temporary
+folder (nothing under ``--data`` is written):
 
 - view sets: the standard 3-view split, other 3-view sets at a short and a wide baseline, 4 and 6
   spread-out views;
-- photos cropped (centre square; 75% of the longer side, off centre) and resized to half; the phone
+- photos cropped (centre square; 75% of the longer side, off centre) and resized to half; the
   captures' and DTU's frames also resized to 720 px on the longer side (a common download and export
   size; between 512 and 800 px SIFT upsamples them), every view set;
 - EXIF as a camera writes it (``FocalLengthIn35mmFilm`` from the reference focal, rounded to a whole
   millimetre as cameras do, and ``PixelX/YDimension``) on scenes that have none, then stripped, kept
   stale after a crop, rewritten by an editor after a crop (``PixelX/YDimension`` = the crop), or
-  kept after a resize; horns' own iPhone EXIF the same ways;
+  kept after a resize; horns' own iPhone EXIF and the EXIF captures' own tags (a DSLR frame cropped to
+  a square, a 20:9 phone frame) the same ways, and held on request (``--fix-focal``);
 - wrong on purpose: views of two different scenes, and a focal given 20% off and held fixed.
 
 For each case the classical backend's cameras (poses only, :func:`~sparsepose_method.frontend.api.estimate_poses`)
 are compared with the reference: **accurate** = every view placed, RRA@5 and RTA@5 100%, focal within
 5% (cases wrong on purpose are never accurate). The verdict is ``reliable``, ``unreliable`` or ``error``
 (the front end refused with a message). The stated focal interval (``focal +-x%``) is checked for
-containing the reference focal. Each case's row is appended to the CSV as it finishes and a finished
-case is skipped when the command runs again (``--fresh`` starts over); the Markdown table is
-rewritten from the CSV at the end.
+containing the reference focal. Each case's row, with the verdict's evidence, is appended to the CSV
+as it finishes and a finished case is skipped when the command runs again (``--fresh`` starts over);
+the Markdown report is rewritten from the CSV at the end: the verdict **leave one scene out** (its
+tuned thresholds chosen again for each scene on the other scenes' cases, :func:`leave_one_scene_out`),
+per scene and in total, beside this run's in-sample verdict and the table committed at ``--before``.
 
 Writes ``benchmarks/results/frontend_calibration.csv`` and ``.md``.
 """
@@ -33,6 +36,9 @@ from __future__ import annotations
 import argparse
 import csv
 import dataclasses
+import itertools
+import json
+import subprocess
 import datetime as dt
 import math
 import shlex
@@ -79,6 +85,8 @@ class Case:
     """Views of a second scene mixed in (wrong on purpose)."""
     focal_factor: Optional[float] = None
     """Give the reference focal times this with ``--fix-focal`` (wrong on purpose when != 1)."""
+    fix_exif: bool = False
+    """Hold the photos' EXIF focal (``--fix-focal`` without ``--focal``)."""
     notes: str = ""
     tags: List[str] = field(default_factory=list)
 
@@ -117,7 +125,9 @@ def view_sets(scene: str, data: Path) -> Dict[str, Tuple[str, ...]]:
     return out
 
 
-SCENES = ("fern", "horns", "lego", "dtu_scan24", "temple", "fox", "beer_can", "wooden_bird")
+SCENES = ("fern", "horns", "lego", "dtu_scan24", "temple", "fox", "beer_can", "wooden_bird", "ethiopian_head", "kangaroo")
+EXIF_CAPTURES = ("ethiopian_head", "kangaroo")
+"""The captures whose photos carry their own EXIF focal (``shared/data/README.md``)."""
 
 
 def build_cases(data: Path) -> List[Case]:
@@ -132,7 +142,7 @@ def build_cases(data: Path) -> List[Case]:
         cases.append(Case(f"{scene}/crop-square", scene, std, "crop-square", tags=["crop"]))
         cases.append(Case(f"{scene}/crop-band", scene, std, "crop-band", tags=["crop"]))
         cases.append(Case(f"{scene}/resize-half", scene, std, "resize-half", tags=["resize"]))
-    for scene in ("dtu_scan24", "fox", "beer_can", "wooden_bird"):
+    for scene in ("dtu_scan24", "fox", "beer_can", "wooden_bird") + EXIF_CAPTURES:
         for set_name, names in sets[scene].items():
             if len(set(names)) >= 3:
                 cases.append(Case(f"{scene}/{set_name}-720", scene, names, "resize-720", tags=["resize", "views"]))
@@ -146,8 +156,15 @@ def build_cases(data: Path) -> List[Case]:
     for scene in ("fern", "fox", "wooden_bird"):
         std = sets[scene]["standard"]
         cases.append(Case(f"{scene}/exif-crop-square-rewritten", scene, std, "crop-square", "rewritten", tags=["exif", "crop"]))
+    # The EXIF captures' own tags: stripped, held on request (--fix-focal), rewritten by an editor after a crop.
+    for scene in EXIF_CAPTURES:
+        std = sets[scene]["standard"]
+        cases.append(Case(f"{scene}/exif-strip", scene, std, exif="strip", tags=["exif"]))
+        cases.append(Case(f"{scene}/exif-fix-focal", scene, std, fix_exif=True, tags=["exif"]))
+        cases.append(Case(f"{scene}/exif-crop-band-rewritten", scene, std, "crop-band", "rewritten", tags=["exif", "crop"]))
     std = sets["horns"]["standard"]
     cases.append(Case("horns/exif-strip", "horns", std, exif="strip", tags=["exif"]))
+    cases.append(Case("horns/exif-fix-focal", "horns", std, fix_exif=True, tags=["exif"]))
     cases.append(Case("horns/exif-crop-band-rewritten", "horns", std, "crop-band", "rewritten", tags=["exif", "crop"]))
     cases.append(Case("horns/exif-crop-square-rewritten", "horns", std, "crop-square", "rewritten", tags=["exif", "crop"]))
     cases.append(Case("horns/six-crop-square", "horns", sets["horns"]["six"], "crop-square", tags=["crop", "views"]))
@@ -249,6 +266,8 @@ def make_photos(case: Case, gt: PosedViews, folder: Path, prefix: str = "") -> T
 
 
 def run_case(case: Case, data: Path, radial: bool = True) -> Dict[str, object]:
+    from PIL import Image
+
     from sparsepose_method.frontend.api import FrontendSettings, estimate_poses
 
     views = all_views(case.scene, data)
@@ -259,6 +278,7 @@ def run_case(case: Case, data: Path, radial: bool = True) -> Dict[str, object]:
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp)
         paths, ref_k = make_photos(case, gt, folder)
+        photo_sizes = [Image.open(path).size for path in paths]
         if case.other_scene is not None:
             other = all_views(case.other_scene[0], data)
             extra = other.subset([other.index_of(n) for n in case.other_scene[1]])
@@ -266,6 +286,8 @@ def run_case(case: Case, data: Path, radial: bool = True) -> Dict[str, object]:
             paths += more
         settings = FrontendSettings(backend="classical", allow_partial=True)
         settings.radial.enabled = radial
+        if case.fix_exif:
+            settings.exif_focal = "fix"
         if case.focal_factor is not None:
             # FrontendSettings' focal is in pixels of the photos as written.
             settings.sfm = dataclasses.replace(settings.sfm, focal=float(ref_k[0, 0, 0]) * case.focal_factor, fix_focal=True)
@@ -289,6 +311,7 @@ def run_case(case: Case, data: Path, radial: bool = True) -> Dict[str, object]:
     metrics = pose_metrics(est, gt.cam_to_world, registered)
     focal_est = np.array([poses.intrinsics[j][0, 0] for j, i in enumerate(poses.placed) if i < n])
     focal_ref = ref_k[placed, 0, 0]
+    longer_sides = np.array([max(photo_sizes[i]) for i in placed], dtype=float)
     focal_err = float(np.median(focal_est / focal_ref - 1)) if len(placed) else None
     half = (quality.get("evidence") or {}).get("focal_interval_half_width")
     accurate = (not case.wrong_on_purpose and registered.all() and metrics["rra@5"] >= 1 - 1e-9
@@ -312,6 +335,11 @@ def run_case(case: Case, data: Path, radial: bool = True) -> Dict[str, object]:
         held_focal_fit_ratio=(quality.get("evidence") or {}).get("held_focal_fit_ratio"),
         profile_half_width=(quality.get("evidence") or {}).get("focal_profile_half_width"),
         radial_k1=(quality.get("radial") or {}).get("k1") if (quality.get("radial") or {}).get("kept") else None,
+        median_view_rotation_deg=(quality.get("evidence") or {}).get("median_view_rotation_deg"),
+        reference_focal_relative=round(float(np.median(focal_ref / longer_sides)), 5) if len(placed) else None,
+        rotations_accurate=bool(not case.wrong_on_purpose and registered.all() and metrics["rra@5"] >= 1 - 1e-9
+                                and metrics["rta@5"] >= 1 - 1e-9),
+        evidence=json.dumps(quality.get("evidence") or {}, sort_keys=True) if quality.get("pose_method") == "features" else "",
         **focal_start_stats((quality.get("evidence") or {}).get("focal_starts"), (quality.get("evidence") or {}).get("chosen_start_focal_relative")),
     )
     return row
@@ -323,9 +351,9 @@ def focal_start_stats(starts: Optional[List[List[float]]], chosen: Optional[floa
     observations that a start ending more than 5% away explains (empty without starts)."""
     if not starts or chosen is None:
         return {"starts_agreeing": None, "far_start_best_fraction": None}
-    best = max((n for f, n in starts if abs(f - chosen) <= 1e-4), default=None)
-    agreeing = sum(abs(math.log(f / chosen)) <= math.log(1.02) for f, _ in starts)
-    far = [n for f, n in starts if abs(math.log(f / chosen)) >= math.log(1.05)]
+    best = max((n for f, n, *_ in starts if abs(f - chosen) <= 1e-4), default=None)
+    agreeing = sum(abs(math.log(f / chosen)) <= math.log(1.02) for f, *_ in starts)
+    far = [n for f, n, *_ in starts if abs(math.log(f / chosen)) >= math.log(1.05)]
     return {"starts_agreeing": f"{agreeing}/{len(starts)}", "far_start_best_fraction": round(max(far) / best, 4) if far and best else None}
 
 
@@ -333,7 +361,7 @@ COLUMNS = ["case", "scene", "views", "edit", "exif", "wrong_on_purpose", "verdic
            "rra15", "max_rotation_error_deg", "focal_error", "focal_half_width", "interval_contains", "focal_reliable",
            "pose_method", "focal_source", "seconds", "reasons", "points_in_3_views", "min_observations_per_view",
            "pairs_checked", "held_focal_fit_ratio", "profile_half_width", "radial_k1", "starts_agreeing",
-           "far_start_best_fraction"]
+           "far_start_best_fraction", "median_view_rotation_deg", "reference_focal_relative", "rotations_accurate", "evidence"]
 
 
 def read_rows(path: Path) -> List[Dict[str, str]]:
@@ -372,17 +400,19 @@ def summarize(rows: List[Dict[str, str]]) -> Dict[str, object]:
     return out
 
 
-def write_markdown(rows: List[Dict[str, str]], path: Path, command: str, started: str) -> str:
+def write_markdown(rows: List[Dict[str, str]], path: Path, command: str, started: str,
+                   before: Optional[List[Dict[str, str]]] = None, before_revision: str = "") -> str:
     s = summarize(rows)
     wrong_reliable = [r for r in rows if r["accurate"] != "True" and r["verdict"] == "reliable"]
     lines = [
-        "# Front-end verdict calibration (issue 26)", "",
+        "# Front-end verdict calibration (issues 26, 37)", "",
         "```", f"command: {command}", f"machine: {cpu_model()}", f"date: {started}", "```", "",
-        f"{s['cases']} cases from the eight shared scenes and variants made of them (see the script's docstring). "
+        f"{s['cases']} cases from the {len({r['scene'] for r in rows})} shared scenes and variants made of them (see the script's docstring). "
         "**accurate** = every view placed, RRA@5 and RTA@5 100% and the focal within 5% of the reference "
         "(the captures' references are COLMAP on all frames); cases wrong on purpose (two scenes mixed, a focal "
         "20-25% off held fixed) are never accurate. **error** = the front end refused with a message.", "",
-        "## Confusion table", "",
+        *(loso_markdown(rows, before or [], before_revision) if any(r.get("evidence") for r in rows) else []),
+        "## Confusion table, in sample (the default thresholds, chosen on all these scenes)", "",
         "| | reliable | unreliable | error |", "|---|---|---|---|",
         f"| accurate | {s[(True, 'reliable')]} | {s[(True, 'unreliable')]} | {s[(True, 'error')]} |",
         f"| not accurate | **{s[(False, 'reliable')]}** | {s[(False, 'unreliable')]} | {s[(False, 'error')]} |", "",
@@ -422,6 +452,210 @@ def write_markdown(rows: List[Dict[str, str]], path: Path, command: str, started
     return text
 
 
+# ------------------------------------------------------------------------------ leave one scene out
+
+
+TUNED: Dict[str, Tuple[float, ...]] = {
+    "focal_model_error": (0.04, 0.02, 0.01, 0.0),
+    "max_rotation_per_focal_step_deg": (1.0, 1.5, 2.0, 3.0),
+    "min_view_rotation_for_focal_deg": (15.0, 10.0, 5.0, 0.0),
+    "max_exif_disagreement": (0.05, 0.1, 0.2),
+    "min_points_in_3_views": (45, 30, 15),
+    "max_pair_disagreement_deg": (3.0, 5.0, 8.0),
+    "held_focal_min_fit": (0.99, 0.97, 0.95),
+    "rival_explained_fraction": (0.95, 0.97, 0.99),
+}
+"""The verdict's thresholds that were chosen from measurements (``ReliabilitySettings``), and the values
+the leave-one-scene-out selection may pick for each (the default among them), strictest first."""
+
+COVERAGE = 0.95
+"""Fewest share of the stated focal intervals that must contain the reference on the training scenes."""
+
+RULE_THRESHOLD = {"loop": "min_points_in_3_views", "held_focal": "held_focal_min_fit", "rival_focal": "rival_explained_fraction",
+                  "focal_interval": "focal_model_error", "focal_tradeoff": "max_rotation_per_focal_step_deg",
+                  "translation_only": "min_view_rotation_for_focal_deg", "exif_disagrees": "max_exif_disagreement",
+                  "pair_disagreement": "max_pair_disagreement_deg"}
+"""Which threshold each rule of :func:`~sparsepose_method.frontend.reliability.verdict_reasons` reads; the
+rules not listed read fixed thresholds (the reprojection error, the triangulation angle, observations
+per view, views placed)."""
+
+
+def rule_table(rows: List[Dict[str, str]]) -> Dict[str, object]:
+    """Each rule re-applied to each case's recorded evidence at every value of :data:`TUNED`, and what
+    the case's accuracy is with the focal the front end keeps.
+
+    Returns a dict of arrays over the ``R`` rows: ``passes[name]`` ``(R, V)`` bool, the rules reading
+    threshold ``name`` pass at its ``v``-th value (``focal_passes``: those that doubt the focal);
+    ``fixed_ok`` / ``fixed_focal_ok`` ``(R,)``: the rules with fixed thresholds pass (False for rows
+    without evidence: silhouettes, refusals); ``accurate`` / ``error`` as recorded, and
+    ``accurate_trusted`` / ``error_trusted``: with the matches' own focal (``focal_matches_relative``
+    against the reference), what the front end keeps where it trusts the focal; ``recorded_focal_ok``.
+    """
+    from sparsepose_method.frontend.reliability import ReliabilitySettings, stated_half_width, verdict_reasons
+
+    n = len(rows)
+    out = {"passes": {k: np.ones((n, len(v)), dtype=bool) for k, v in TUNED.items()},
+           "focal_passes": {k: np.ones((n, len(v)), dtype=bool) for k, v in TUNED.items()},
+           "fixed_ok": np.zeros(n, dtype=bool), "fixed_focal_ok": np.zeros(n, dtype=bool),
+           "accurate": np.array([r["accurate"] == "True" for r in rows]),
+           "error": np.array([float(r["focal_error"]) if r["focal_error"] not in ("", None) else np.nan for r in rows]),
+           "recorded_focal_ok": np.array([r["focal_reliable"] == "True" for r in rows]),
+           "profile": np.full(n, np.nan), "self_calibrated": np.zeros(n, dtype=bool)}
+    out["accurate_trusted"], out["error_trusted"] = out["accurate"].copy(), out["error"].copy()
+    out["contains"] = np.zeros((n, len(TUNED["focal_model_error"])), dtype=bool)
+    for r, row in enumerate(rows):
+        if not row.get("evidence"):
+            continue
+        evidence = json.loads(row["evidence"])
+        found = verdict_reasons(evidence, ReliabilitySettings())
+        fixed = [f for f in found if f["rule"] not in RULE_THRESHOLD]
+        out["fixed_ok"][r] = not fixed
+        out["fixed_focal_ok"][r] = not any(f["focal"] for f in fixed)
+        out["self_calibrated"][r] = evidence.get("focal_mode") == "self-calibrated"
+        if evidence.get("focal_profile_half_width") is not None:
+            out["profile"][r] = evidence["focal_profile_half_width"]
+        matches = evidence.get("focal_matches_relative")
+        if matches is not None and row.get("reference_focal_relative") and row["focal_reliable"] != "True":
+            out["error_trusted"][r] = matches / float(row["reference_focal_relative"]) - 1
+            out["accurate_trusted"][r] = row["rotations_accurate"] == "True" and abs(out["error_trusted"][r]) <= 0.05
+        error = out["error_trusted"][r] if row["focal_reliable"] != "True" else out["error"][r]
+        for v, model_error in enumerate(TUNED["focal_model_error"]):
+            if math.isfinite(out["profile"][r]) and math.isfinite(error):
+                out["contains"][r, v] = (abs(math.log1p(error))
+                                         <= math.log1p(stated_half_width(out["profile"][r], model_error)) + 1e-9)
+        for name, values in TUNED.items():
+            for v, value in enumerate(values):
+                fired = [f for f in verdict_reasons(evidence, ReliabilitySettings(**{name: value}))
+                         if RULE_THRESHOLD.get(f["rule"]) == name]
+                out["passes"][name][r, v] = not fired
+                out["focal_passes"][name][r, v] = not any(f["focal"] for f in fired)
+    return out
+
+
+def replayed_outcome(table: Dict[str, object], choice: Dict[str, int]) -> Tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """``(reliable, accurate, stated, contains)`` ``(R,)`` of every case under thresholds ``choice`` (name
+    -> index into :data:`TUNED`): the verdict, the accuracy (where the replayed verdict trusts a focal the
+    recorded run doubted and then weighed against a prior, with the matches' own focal: what the front
+    end would then have kept), whether a focal interval is stated (reliable, self-calibrated, profiled)
+    and whether it contains the reference (the profile's half width with ``focal_model_error``)."""
+    reliable, focal_ok = table["fixed_ok"].copy(), table["fixed_focal_ok"].copy()
+    for name, v in choice.items():
+        reliable &= table["passes"][name][:, v]
+        focal_ok &= table["focal_passes"][name][:, v]
+    trusted = focal_ok & ~table["recorded_focal_ok"]
+    accurate = np.where(trusted, table["accurate_trusted"], table["accurate"])
+    stated = reliable & table["self_calibrated"] & np.isfinite(table["profile"])
+    return reliable, accurate, stated, stated & table["contains"][:, choice["focal_model_error"]]
+
+
+def choose_thresholds(table: Dict[str, object], train: np.ndarray) -> Dict[str, int]:
+    """The thresholds chosen on the ``train`` rows alone: among the settings of :data:`TUNED` that call
+    no inaccurate training case reliable and whose stated intervals contain the reference on at least
+    :data:`COVERAGE` of the training cases that state one, the one calling most accurate training cases
+    reliable (ties: the fewest grid steps from the defaults, then the stricter: lower indices)."""
+    from sparsepose_method.frontend.reliability import ReliabilitySettings
+
+    default = {k: TUNED[k].index(getattr(ReliabilitySettings(), k)) for k in TUNED}
+    best, best_key = None, None
+    for combo in itertools.product(*(range(len(v)) for v in TUNED.values())):
+        choice = dict(zip(TUNED, combo))
+        reliable, accurate, stated, contains = replayed_outcome(table, choice)
+        if (reliable & ~accurate & train).any() or (contains & train).sum() < COVERAGE * (stated & train).sum():
+            continue
+        key = (int((reliable & accurate & train).sum()), -sum(abs(choice[k] - default[k]) for k in TUNED), -sum(combo))
+        if best_key is None or key > best_key:
+            best, best_key = choice, key
+    return best
+
+
+def leave_one_scene_out(rows: List[Dict[str, str]]) -> Dict[str, object]:
+    """Every scene's cases scored with thresholds chosen on the other scenes' cases (all variants of a
+    scene leave together, :func:`choose_thresholds`): ``{"reliable", "accurate", "stated", "contains"
+    (R,), "choices": {scene: {name: value}}}``."""
+    table = rule_table(rows)
+    scenes = np.array([r["scene"] for r in rows])
+    n = len(rows)
+    out = {key: np.zeros(n, dtype=bool) for key in ("reliable", "accurate", "stated", "contains")}
+    out["choices"] = {}
+    for scene in dict.fromkeys(scenes):
+        held = scenes == scene
+        choice = choose_thresholds(table, ~held)
+        out["choices"][scene] = {k: TUNED[k][v] for k, v in choice.items()}
+        for key, values in zip(("reliable", "accurate", "stated", "contains"), replayed_outcome(table, choice)):
+            out[key][held] = values[held]
+    return out
+
+
+def scene_counts(rows, reliable: np.ndarray, accurate: np.ndarray) -> Dict[str, Dict[str, int]]:
+    """Per scene (and ``total``): cases, accurate and reliable, accurate and not, wrong and reliable,
+    wrong and not (refusals included), refusals."""
+    out: Dict[str, Dict[str, int]] = {}
+    for k, row in enumerate(rows):
+        for key in (row["scene"], "total"):
+            c = out.setdefault(key, {"cases": 0, "acc_rel": 0, "acc_unrel": 0, "wrong_rel": 0, "wrong_unrel": 0, "error": 0})
+            c["cases"] += 1
+            c["error"] += row["verdict"] == "error"
+            c[("acc" if accurate[k] else "wrong") + ("_rel" if reliable[k] else "_unrel")] += 1
+    return out
+
+
+def previous_rows(revision: str) -> List[Dict[str, str]]:
+    """The calibration CSV as committed at ``revision`` (empty where git has none)."""
+    try:
+        text = subprocess.run(["git", "show", f"{revision}:benchmarks/results/frontend_calibration.csv"], cwd=ROOT,
+                              capture_output=True, text=True, check=True).stdout
+    except (OSError, subprocess.CalledProcessError):
+        return []
+    return list(csv.DictReader(text.splitlines()))
+
+
+def loso_markdown(rows: List[Dict[str, str]], before: List[Dict[str, str]], before_revision: str) -> List[str]:
+    """The leave-one-scene-out section of the report: per scene and in total, next to the in-sample
+    verdict of this run and the committed table of ``before_revision``."""
+    result = leave_one_scene_out(rows)
+    in_sample = np.array([r["verdict"] == "reliable" for r in rows])
+    recorded_accurate = np.array([r["accurate"] == "True" for r in rows])
+    now = scene_counts(rows, in_sample, recorded_accurate)
+    loso = scene_counts(rows, result["reliable"], result["accurate"])
+    old = scene_counts(before, np.array([r["verdict"] == "reliable" for r in before]),
+                       np.array([r["accurate"] == "True" for r in before])) if before else {}
+    lines = ["## Leave one scene out", "",
+             "Every threshold of `ReliabilitySettings` that was chosen from measurements (`TUNED` in the script: "
+             + ", ".join(f"`{k}` {'/'.join(f'{v:g}' for v in vals)}" for k, vals in TUNED.items())
+             + ") is chosen again for each scene on the other scenes' cases alone (all variants of a scene leave "
+             "together): the setting that calls no inaccurate case of the other scenes reliable and most of their "
+             "accurate ones reliable (ties: nearest the defaults, then the stricter). That scene's cases are then "
+             "scored with it, from the evidence each case recorded (`evidence` in the CSV; "
+             "`sparsepose_method.frontend.reliability.verdict_reasons` is the verdict's own code). Where the "
+             "replayed verdict trusts a focal the run doubted, the case is scored with the matches' own focal.", "",
+             f"| scene | cases | LOSO: accurate + reliable | accurate, unreliable | **wrong + reliable** | wrong, unreliable "
+             f"| in-sample (defaults): accurate + reliable | wrong + reliable | before ({before_revision}): cases | accurate + reliable | wrong + reliable |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for scene in list(dict.fromkeys(r["scene"] for r in rows)) + ["total"]:
+        c, i, o = loso[scene], now[scene], old.get(scene)
+        label = "**total**" if scene == "total" else scene
+        before_cells = f"{o['cases']} | {o['acc_rel']} | {o['wrong_rel']}" if o else "0 | - | -"
+        lines.append(f"| {label} | {c['cases']} | {c['acc_rel']} | {c['acc_unrel']} | **{c['wrong_rel']}** | {c['wrong_unrel']} "
+                     f"| {i['acc_rel']} | {i['wrong_rel']} | {before_cells} |")
+    wrong = [r["case"] for k, r in enumerate(rows) if result["reliable"][k] and not result["accurate"][k]]
+    stated, contains = int(result["stated"].sum()), int(result["contains"].sum())
+    lines += ["", f"Wrong and reliable, leave one scene out: **{len(wrong)}**" + (f" ({', '.join(wrong)})" if wrong else "") + ".", "",
+              f"Focal interval, leave one scene out: stated on {stated} cases (reliable, self-calibrated), containing the "
+              f"reference on {contains} ({100 * contains / max(stated, 1):.0f}%).", "",
+              "Thresholds chosen per left-out scene (the defaults: "
+              + ", ".join(f"`{k}` {getattr(_defaults(), k):g}" for k in TUNED) + "):", "",
+              "| left out | " + " | ".join(f"`{k}`" for k in TUNED) + " |", "|---|" + "---|" * len(TUNED)]
+    for scene, choice in result["choices"].items():
+        lines.append(f"| {scene} | " + " | ".join(f"{v:g}" for v in choice.values()) + " |")
+    return lines + [""]
+
+
+def _defaults():
+    from sparsepose_method.frontend.reliability import ReliabilitySettings
+
+    return ReliabilitySettings()
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--data", type=Path, default=ROOT.parent / "shared" / "data")
@@ -429,6 +663,7 @@ def main() -> None:
     parser.add_argument("--radial", choices=["on", "off"], default="on", help="the front end's radial lens term (A/B)")
     parser.add_argument("--fresh", action="store_true", help="start over (the CSV is moved aside, not deleted)")
     parser.add_argument("--out", type=Path, default=RESULTS / "frontend_calibration")
+    parser.add_argument("--before", default="b7cf077", help="git revision whose committed table is shown beside this one")
     args = parser.parse_args()
     csv_path, md_path = args.out.with_suffix(".csv"), args.out.with_suffix(".md")
     if args.fresh and csv_path.exists():
@@ -449,7 +684,7 @@ def main() -> None:
     order = {c.name: k for k, c in enumerate(build_cases(args.data))}
     rows.sort(key=lambda r: order.get(r["case"], 10**6))
     command = "python benchmarks/frontend_calibration.py" + "".join(f" {shlex.quote(a)}" for a in sys.argv[1:])
-    text = write_markdown(rows, md_path, command, started)
+    text = write_markdown(rows, md_path, command, started, previous_rows(args.before), args.before)
     print(text.split("## Cases")[0])
     main_csv = RESULTS / "frontend_calibration.csv"
     if args.radial == "off" and main_csv.exists() and csv_path != main_csv:

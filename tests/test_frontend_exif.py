@@ -98,22 +98,40 @@ def fern_with_exif(tmp_path_factory):
     return split, paths, f35
 
 
-def test_classical_backend_holds_the_exif_focal(fern_with_exif):
+def test_classical_backend_holds_the_exif_focal_only_when_asked(fern_with_exif):
+    """By default the EXIF focal is a start and a prior of the self-calibration, not held (issue 37); with
+    --fix-focal (``exif_focal="fix"``) it is held fixed."""
     split, paths, f35 = fern_with_exif
     fast = DenseSettings(max_side=96, num_depths=16)
     messages = []
-    prior = estimate_prior(paths, FrontendSettings(backend="classical", dense=fast), progress=messages.append)
+    prior = estimate_prior(paths, FrontendSettings(backend="classical", dense=fast, exif_focal="fix"), progress=messages.append)
     w, h = (int(x) for x in split.image_sizes[0])
     np.testing.assert_allclose(prior.intrinsics[:, 0, 0], focal_relative_from_35mm(f35, w, h) * w, rtol=1e-9)
     assert prior.quality["focal_source"] == f"EXIF FocalLengthIn35mmFilm {f35} mm, fixed"
     assert any("held fixed" in m for m in messages)
     metrics = pose_metrics(prior.cam_to_world, split.cam_to_world)
     assert metrics["rra@5"] == 1.0 and metrics["rta@5"] == 1.0
+    as_prior = estimate_prior(paths, FrontendSettings(backend="classical", dense=fast), progress=None)
+    assert as_prior.quality["focal_source"].startswith("self-calibrated from the EXIF focal")
+    assert as_prior.quality["evidence"]["exif_focals_relative"] == [pytest.approx(focal_relative_from_35mm(f35, w, h), abs=1e-4)]
+    assert as_prior.quality["evidence"]["focal_mode"] == "self-calibrated"
     ignored = estimate_prior(paths, FrontendSettings(backend="classical", dense=fast, exif_focal="ignore"), progress=None)
     # Where the focal came from first; then what the verdict did with it (fern: a rival basin, see
     # test_frontend_reliability).
     assert ignored.quality["focal_source"].split("; ")[0] == "self-calibrated (EXIF ignored)"
-    assert not np.allclose(ignored.intrinsics[:, 0, 0], prior.intrinsics[:, 0, 0])
+    assert "exif_focals_relative" not in ignored.quality["evidence"]  # neither a start nor the prior
+
+
+def test_fix_focal_without_a_focal_holds_the_exif_focal():
+    from sparsepose_method.frontend.settings import set_known_focal
+
+    settings = FrontendSettings()
+    assert settings.exif_focal == "refine"
+    set_known_focal(settings, None, True)
+    assert settings.exif_focal == "fix" and settings.sfm.focal is None
+    ignoring = FrontendSettings(exif_focal="ignore")
+    with pytest.raises(SparsePoseInputError, match="--fix-focal needs --focal, or the photos' EXIF focal"):
+        set_known_focal(ignoring, None, True)
 
 
 def test_estimate_cli_rejects_bad_focal_options(tmp_path, fern_dir):
@@ -121,7 +139,7 @@ def test_estimate_cli_rejects_bad_focal_options(tmp_path, fern_dir):
 
     base = [str(fern_dir / "images_8"), "-o", str(tmp_path / "prior"), "--views", "1", "10", "19"]
     with pytest.raises(SparsePoseInputError, match="--fix-focal needs --focal"):
-        estimate_entrypoint(base + ["--fix-focal"])
+        estimate_entrypoint(base + ["--fix-focal", "--exif-focal", "ignore"])
     for bad in ("-3", "0"):
         with pytest.raises(SparsePoseInputError, match="positive"):
             estimate_entrypoint(base + ["--focal", bad])
@@ -139,14 +157,15 @@ def test_an_exif_focal_that_fits_the_matches_worse_falls_back_to_self_calibratio
     f35 = round(float(split.intrinsics[0, 0, 0]) / math.hypot(w, h) * math.hypot(36, 24))
     paths = [write_photo(folder / p.name, tags={0xA405: f35}, source=p) for p in split.image_paths]
     messages = []
-    settings = FrontendSettings(backend="classical", dense=DenseSettings(max_side=96, num_depths=16))
+    settings = FrontendSettings(backend="classical", dense=DenseSettings(max_side=96, num_depths=16), exif_focal="fix")
     prior = estimate_prior(paths, settings, progress=messages.append)
     assert prior.quality["focal_source"].startswith("self-calibrated (EXIF FocalLengthIn35mmFilm 74 mm, fixed explained")
     assert any("Using the self-calibrated focal" in m for m in messages)
     metrics = pose_metrics(prior.cam_to_world, split.cam_to_world)
     assert metrics["rra@5"] == 1.0 and metrics["rta@5"] == 1.0
     # the check can be switched off: the EXIF focal is then kept, whatever it explains
-    kept = estimate_prior(paths, FrontendSettings(backend="classical", dense=settings.dense, exif_focal_min_fit=0.0), progress=None)
+    kept = estimate_prior(paths, FrontendSettings(backend="classical", dense=settings.dense, exif_focal="fix", exif_focal_min_fit=0.0),
+                          progress=None)
     assert kept.quality["focal_source"] == "EXIF FocalLengthIn35mmFilm 74 mm, fixed"
 
 
@@ -177,8 +196,8 @@ def test_dataparser_passes_a_known_focal_to_the_front_end():
     started = SparsePoseDataParserConfig(data=SHARED_DATA / "fern_llff", focal=420.0).setup()._frontend_settings()
     assert (started.sfm.focal, started.sfm.fix_focal) == (420.0, False)
     assert SparsePoseDataParserConfig(data=SHARED_DATA / "fern_llff").setup()._frontend_settings().sfm.focal is None
-    with pytest.raises(SparsePoseInputError, match="--fix-focal needs --focal"):
-        SparsePoseDataParserConfig(data=SHARED_DATA / "fern_llff", fix_focal=True).setup()._frontend_settings()
+    exif_held = SparsePoseDataParserConfig(data=SHARED_DATA / "fern_llff", fix_focal=True, exif_focal="refine").setup()._frontend_settings()
+    assert (exif_held.sfm.focal, exif_held.exif_focal) == (None, "fix")  # --fix-focal alone holds the EXIF focal
     with pytest.raises(SparsePoseInputError, match="positive number of pixels"):
         SparsePoseDataParserConfig(data=SHARED_DATA / "fern_llff", focal=-3.0).setup()._frontend_settings()
 
@@ -247,8 +266,8 @@ def test_a_cropped_set_with_stale_exif_is_not_held_at_the_stale_focal(tmp_path):
     split, paths = _horns_copies(tmp_path, lambda img: img.crop((63, 0, 441, 378)))
     stale_px = focal_relative_from_35mm(28, 378, 378) * 378
     messages = []
-    prior = estimate_prior(paths, FrontendSettings(backend="classical", dense=DenseSettings(max_side=48, num_depths=8)),
-                           progress=messages.append)
+    prior = estimate_prior(paths, FrontendSettings(backend="classical", dense=DenseSettings(max_side=48, num_depths=8),
+                                                   exif_focal="fix"), progress=messages.append)
     focal = float(prior.intrinsics[0, 0, 0])
     assert abs(focal / stale_px - 1) > 0.1, prior.quality["focal_source"]
     assert abs(focal / float(split.intrinsics[0, 0, 0]) - 1) < 0.05  # a crop keeps the focal in pixels
@@ -265,7 +284,7 @@ def test_a_resized_set_has_its_exif_focal_scaled(tmp_path):
         return img.resize((378, 283), Image.LANCZOS)
 
     split, paths = _horns_copies(tmp_path, resize)
-    settings = FrontendSettings(backend="classical", dense=DenseSettings(max_side=48, num_depths=8))
+    settings = FrontendSettings(backend="classical", dense=DenseSettings(max_side=48, num_depths=8), exif_focal="fix")
     prior = estimate_prior(paths, settings, progress=None)
     np.testing.assert_allclose(prior.intrinsics[:, 0, 0], focal_relative_from_35mm(28, 378, 283) * 378, rtol=1e-9)
     assert prior.quality["focal_source"] == "EXIF FocalLengthIn35mmFilm 28 mm, photo resized from 4032x3024, fixed"
@@ -290,13 +309,49 @@ def test_a_resized_set_has_its_exif_focal_scaled(tmp_path):
 def test_a_crop_whose_editor_rewrote_the_frame_size_is_not_reliable(tmp_path):
     """horns cropped to a square, and PixelX/YDimension rewritten to the crop: the EXIF now reads as an
     uncropped 28 mm frame (0.915 x the side, 18% short) and nothing in the tags says otherwise. Held
-    fixed, that focal reprojects 89% of the observations a self-calibrated one does (right focals:
-    99-109% on the calibration set): the verdict must not call it reliable."""
+    fixed (--fix-focal), that focal reprojects 89% of the observations a self-calibrated one does (right
+    focals: 99-109% on the calibration set): the verdict must not call it reliable. By default the EXIF is
+    only a prior: the matches' focal is used, and where it disagrees with the EXIF the verdict says so."""
     from sparsepose_method.frontend.api import estimate_poses
 
     split, paths = _horns_copies(tmp_path, lambda img: img.crop((63, 0, 441, 378)), rewrite_frame=True)
-    poses = estimate_poses(paths, FrontendSettings(backend="classical"), progress=None)
+    poses = estimate_poses(paths, FrontendSettings(backend="classical", exif_focal="fix"), progress=None)
     focal = float(poses.intrinsics[0, 0, 0])
     assert abs(focal / float(split.intrinsics[0, 0, 0]) - 1) > 0.1  # the case is indeed wrong
     assert not poses.quality["reliable"] and not poses.quality["focal_reliable"]
     assert any("explains" in r and "self-calibrated" in r for r in poses.quality["reasons"]), poses.quality["reasons"]
+    as_prior = estimate_poses(paths, FrontendSettings(backend="classical"), progress=None)
+    error = abs(float(as_prior.intrinsics[0, 0, 0]) / float(split.intrinsics[0, 0, 0]) - 1)
+    named = [r for r in as_prior.quality["reasons"] if "the EXIF focal (0.915" in r and "used" in r]
+    assert error <= 0.05 or (not as_prior.quality["reliable"] and named), (error, as_prior.quality["reasons"])
+
+
+def _exif_capture(scene: str):
+    split = standard_split(scene, SHARED_DATA)
+    from sparsepose_method.frontend.api import estimate_poses
+
+    return split, estimate_poses(split.image_paths, FrontendSettings(backend="classical"), progress=None)
+
+
+@pytest.mark.parametrize("scene", ["kangaroo", "ethiopian_head"])
+def test_exif_captures_are_accurate_or_name_the_exif(scene):
+    """The two shared EXIF captures (issue 37): kangaroo's 20:9 phone photos read 17% short from their
+    FocalLengthIn35mmFilm, ethiopian_head's DSLR frames cropped to a square 20% short. Held fixed, both
+    were called reliable (the head's rotations 24-50 degrees off). Now the EXIF is a prior: the standard
+    split is accurate (every rotation within 5 degrees, focal within 5%), or not reliable with a reason
+    that names the EXIF focal and the focal used."""
+    split, poses = _exif_capture(scene)
+    metrics = pose_metrics(poses.cam_to_world, split.cam_to_world)
+    error = abs(float(poses.intrinsics[0, 0, 0]) / float(split.intrinsics[0, 0, 0]) - 1)
+    accurate = metrics["rra@5"] == 1.0 and metrics["rta@5"] == 1.0 and error <= 0.05
+    quality = poses.quality
+    assert "FocalLengthIn35mmFilm" in quality["focal_source"]
+    assert not quality["focal_source"].split("; ")[0].endswith("fixed")
+    # The verdict is its rules applied to the evidence it records (what the calibration replays).
+    from sparsepose_method.frontend.reliability import ReliabilitySettings, verdict_reasons
+
+    assert [r["reason"] for r in verdict_reasons(quality["evidence"], ReliabilitySettings())] == [
+        r.split("; used ")[0] for r in quality["reasons"]]
+    if not accurate:
+        assert not quality["reliable"]
+        assert any("the EXIF focal" in r and "used" in r for r in quality["reasons"]), quality["reasons"]

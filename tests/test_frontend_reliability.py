@@ -150,13 +150,14 @@ def _verdict(scene, crop=1.0):
 
 
 def test_clear_case_is_reliable():
-    """horns' standard views through the front end as users get it: the photos' EXIF focal (28 mm), held
-    fixed after its fit check; consistent pairs, focal within 5%."""
+    """horns' standard views with the photos' EXIF focal (28 mm) held on request (--fix-focal), after its
+    fit check: consistent pairs, focal within 5%."""
     from sparsepose_method.frontend.api import estimate_prior
     from sparsepose_method.frontend.dense import DenseSettings
 
     gt = standard_split("horns", SHARED_DATA)
-    prior = estimate_prior(gt.image_paths, FrontendSettings(backend="classical", dense=DenseSettings(max_side=48, num_depths=8)))
+    prior = estimate_prior(gt.image_paths, FrontendSettings(backend="classical", exif_focal="fix",
+                                                            dense=DenseSettings(max_side=48, num_depths=8)))
     assert prior.quality["reliable"], prior.quality["reasons"]
     assert "EXIF" in prior.quality["focal_source"]
     assert abs(prior.intrinsics[0, 0, 0] / gt.intrinsics[0, 0, 0] - 1) < 0.05
@@ -364,3 +365,81 @@ def test_held_focal_check_compares_observations_explained():
     assert check["held_relative"] == pytest.approx(free.focal_relative * 0.8)
     two = dataclasses.replace(wrong, registered=np.array([True, True, False]))
     assert held_focal_check(two, free) == {**check, "contradicted": False, "fit_ratio": None}
+
+
+# ------------------------------------------------------- the verdict as rules on recorded evidence (issue 37)
+
+
+def _clear_evidence(**changes):
+    """Evidence of a clear self-calibrated case (every rule passes), with ``changes``."""
+    evidence = {
+        "reprojection_error_px": 0.4, "median_triangulation_angle_deg": 5.0, "observations_per_view": [300, 300, 300],
+        "registered_views": [0, 1, 2], "missing_views": [], "points_in_3_views": 120, "median_view_rotation_deg": 25.0,
+        "focal_mode": "self-calibrated", "focal_starts": [[0.8, 500, 3], [1.2, 300, 3]], "chosen_start_focal_relative": 0.8,
+        "focal_profile_half_width": 0.02, "focal_matches_relative": 0.8, "focal_step": 1.1,
+        "rotation_change_per_focal_step_deg": {"median": [0.5, 0.5], "max": [0.6, 0.6]},
+        "pair_rotation_disagreement_deg": {"0-1": 0.2, "0-2": 0.3, "1-2": 0.1},
+    }
+    evidence.update(changes)
+    return evidence
+
+
+def test_median_view_rotation_sees_turns_not_translation():
+    from sparsepose_method.frontend.reliability import median_view_rotation_deg
+
+    turn = lambda deg: Rotation.from_euler("y", deg, degrees=True).as_matrix()  # noqa: E731
+    assert median_view_rotation_deg([turn(0), turn(10), turn(30)]) == pytest.approx(20.0)
+    assert median_view_rotation_deg([np.eye(3)] * 3) == pytest.approx(0.0, abs=1e-6)  # pure translation
+    assert median_view_rotation_deg([turn(5)]) == 0.0
+
+
+def test_verdict_rules_on_recorded_evidence():
+    from sparsepose_method.frontend.reliability import ReliabilitySettings, verdict_reasons
+
+    settings = ReliabilitySettings()
+    assert verdict_reasons(_clear_evidence(), settings) == []
+    # Near-pure translation: a sharp profile is no evidence for the focal.
+    found = verdict_reasons(_clear_evidence(median_view_rotation_deg=4.0), settings)
+    assert [r["rule"] for r in found] == ["translation_only"] and found[0]["focal"]
+    assert verdict_reasons(_clear_evidence(median_view_rotation_deg=4.0), ReliabilitySettings(min_view_rotation_for_focal_deg=3.0)) == []
+    # A rival start: the same rule as on models (rival_focal_models).
+    rival = verdict_reasons(_clear_evidence(focal_starts=[[0.8, 500, 3], [0.95, 495, 3]]), settings)
+    assert [r["rule"] for r in rival] == ["rival_focal"] and "0.95 explains 495" in rival[0]["reason"]
+    assert verdict_reasons(_clear_evidence(focal_starts=[[0.8, 500, 3], [0.95, 495, 2]]), settings) == []  # fewer views
+    # A held focal: the fit-ratio rule instead of the profile's.
+    held = _clear_evidence(focal_mode="held", held_focal_relative=0.63, free_focal_relative=0.74, held_focal_fit_ratio=0.9)
+    assert [r["rule"] for r in verdict_reasons(held, settings)] == ["held_focal"]
+    # The pose rules read the same evidence.
+    assert [r["rule"] for r in verdict_reasons(_clear_evidence(points_in_3_views=5, missing_views=[3]), settings)] == ["loop", "missing"]
+
+
+def test_exif_that_disagrees_with_the_matches_is_named():
+    """kangaroo's numbers: EXIF 25 mm read on the 20:9 frame is 0.634 x the longer side, the matches'
+    focal 0.745 (the reference 0.766): 18% apart, so not reliable, and the reason names the EXIF."""
+    from sparsepose_method.frontend.reliability import ReliabilitySettings, exif_disagreement, verdict_reasons
+
+    assert exif_disagreement(0.745, [0.634]) == pytest.approx(0.745 / 0.634 - 1)
+    assert exif_disagreement(0.7, [1.0, 0.72]) == pytest.approx(0.72 / 0.7 - 1)  # the nearest reading
+    assert exif_disagreement(0.7, []) == 0.0
+    settings = ReliabilitySettings()
+    apart = _clear_evidence(focal_matches_relative=0.745, exif_focals_relative=[0.634], exif_source="FocalLengthIn35mmFilm 25 mm")
+    found = verdict_reasons(apart, settings)
+    assert [r["rule"] for r in found] == ["exif_disagrees"] and found[0]["focal"]
+    assert "EXIF focal (0.634" in found[0]["reason"] and "FocalLengthIn35mmFilm 25 mm" in found[0]["reason"]
+    assert "--fix-focal" in found[0]["remedy"]
+    assert verdict_reasons(_clear_evidence(focal_matches_relative=0.745, exif_focals_relative=[0.73]), settings) == []
+    # A focal held on request is not second-guessed by its own EXIF: the fit-ratio rule decides.
+    held = _clear_evidence(focal_mode="held", held_focal_relative=0.634, free_focal_relative=0.745, held_focal_fit_ratio=0.99,
+                           exif_focals_relative=[0.634])
+    assert verdict_reasons(held, settings) == []
+
+
+def test_focal_prior_is_the_exif_where_there_is_one():
+    from sparsepose_method.frontend.reliability import ReliabilitySettings, focal_prior
+
+    settings = ReliabilitySettings()
+    sizes = np.array([[450, 1000]] * 3)
+    px, sigma, name = focal_prior(sizes, [0.634], settings)
+    assert px == pytest.approx(634.0) and sigma == settings.exif_prior_sigma and "EXIF" in name
+    px, sigma, name = focal_prior(sizes, [], settings)
+    assert px == pytest.approx(28.0 / math.hypot(36, 24) * math.hypot(450, 1000)) and sigma == settings.camera_prior_sigma

@@ -23,14 +23,20 @@ CAPTURE_FOLDERS: Dict[str, str] = {
     "fox": "fox_ngp",
     "beer_can": "beer_can_colmap",
     "wooden_bird": "wooden_bird_colmap",
+    "ethiopian_head": "ethiopian_head_llff",
+    "kangaroo": "kangaroo_llff",
 }
-"""The phone walks around an object (360 degrees, lens distortion read from their COLMAP model or
-transforms.json); their reference cameras are reconstructions on all frames, not truth."""
+"""The captures walking around an object (the phone walks fox, beer can, wooden bird, 360 degrees, lens
+distortion read from their COLMAP model or transforms.json; the EXIF captures ethiopian_head, DSLR
+photos cropped to a square after capture, and kangaroo, 20:9 phone photos, with their photos' EXIF and
+LLFF pose files); their reference cameras are reconstructions on all frames, not truth."""
 
 CAPTURE_TRAIN_VIEWS: Dict[str, tuple] = {
     "fox": ("0002.jpg", "0009.jpg", "0019.jpg"),
     "beer_can": ("0017.jpg", "0020.jpg", "0023.jpg"),
     "wooden_bird": ("022.jpg", "032.jpg", "044.jpg"),
+    "ethiopian_head": ("DSC_0055.JPG", "DSC_0051.JPG", "DSC_0047.JPG"),
+    "kangaroo": ("202311291530521.jpg", "20231129153053.jpg", "202311291530541.jpg"),
 }
 """The captures' 3-view splits: ``shared/data/README.md``'s, except the beer can's (see
 :data:`REFERENCE_SEGMENTS`): its README split 0000, 0011, 0023 straddles a break in the reference;
@@ -49,7 +55,7 @@ pieces placed about 170 degrees apart, and poses compared across a break are wro
 
 
 SHARED_SCENES = tuple(SCENE_FOLDERS) + tuple(CAPTURE_FOLDERS)
-"""All eight shared scenes: the paper's five, then the three captures."""
+"""All ten shared scenes: the paper's five, then the five captures."""
 
 
 def scene_folder(scene: str, data_root: Path) -> Path:
@@ -81,7 +87,7 @@ def llff_train_views(num_images: int, num_views: int = 3, test_every: int = 8) -
 
 def standard_split(scene: str, data_root: Path) -> PosedViews:
     """Ground-truth cameras of the standard 3 training views of ``scene`` (fern, horns, lego, dtu_scan24,
-    temple, or one of the captures: fox, beer_can, wooden_bird)."""
+    temple, or one of the captures: fox, beer_can, wooden_bird, ethiopian_head, kangaroo)."""
     views = all_views(scene, data_root)
     if scene in CAPTURE_TRAIN_VIEWS:
         return views.subset([views.index_of(name) for name in CAPTURE_TRAIN_VIEWS[scene]])

@@ -8,6 +8,7 @@ are scaled back to the photos' own size before the dense stage, which has its ow
 from __future__ import annotations
 
 import dataclasses
+import math
 import time
 from itertools import combinations
 from pathlib import Path
@@ -63,10 +64,15 @@ def features_and_matches(images, settings: FrontendSettings, seconds: Dict[str, 
 
 def _focal_settings(paths, work_sizes: np.ndarray, own_sizes: np.ndarray, settings: FrontendSettings,
                     progress) -> Tuple[SfmSettings, str, list]:
-    """The SfM options, in pixels of the working size, with the focal given or the first EXIF reading
-    (per ``settings.exif_focal``), a phrase saying where the focal comes from (kept in the prior's
-    quality record), and every shared EXIF reading (:func:`~.exif.shared_exif_readings`; empty when the
-    focal is given, ignored or not recorded) for :func:`_exif_model` to choose from."""
+    """The SfM options, in pixels of the working size, a phrase saying where the focal comes from (kept
+    in the prior's quality record), and every shared EXIF reading (:func:`~.exif.shared_exif_readings`;
+    empty when the focal is given, EXIF is ignored or none is recorded).
+
+    A given focal (``sfm.focal``) is used as given. ``exif_focal="fix"`` (``--fix-focal`` without
+    ``--focal``): the first EXIF reading, held (:func:`_exif_model` then chooses among the readings).
+    ``refine`` (the default): the focal is self-calibrated with the EXIF readings added to the focal
+    starts; the verdict weighs them as a prior and checks the result against them.
+    """
     from sparsepose_method.frontend.exif import shared_exif_readings
 
     to_work = float(work_sizes.max()) / float(own_sizes.max())
@@ -79,11 +85,22 @@ def _focal_settings(paths, work_sizes: np.ndarray, own_sizes: np.ndarray, settin
     if not readings:
         say(progress, f"front end: {message}; self-calibrating the focal length")
         return settings.sfm, "self-calibrated", []
-    fixed = settings.exif_focal == "fix"
-    say(progress, f"front end: {message}" + ("; the matches decide" if len(readings) > 1
-                                             else f", {'held fixed' if fixed else 'refined'}"))
-    sfm = dataclasses.replace(settings.sfm, focal=readings[0].relative * float(work_sizes.max()), fix_focal=fixed)
-    return sfm, f"EXIF {readings[0].source}, {'fixed' if fixed else 'refined'}", readings
+    if settings.exif_focal == "fix":
+        say(progress, f"front end: {message}" + ("; the matches decide" if len(readings) > 1 else ", held fixed (--fix-focal)"))
+        sfm = dataclasses.replace(settings.sfm, focal=readings[0].relative * float(work_sizes.max()), fix_focal=True)
+        return sfm, f"EXIF {readings[0].source}, fixed", readings
+    starts = exif_focal_starts([r.relative for r in readings], settings.sfm.focal_starts)
+    say(progress, f"front end: {message}; a start and a prior of the self-calibration, not held (--fix-focal holds it)")
+    listed = " or ".join(f"{r.relative:.3f} ({r.source})" for r in readings)
+    return (dataclasses.replace(settings.sfm, focal_starts=starts),
+            f"self-calibrated from the EXIF focal {listed} x longer side as a start and prior", readings)
+
+
+def exif_focal_starts(exif_relatives, starts) -> Tuple[float, ...]:
+    """The focal starts of a self-calibration (focal / longer side): the EXIF readings first, then the
+    usual ``starts`` except those within 5% of a reading (the same basin, started twice)."""
+    exif = tuple(float(e) for e in exif_relatives)
+    return exif + tuple(float(s) for s in starts if all(abs(math.log(s / e)) > math.log(1.05) for e in exif))
 
 
 def _fit_key(model, px: float) -> Tuple[int, int]:
@@ -92,15 +109,15 @@ def _fit_key(model, px: float) -> Tuple[int, int]:
 
 
 def _exif_model(readings, features, matches, sizes: np.ndarray, settings: FrontendSettings, progress):
-    """The model at the EXIF focal that fits the matches, ``(model, focal source phrase, focal known,
-    self-calibrated model or None)``:
-    known where a confirmed EXIF focal was used (held or, for ``exif_focal="refine"``, refined from), so
-    the verdict does not profile it; not where the self-calibrated model or an unconfirmed reading won.
+    """For ``exif_focal="fix"`` (``--fix-focal`` without ``--focal``): the model at the EXIF focal that
+    fits the matches, ``(model, focal source phrase, focal known, self-calibrated model or None)``: known
+    where a confirmed EXIF focal was held, so the verdict checks it as a held focal; not where the
+    self-calibrated model or an unconfirmed reading won.
 
-    Every reading is reconstructed (at its focal, held for ``exif_focal="fix"``) and the one that fits
-    the matches best wins (:func:`_fit_key`). It is held fixed only when confirmed: the one reading the
-    tags allow, or one that explains clearly more than every rival reading (a rival explaining less
-    than ``settings.exif_focal_min_fit`` of it). An unconfirmed winner only starts a free-focal
+    Every reading is reconstructed at its focal, held, and the one that fits the matches best wins
+    (:func:`_fit_key`). It is held only when confirmed: the one reading the tags allow, or one that
+    explains clearly more than every rival reading (a rival explaining less than
+    ``settings.exif_focal_min_fit`` of it). An unconfirmed winner only starts a free-focal
     reconstruction. Then the self-calibrated model replaces it where the EXIF focal fits the matches
     clearly worse (:func:`_check_exif_focal`).
 
@@ -109,23 +126,21 @@ def _exif_model(readings, features, matches, sizes: np.ndarray, settings: Fronte
     """
     px = settings.sfm.focal_select_px
     longer = float(np.max(sizes))
-    fixed = settings.exif_focal == "fix"
     tried = []
     for reading in readings:
-        sfm = dataclasses.replace(settings.sfm, focal=reading.relative * longer, fix_focal=fixed)
+        sfm = dataclasses.replace(settings.sfm, focal=reading.relative * longer, fix_focal=True)
         model = sparse_model(features, matches, sizes, sfm, progress)
         tried.append((_fit_key(model, px), reading, model))
     tried.sort(key=lambda t: t[0], reverse=True)
     (key, reading, model), rivals = tried[0], tried[1:]
     confirmed = all(r_key[0] < key[0] or r_key[1] < settings.exif_focal_min_fit * key[1] for r_key, _, _ in rivals)
-    how = "fixed" if fixed else "refined"
-    source = f"EXIF {reading.source}, {how}"
+    source = f"EXIF {reading.source}, fixed"
     if rivals:
         scores = ", ".join(f"{r.relative:.3f} explains {k[1]}" for k, r, _ in rivals)
         say(progress, f"front end: EXIF reading {reading.relative:.3f} x longer side explains {key[1]} observations "
             f"within {px:g} px ({scores})")
-        source = f"EXIF {reading.source} (best of {len(tried)} readings: {key[1]} observations; {scores}), {how}"
-        if fixed and not confirmed:
+        source = f"EXIF {reading.source} (best of {len(tried)} readings: {key[1]} observations; {scores}), fixed"
+        if not confirmed:
             say(progress, "front end: the EXIF readings fit the matches about equally: the best one is not held "
                 "fixed but refined")
             sfm = dataclasses.replace(settings.sfm, focal=reading.relative * longer, fix_focal=False)
@@ -250,7 +265,8 @@ def classical_poses(paths, images, own_sizes: np.ndarray, settings: FrontendSett
     # A given focal is known when held; an EXIF focal where the matches confirmed it (_exif_model).
     focal_known = sfm.focal is not None and sfm.fix_focal
     free = None  # the self-calibrated model a held focal is checked against
-    if readings:
+    exif_prior = [] if settings.exif_focal == "fix" else [r.relative for r in readings]
+    if readings and not exif_prior:
         model, focal_source, focal_known, free = _exif_model(readings, features, matches, work_sizes, settings, progress)
     else:
         model = sparse_model(features, matches, work_sizes, sfm, progress)
@@ -263,8 +279,9 @@ def classical_poses(paths, images, own_sizes: np.ndarray, settings: FrontendSett
     if model.num_registered < len(paths) and model.num_registered <= 2 and settings.object_centric_fallback:
         t0 = time.perf_counter()
         # An EXIF focal the tags left ambiguous was not confirmed by matches here: silhouettes estimate their own.
+        exif_px = readings[0].relative * float(work_sizes.max()) if len(readings) == 1 else None
         found, message = register_object_centric(paths, work, features, matches, settings.object_centric,
-                                                 focal_px=sfm.focal if len(readings) <= 1 else None)
+                                                 focal_px=sfm.focal if sfm.focal is not None else exif_px)
         seconds["object_centric"] = time.perf_counter() - t0
         seconds["poses"] = time.perf_counter() - t_start
         say(progress, f"front end: {message}")
@@ -286,7 +303,8 @@ def classical_poses(paths, images, own_sizes: np.ndarray, settings: FrontendSett
     # A held focal (given, or EXIF) is checked against the matches' own.
     if focal_known and free is None and model.num_registered >= 3:
         free = sparse_model(features, matches, work_sizes, dataclasses.replace(sfm, focal=None, fix_focal=False))
-    verdict = assess_feature_model(model, work_sizes, focal_known=focal_known, settings=settings.reliability, free_model=free)
+    verdict = assess_feature_model(model, work_sizes, focal_known=focal_known, settings=settings.reliability, free_model=free,
+                                   exif_focals=exif_prior, exif_source="; ".join(r.source for r in readings))
     model = verdict.pop("model")
     # Where the focal came from, then what the verdict did with it (a rival basin, the camera prior).
     focal_source = join_focal_notes(focal_source, verdict.pop("focal_source", None))

@@ -24,10 +24,12 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--views", nargs="+", default=None, help="image file names or indices (name-sorted) to use")
     parser.add_argument("--focal", type=float, default=None, help="known focal length in pixels (shared by all views); "
                         "refined by bundle adjustment unless --fix-focal")
-    parser.add_argument("--fix-focal", action="store_true", help="hold --focal fixed")
-    parser.add_argument("--exif-focal", choices=["fix", "refine", "ignore"], default="fix",
-                        help="without --focal: use the focal length in the photos' EXIF (held fixed where the matches confirm it, or only a start), "
-                        "or ignore it and self-calibrate")
+    parser.add_argument("--fix-focal", action="store_true",
+                        help="hold --focal fixed; without --focal, hold the focal in the photos' EXIF (same as --exif-focal fix)")
+    parser.add_argument("--exif-focal", choices=["fix", "refine", "ignore"], default="refine",
+                        help="without --focal: the focal length in the photos' EXIF as a start and prior of the self-calibration, "
+                        "checked against the matches (refine, the default: EXIF often describes another frame than the file's: "
+                        "crops, 16:9 and 20:9 phone frames), held fixed where the matches confirm it (fix), or ignored")
     parser.add_argument("--pose-image-side", type=int, default=1000,
                         help="features, matching and poses on the photos resized to this longer side in pixels "
                         "(intrinsics are scaled back to the photos' size; default 1000)")

@@ -79,6 +79,23 @@ class ReliabilitySettings:
     zooms (18 mm on APS-C is 27-29 mm)."""
     camera_prior_sigma: float = 0.47
     """Standard deviation of the prior in log focal (ln 1.6: 17-45 mm at one sigma)."""
+    exif_prior_sigma: float = 0.1
+    """Standard deviation, in log focal, of the EXIF focal taken as a prior (``--exif-focal refine``, the
+    default): ``FocalLengthIn35mmFilm`` and the focal-plane resolution describe the camera's recorded frame,
+    and the conventions (diagonal, width, the sensor's native aspect) differ by up to ~20% for frames that
+    are not 3:2 (16:9 and 20:9 phone frames, square exports, video frames), so about 10% at one sigma."""
+    max_exif_disagreement: float = 0.10
+    """The matches' self-calibrated focal and the nearest EXIF reading may differ by at most this
+    (relative); beyond it the result is not reliable and the reason names both focals and the one used.
+    The shared EXIF captures: kangaroo's 20:9 frame reads 17% short, ethiopian_head's square crop 20%;
+    synthetic EXIF (the reference rounded to a whole millimetre) within about 2%."""
+    min_view_rotation_for_focal_deg: float = 10.0
+    """A self-calibrated focal is trusted only where the views turn against each other by at least this
+    (median over pairs): under pure translation the focal is not observable at all (a focal ``k f`` with
+    the scene's lateral extent scaled by ``1/k`` reprojects every point to the same pixels), so a sharp
+    profile there reflects the lens and the principal point, not the focal. An unseen forward-facing set
+    of 706x529 photos self-calibrated 28% short with a stated +-4.6% (issue 37); the shared forward-facing
+    scenes turn 5-10 degrees (fern) and 10-18 (horns) between their 3-view sets, the object walks 17-140."""
     held_focal_min_fit: float = 0.97
     """A held focal (EXIF, given) that explains fewer than this fraction of the observations a
     self-calibrated reconstruction explains is contradicted (:func:`held_focal_check`; calibration set:
@@ -185,28 +202,18 @@ def chosen_start_explained(model: SparseModel) -> Optional[int]:
 
 
 def rival_focal_models(model: SparseModel, min_ratio: float, min_fraction: float) -> List[Tuple[int, SparseModel]]:
-    """The other focal starts' models that fit the matches about as well as ``model`` at a focal far from it.
-
-    Args:
-        model: the model chosen among focal starts, with ``focal_starts`` ``[(observations explained,
-            model), ...]`` (itself included); min_ratio: a rival's focal differs from ``model``'s by at
-            least this factor either way; min_fraction: and it explains at least this fraction of
-            ``model``'s observations, with as many views registered.
-
-    Returns:
-        ``[(observations explained, rival model), ...]``, most explained first.
+    """The other focal starts' models that fit the matches about as well as ``model`` at a focal far from
+    it (:func:`rival_focals` on ``model.focal_starts``, ``[(observations explained, model), ...]``, itself
+    included): ``[(observations explained, rival model), ...]``, most explained first.
 
     Convention: a model without ``focal_starts`` (a given focal, a single start) has no rivals.
     """
     explained = chosen_start_explained(model)
     if explained is None:
         return []
-    rivals = [
-        (n, m) for n, m in model.focal_starts
-        if m is not model and m.num_registered == model.num_registered and n >= min_fraction * explained
-        and abs(math.log(m.focal_relative / model.focal_relative)) >= math.log(min_ratio)
-    ]
-    return sorted(rivals, key=lambda item: -item[0])
+    others = [(n, m) for n, m in model.focal_starts if m is not model]
+    starts = [(m.focal_relative, n, m.num_registered) for n, m in others]
+    return [others[k] for k in rival_focals(starts, (model.focal_relative, explained, model.num_registered), min_ratio, min_fraction)]
 
 
 def _rotations(model: SparseModel) -> List[np.ndarray]:
@@ -328,161 +335,302 @@ def pair_rotation_disagreement_deg(
 # -------------------------------------------------------------------------------------------- verdict
 
 
-REMEDY_FOCAL = ("give the focal length: keep the photos' EXIF (or --exif-focal fix), or pass --focal F "
-                "(pixels of the photos) with --fix-focal")
+REMEDY_FOCAL = ("give the focal length: pass --focal F (pixels of the photos) with --fix-focal, or, where the photos' "
+                "EXIF focal is right for them (not cropped, not a 16:9 or 20:9 or video frame), --fix-focal alone to hold it")
 REMEDY_OVERLAP = "add photos between these views (neighbouring views at most ~30 degrees apart, overlapping by half or more)"
+REMEDY_EXIF = ("if the EXIF focal is right for these photos (uncropped, the camera's own 3:2 or 4:3 frame), hold it with "
+               "--fix-focal; if you know the focal, --focal F --fix-focal; --exif-focal ignore leaves EXIF out")
+
+
+def model_evidence(model: SparseModel) -> Dict[str, object]:
+    """What the verdict measures on any feature-matched model, as plain numbers (JSON-ready): the
+    reprojection error, the median triangulation angle, observations per registered view, points seen by
+    three or more views, the views placed and left out, and the median relative rotation between the
+    placed views (:func:`median_view_rotation_deg`)."""
+    reg = np.flatnonzero(model.registered)
+    angles = model.triangulation_angles_deg()
+    per_view = np.bincount(model.obs_view, minlength=len(model.registered))[reg]
+    return {
+        "reprojection_error_px": round(float(model.reprojection_error_px), 3),
+        "median_triangulation_angle_deg": round(float(np.median(angles)) if len(angles) else 0.0, 2),
+        "observations_per_view": [int(x) for x in per_view],
+        "registered_views": [int(v) for v in reg],
+        "missing_views": [int(v) for v in np.flatnonzero(~model.registered)],
+        "points_in_3_views": int((np.bincount(model.obs_point, minlength=len(model.points)) >= 3).sum()),
+        "median_view_rotation_deg": round(median_view_rotation_deg(_rotations(model)), 3),
+    }
+
+
+def median_view_rotation_deg(rotations: Sequence[np.ndarray]) -> float:
+    """Median over pairs of views of their relative rotation angle (degrees), from ``N`` world-to-camera
+    rotations ``(3, 3)``: how much the views turn against each other, which is what lets matches see the
+    focal at all (under pure translation a focal ``k f`` with the scene's lateral extent scaled by ``1/k``
+    projects every point to the same pixels).
+
+    Convention: fewer than two views give 0.
+    """
+    if len(rotations) < 2:
+        return 0.0
+    eye = [np.eye(3)] * len(rotations)
+    return float(np.median(relative_rotation_change_deg(list(rotations), eye)))
+
+
+def rival_focals(starts: Sequence[Sequence[float]], chosen: Sequence[float], min_ratio: float,
+                 min_fraction: float) -> List[int]:
+    """Which focal starts fit the matches about as well as the chosen one at a focal far from it.
+
+    Args:
+        starts: ``[(focal / longer side, observations explained, views registered), ...]`` of every focal
+            start's polished model (the chosen one may be among them);
+        chosen: the chosen start's ``(focal, observations explained, views registered)``;
+        min_ratio: a rival's focal differs from the chosen one by at least this factor either way (> 1);
+        min_fraction: and it explains at least this fraction of the chosen start's observations, with as
+            many views registered.
+
+    Returns:
+        Indices into ``starts`` of the rivals, most explained first.
+
+    Convention: no starts give no rivals; the chosen start itself is never its own rival (ratio 1).
+    """
+    focal, explained, registered = float(chosen[0]), float(chosen[1]), int(chosen[2])
+    rivals = [k for k, (f, n, reg) in enumerate(starts)
+              if int(reg) == registered and n >= min_fraction * explained and abs(math.log(float(f) / focal)) >= math.log(min_ratio)]
+    return sorted(rivals, key=lambda k: -starts[k][1])
+
+
+def chosen_start(starts: Sequence[Sequence[float]], chosen_focal: float) -> Optional[Tuple[float, int, int]]:
+    """The recorded start at ``chosen_focal`` (within 1e-4; the one explaining most where several ended
+    there): ``(focal, explained, registered)`` from evidence's ``focal_starts``; None where none did."""
+    at = [tuple(s) for s in starts if abs(float(s[0]) - chosen_focal) <= 1e-4]
+    return max(at, key=lambda s: s[1]) if at else None
+
+
+def exif_disagreement(focal_relative: float, exif_relatives: Sequence[float]) -> float:
+    """Relative distance ``e^{|ln(f / f_exif)|} - 1`` from a focal to the nearest EXIF reading (all
+    focal / longer side). Convention: no readings give 0 (nothing to disagree with)."""
+    if not len(exif_relatives):
+        return 0.0
+    return float(math.expm1(min(abs(math.log(focal_relative / float(e))) for e in exif_relatives)))
+
+
+def verdict_reasons(evidence: Dict[str, object], settings: "ReliabilitySettings") -> List[Dict[str, object]]:
+    """Every rule of the verdict applied to recorded evidence: ``[{"rule", "reason", "remedy", "focal"}, ...]``
+    (``focal``: the reason doubts the focal length). The result is reliable when the list is empty.
+
+    A pure function of the evidence (:func:`assess_feature_model` records it in ``quality["evidence"]``)
+    and the thresholds, so a benchmark can apply other thresholds to recorded cases without running the
+    front end again (``benchmarks/frontend_calibration.py``'s leave-one-scene-out table).
+
+    ``evidence["focal_mode"]``: ``held`` (a focal held fixed: ``held_focal_fit_ratio`` is checked),
+    ``self-calibrated`` (profiled: ``focal_profile_half_width``, ``rotation_change_per_focal_step_deg``,
+    ``focal_starts``; ``exif_focals_relative`` where the EXIF focal was a start and prior) or absent
+    (a model that could not be profiled).
+
+    Convention: evidence without a key skips that rule (an older record); thresholds are
+    :class:`ReliabilitySettings`.
+    """
+    out: List[Dict[str, object]] = []
+
+    def add(rule: str, reason: str, remedy: Optional[str], focal: bool = False) -> None:
+        out.append({"rule": rule, "reason": reason, "remedy": remedy, "focal": focal})
+
+    ev = evidence
+    error = ev.get("reprojection_error_px")
+    if error is not None and not error <= settings.max_reprojection_px:
+        add("reprojection", f"mean reprojection error {error:.2f} px (> {settings.max_reprojection_px:g} px)", REMEDY_OVERLAP)
+    angle = ev.get("median_triangulation_angle_deg")
+    if angle is not None and angle < settings.min_median_triangulation_deg:
+        add("triangulation", f"median triangulation angle {angle:.2f} deg (< {settings.min_median_triangulation_deg:g}): "
+            "the views are too close together for depth",
+            "take the photos further apart (a step of a few percent of the distance to the scene)")
+    names = ev.get("registered_views", [])
+    weak = [names[k] for k, c in enumerate(ev.get("observations_per_view", [])) if c < settings.min_views_per_observation]
+    if weak:
+        add("observations", f"views {weak} hold fewer than {settings.min_views_per_observation} observations", REMEDY_OVERLAP)
+    registered = len(names)
+    loop = ev.get("points_in_3_views")
+    if loop is not None and registered >= 3 and loop < settings.min_points_in_3_views:
+        add("loop", f"only {loop} points are seen by three or more views (< {settings.min_points_in_3_views}): "
+            "the views are chained pair by pair, so no view checks the others' poses", REMEDY_OVERLAP)
+    missing = ev.get("missing_views", [])
+    if missing:
+        add("missing", f"views {missing} could not be placed ({registered} of {registered + len(missing)})", REMEDY_OVERLAP)
+    if names and registered < 3:
+        add("two_views", "only two views placed: their relative pose cannot be checked against a third view", None)
+
+    mode = ev.get("focal_mode")
+    if mode == "held":
+        ratio = ev.get("held_focal_fit_ratio")
+        if ratio is not None and ratio < settings.held_focal_min_fit:
+            add("held_focal", f"the focal length held fixed ({ev['held_focal_relative']:.3f} x the longer side) explains "
+                f"{100 * ratio:.0f}% of the observations a self-calibrated focal ({ev['free_focal_relative']:.3f}) explains "
+                f"(< {100 * settings.held_focal_min_fit:.0f}%): a wrong --focal, or EXIF of photos cropped after capture",
+                "check the focal: --focal F (pixels of the photos) if you know it, or drop --fix-focal to let the matches decide",
+                focal=True)
+    elif mode == "self-calibrated":
+        starts = ev.get("focal_starts") or []
+        chosen = chosen_start(starts, ev["chosen_start_focal_relative"]) if "chosen_start_focal_relative" in ev else None
+        rivals = [starts[k] for k in rival_focals(starts, chosen, settings.rival_focal_ratio,
+                                                   settings.rival_explained_fraction)] if chosen is not None else []
+        if rivals:
+            described = ", ".join(f"{f:.2f} explains {n}" for f, n, _ in rivals)
+            add("rival_focal", f"focal lengths more than {100 * (settings.rival_focal_ratio - 1):.0f}% apart fit the matches "
+                f"about equally ({chosen[0]:.2f} x the longer side explains {chosen[1]} observations, {described})",
+                REMEDY_FOCAL, focal=True)
+        profile = ev.get("focal_profile_half_width")
+        stated = stated_half_width(float("inf") if profile is None else profile, settings.focal_model_error)
+        if "focal_profile_half_width" in ev and stated > settings.max_focal_half_width:
+            width = "unbounded" if not stated <= 10.0 else f"+-{100 * stated:.0f}%"  # beyond 1000%: no bound to speak of
+            add("focal_interval", f"the matches do not pin the focal length (99% interval {width}, "
+                f"> +-{100 * settings.max_focal_half_width:.0f}%)", REMEDY_FOCAL, focal=True)
+        turns = (ev.get("rotation_change_per_focal_step_deg") or {}).get("median")
+        if turns and max(turns) > settings.max_rotation_per_focal_step_deg:
+            step_pct = 100 * (float(ev.get("focal_step", settings.focal_step)) - 1)
+            add("focal_tradeoff", f"the focal length trades off against the poses: a {step_pct:.0f}% focal change turns a "
+                f"typical pair of views by {max(turns):.1f} deg (> {settings.max_rotation_per_focal_step_deg:g}); "
+                "narrow field of view or few views", REMEDY_FOCAL, focal=True)
+        rotation = ev.get("median_view_rotation_deg")
+        if rotation is not None and rotation < settings.min_view_rotation_for_focal_deg:
+            add("translation_only", f"the views barely turn against each other (median {rotation:.1f} deg between views, "
+                f"< {settings.min_view_rotation_for_focal_deg:g}): under near-pure translation the focal trades off against "
+                "the depth, and the matches' focal profile is no evidence", REMEDY_FOCAL, focal=True)
+        exif = ev.get("exif_focals_relative") or []
+        matches_focal = ev.get("focal_matches_relative")
+        if exif and matches_focal is not None:
+            apart = exif_disagreement(matches_focal, exif)
+            if apart > settings.max_exif_disagreement:
+                nearest = min(exif, key=lambda e: abs(math.log(matches_focal / e)))
+                add("exif_disagrees", f"the EXIF focal ({nearest:.3f} x the longer side, {ev.get('exif_source', 'EXIF')}) and "
+                    f"the matches' self-calibrated focal ({matches_focal:.3f}) differ by {100 * apart:.0f}% "
+                    f"(> {100 * settings.max_exif_disagreement:.0f}%): EXIF describes the camera's recorded frame, which "
+                    "a crop, a 16:9 or 20:9 frame or a video frame changes", REMEDY_EXIF, focal=True)
+    elif "focal_mode" in ev:
+        add("unprofiled", "the focal length could not be profiled (fewer than 3 views registered or photos of different sizes)",
+            REMEDY_FOCAL, focal=True)
+
+    disagreement = ev.get("pair_rotation_disagreement_deg") or {}
+    bad = {k: d for k, d in disagreement.items() if d > settings.max_pair_disagreement_deg}
+    if bad:
+        worst = max(bad, key=bad.get)
+        i, j = worst.split("-")
+        add("pair_disagreement", f"views {i} and {j} disagree with the joint model by {bad[worst]:.1f} deg "
+            f"(their own two-view rotation; > {settings.max_pair_disagreement_deg:g})", REMEDY_OVERLAP)
+    return out
+
+
+def focal_prior(sizes: np.ndarray, exif_focals: Sequence[float], settings: "ReliabilitySettings") -> Tuple[float, float, str]:
+    """The prior a focal the matches do not pin is weighed against: ``(focal in pixels, sigma of ln focal,
+    what it is)``. The first EXIF reading (focal / longer side) with ``settings.exif_prior_sigma`` where the
+    photos have one, else the camera prior (``camera_prior_f35_mm`` on the photo's diagonal, ``camera_prior_sigma``).
+
+    Convention: ``sizes`` ``(N, 2)``; the first photo's size is used.
+    """
+    size = np.asarray(sizes)[0]
+    if len(exif_focals):
+        return (float(exif_focals[0]) * float(np.max(sizes)), settings.exif_prior_sigma,
+                f"EXIF prior ({float(exif_focals[0]):.3f} x longer side, sigma ln {math.exp(settings.exif_prior_sigma):.2g})")
+    return (settings.camera_prior_f35_mm / FULL_FRAME_DIAGONAL_MM * float(np.hypot(*size)), settings.camera_prior_sigma,
+            f"camera prior ({settings.camera_prior_f35_mm:g} mm equivalent, sigma ln {math.exp(settings.camera_prior_sigma):.2g})")
 
 
 def assess_feature_model(
     model: SparseModel, sizes: np.ndarray, focal_known: bool, settings: Optional[ReliabilitySettings] = None,
-    free_model: Optional[SparseModel] = None,
+    free_model: Optional[SparseModel] = None, exif_focals: Sequence[float] = (), exif_source: str = "",
 ) -> Dict[str, object]:
     """Evidence and verdict for a feature-matched model (``sizes`` ``(N, 2)`` at the pose working size).
 
     ``free_model``: for a known (held) focal, the same matches reconstructed with the focal
     self-calibrated, against which the held focal is checked (:func:`held_focal_check`); without it the
-    held focal is not checked.
+    held focal is not checked. ``exif_focals``: the photos' EXIF readings (focal / longer side) where
+    they were a start of the self-calibration, not held: the prior a focal the matches do not pin is
+    weighed against (:func:`focal_prior`), and a focal the matches pin is checked against them
+    (``exif_disagrees``); ``exif_source`` names the tags.
 
     Returns ``{"model": the model to use, "reliable": bool, "reasons": [...], "remedies": [...],
-    "focal_reliable": bool, "evidence": {...}}`` plus ``"focal_source"`` when the camera prior replaced
-    an unpinned focal. The model is the input one, or, when the focal is not known and the profile
-    can be measured, the same model re-adjusted by Ceres (free focal), or re-adjusted at the camera
-    prior's focal when the matches do not pin it.
+    "focal_reliable": bool, "evidence": {...}}`` plus ``"focal_source"`` when a prior replaced or
+    weighed an unpinned focal. The model is the input one, or, when the focal is not known and the
+    profile can be measured, the same model re-adjusted by Ceres (free focal), or re-adjusted at the
+    prior's focal when the matches do not pin it. The reasons come from :func:`verdict_reasons` on
+    ``evidence`` alone.
     """
     settings = settings or ReliabilitySettings()
     focal_source: Optional[str] = None
-    reasons: List[str] = []
-    remedies: List[str] = []
-    evidence: Dict[str, object] = {}
-    reg = np.flatnonzero(model.registered)
-    names = [int(v) for v in reg]
-
-    evidence["reprojection_error_px"] = round(float(model.reprojection_error_px), 3)
-    if not model.reprojection_error_px <= settings.max_reprojection_px:
-        reasons.append(f"mean reprojection error {model.reprojection_error_px:.2f} px (> {settings.max_reprojection_px:g} px)")
-        remedies.append(REMEDY_OVERLAP)
-    angles = model.triangulation_angles_deg()
-    median_angle = float(np.median(angles)) if len(angles) else 0.0
-    evidence["median_triangulation_angle_deg"] = round(median_angle, 2)
-    if median_angle < settings.min_median_triangulation_deg:
-        reasons.append(f"median triangulation angle {median_angle:.2f} deg (< {settings.min_median_triangulation_deg:g}): "
-                       "the views are too close together for depth")
-        remedies.append("take the photos further apart (a step of a few percent of the distance to the scene)")
-    per_view = np.bincount(model.obs_view, minlength=len(model.registered))[reg]
-    evidence["observations_per_view"] = [int(x) for x in per_view]
-    weak = [names[k] for k, c in enumerate(per_view) if c < settings.min_views_per_observation]
-    if weak:
-        reasons.append(f"views {weak} hold fewer than {settings.min_views_per_observation} observations")
-        remedies.append(REMEDY_OVERLAP)
-    loop_points = int((np.bincount(model.obs_point, minlength=len(model.points)) >= 3).sum())
-    evidence["points_in_3_views"] = loop_points
-    if model.num_registered >= 3 and loop_points < settings.min_points_in_3_views:
-        reasons.append(f"only {loop_points} points are seen by three or more views (< {settings.min_points_in_3_views}): "
-                       "the views are chained pair by pair, so no view checks the others' poses")
-        remedies.append(REMEDY_OVERLAP)
-    missing = [int(v) for v in np.flatnonzero(~model.registered)]
-    if missing:
-        reasons.append(f"views {missing} could not be placed ({model.num_registered} of {len(model.registered)})")
-        remedies.append(REMEDY_OVERLAP)
-    if model.num_registered < 3:
-        # Two views are one relative pose: no third view, no loop, nothing to check it against.
-        reasons.append("only two views placed: their relative pose cannot be checked against a third view")
-
-    focal_reliable = True
+    evidence: Dict[str, object] = model_evidence(model)
     same_size = bool((np.asarray(sizes) == np.asarray(sizes)[0]).all())
-    diag = float(np.hypot(*np.asarray(sizes)[0]))
-    prior_px = settings.camera_prior_f35_mm / FULL_FRAME_DIAGONAL_MM * diag
+    prior_px, prior_sigma, prior_name = focal_prior(sizes, exif_focals, settings)
+    if len(exif_focals):
+        evidence["exif_focals_relative"] = [round(float(e), 4) for e in exif_focals]
+        evidence["exif_source"] = exif_source
     rival_note: Optional[str] = None
     if model.focal_starts:
-        # Where each focal start ended and how much it explained: whether the starts agree on one focal.
-        evidence["focal_starts"] = sorted([round(float(m.focal_relative), 4), int(n)] for n, m in model.focal_starts)
+        # Where each focal start ended, how much it explained and how many views it placed.
+        evidence["focal_starts"] = sorted([round(float(m.focal_relative), 4), int(n), int(m.num_registered)]
+                                          for n, m in model.focal_starts)
         evidence["chosen_start_focal_relative"] = round(float(model.focal_relative), 4)
     rivals = [] if focal_known else rival_focal_models(model, settings.rival_focal_ratio, settings.rival_explained_fraction)
     if rivals:
-        focal_reliable = False
-        explained = chosen_start_explained(model)  # rivals exist only where there were starts
-        described = ", ".join(f"{m.focal_relative:.2f} explains {n}" for n, m in rivals)
-        chosen = min([model] + [m for _, m in rivals], key=lambda m: abs(math.log(m.intrinsics[0, 0, 0] / prior_px)))
-        reasons.append(f"focal lengths more than {100 * (settings.rival_focal_ratio - 1):.0f}% apart fit the matches about equally ({model.focal_relative:.2f} x the longer side "
-                       f"explains {explained} observations, {described})")
         evidence["rival_focals_relative"] = [round(float(m.focal_relative), 4) for _, m in rivals]
-        remedies.append(REMEDY_FOCAL)
+        chosen = min([model] + [m for _, m in rivals], key=lambda m: abs(math.log(m.intrinsics[0, 0, 0] / prior_px)))
         if chosen is not model:
             rival_note = (f"the matches fit focals {model.focal_relative:.3f} and {chosen.focal_relative:.3f} x the longer "
-                          f"side about equally; the {settings.camera_prior_f35_mm:g} mm camera prior chose {chosen.focal_relative:.3f}")
+                          f"side about equally; the {prior_name} chose {chosen.focal_relative:.3f}")
             model = chosen
-    if not focal_known and model.num_registered >= 3 and same_size:
+    if focal_known:
+        evidence["focal_mode"] = "held"
+        if free_model is not None:
+            check = held_focal_check(model, free_model, settings)
+            evidence["held_focal_relative"] = round(check["held_relative"], 4)
+            evidence["free_focal_relative"] = round(check["free_relative"], 4)
+            evidence["held_focal_fit_ratio"] = None if check["fit_ratio"] is None else round(check["fit_ratio"], 4)
+    elif model.num_registered >= 3 and same_size:
+        evidence["focal_mode"] = "self-calibrated"
         profile = focal_profile(model, np.asarray(sizes), settings.focal_step)
         model = profile["model"]
         stated = stated_half_width(profile["half_width"], settings.focal_model_error)
         evidence["focal_profile_half_width"] = round(profile["half_width"], 4) if math.isfinite(profile["half_width"]) else None
         evidence["focal_interval_half_width"] = round(stated, 4) if math.isfinite(stated) else None
         evidence["focal_profile_chi2"] = [round(float(x), 2) for x in profile["chi2"]]
+        evidence["focal_matches_relative"] = round(float(model.focal_relative), 4)
         # The typical pair (median), not the widest: with many views the widest pairs turn most.
-        turns = [float(np.median(x)) if len(x) else 0.0 for x in profile["rotation_change_deg"]]
         evidence["rotation_change_per_focal_step_deg"] = {
-            "median": [round(x, 3) for x in turns],
+            "median": [round(float(np.median(x)) if len(x) else 0.0, 3) for x in profile["rotation_change_deg"]],
             "max": [round(float(x.max()) if len(x) else 0.0, 3) for x in profile["rotation_change_deg"]]}
         evidence["focal_step"] = settings.focal_step
-        turn = max(turns)
-        step_pct = 100 * (settings.focal_step - 1)
-        if stated > settings.max_focal_half_width:
-            focal_reliable = False
-            width = "unbounded" if not stated <= 10.0 else f"+-{100 * stated:.0f}%"  # beyond 1000%: no bound to speak of
-            reasons.append(f"the matches do not pin the focal length (99% interval {width}, > +-{100 * settings.max_focal_half_width:.0f}%)")
-        if turn > settings.max_rotation_per_focal_step_deg:
-            focal_reliable = False
-            reasons.append(f"the focal length trades off against the poses: a {step_pct:.0f}% focal change turns a typical pair of views "
-                           f"by {turn:.1f} deg (> {settings.max_rotation_per_focal_step_deg:g}); narrow field of view or few views")
-        if not focal_reliable:
-            remedies.append(REMEDY_FOCAL)
+        doubts = [r for r in verdict_reasons(evidence, settings) if r["focal"]]
+        if doubts:
             longer = float(np.max(sizes))
             estimate = float(model.intrinsics[0, 0, 0])
-            chosen = camera_prior_focal(estimate, profile["curvature"], prior_px, settings.camera_prior_sigma)
+            # Near-pure translation: the profile's curvature is no evidence, so the prior alone decides.
+            curvature = 0.0 if any(r["rule"] == "translation_only" for r in doubts) else profile["curvature"]
+            chosen = camera_prior_focal(estimate, curvature, prior_px, prior_sigma)
             evidence["focal_self_calibrated_relative"] = round(estimate / longer, 4)
             if abs(math.log(chosen / estimate)) > 0.01:
                 from sparsepose_method.frontend.colmap_model import adjusted_at_focal
 
                 model, _ = adjusted_at_focal(model, np.asarray(sizes), chosen)
-                focal_source = (f"self-calibrated focal not pinned by the matches; camera prior "
-                                f"({settings.camera_prior_f35_mm:g} mm equivalent, sigma ln {math.exp(settings.camera_prior_sigma):.2g}) "
+                focal_source = (f"self-calibrated focal not pinned by the matches or doubted ({doubts[0]['rule']}); the {prior_name} "
                                 f"moved it from {estimate / longer:.3f} to {chosen / longer:.3f} x longer side")
             else:
-                focal_source = (f"self-calibrated, not pinned by the matches (the {settings.camera_prior_f35_mm:g} mm camera "
-                                "prior does not move it: the data outweigh it)")
-    elif focal_known and free_model is not None:
-        check = held_focal_check(model, free_model, settings)
-        evidence["held_focal_relative"] = round(check["held_relative"], 4)
-        evidence["free_focal_relative"] = round(check["free_relative"], 4)
-        evidence["held_focal_fit_ratio"] = None if check["fit_ratio"] is None else round(check["fit_ratio"], 4)
-        if check["contradicted"]:
-            focal_reliable = False
-            reasons.append(f"the focal length held fixed ({check['held_relative']:.3f} x the longer side) explains "
-                           f"{100 * check['fit_ratio']:.0f}% of the observations a self-calibrated focal "
-                           f"({check['free_relative']:.3f}) explains (< {100 * settings.held_focal_min_fit:.0f}%): "
-                           "a wrong --focal, or EXIF of photos cropped after capture")
-            remedies.append("check the focal: --focal F (pixels of the photos) if you know it, or --exif-focal ignore "
-                            "if the photos were cropped")
-    elif not focal_known:
+                focal_source = (f"self-calibrated, doubted ({doubts[0]['rule']}); the {prior_name} does not move it: "
+                                "the data outweigh it")
+    else:
+        evidence["focal_mode"] = "unprofiled"
         evidence["focal_interval_half_width"] = None
-        focal_reliable = model.num_registered >= 3 and same_size
-        if not focal_reliable:
-            reasons.append("the focal length could not be profiled (fewer than 3 views registered or photos of different sizes)")
-            remedies.append(REMEDY_FOCAL)
 
-    disagreement = pair_rotation_disagreement_deg(model, sizes, settings.min_pair_observations)
-    evidence["pair_rotation_disagreement_deg"] = {f"{i}-{j}": round(d, 3) for (i, j), d in disagreement.items()}
-    bad = {k: d for k, d in disagreement.items() if d > settings.max_pair_disagreement_deg}
-    if bad:
-        worst = max(bad, key=bad.get)
-        reasons.append(f"views {worst[0]} and {worst[1]} disagree with the joint model by {bad[worst]:.1f} deg "
-                       f"(their own two-view rotation; > {settings.max_pair_disagreement_deg:g})")
-        remedies.append(REMEDY_OVERLAP)
+    evidence["pair_rotation_disagreement_deg"] = {
+        f"{i}-{j}": round(d, 3) for (i, j), d in pair_rotation_disagreement_deg(model, sizes, settings.min_pair_observations).items()}
+    found = verdict_reasons(evidence, settings)
+    reasons = [r["reason"] for r in found]
+    for k, r in enumerate(found):
+        if r["rule"] == "exif_disagrees":  # which focal is used, and why
+            reasons[k] += (f"; used {float(model.focal_relative):.3f} x the longer side: "
+                           + (focal_source or "the matches' focal, weighed against the EXIF as a prior"))
     verdict: Dict[str, object] = {
-        "model": model, "reliable": not reasons, "reasons": reasons,
-        "remedies": list(dict.fromkeys(remedies)), "focal_reliable": focal_reliable, "evidence": evidence,
-        # The camera prior already chose between the basins; nothing else was doubted.
-        "only_rival_focals": bool(rivals) and len(reasons) == 1,
+        "model": model, "reliable": not found, "reasons": reasons,
+        "remedies": list(dict.fromkeys(r["remedy"] for r in found if r["remedy"])),
+        "focal_reliable": not any(r["focal"] for r in found), "evidence": evidence,
+        # The prior already chose between the basins; nothing else was doubted.
+        "only_rival_focals": [r["rule"] for r in found] == ["rival_focal"],
     }
     focal_source = join_focal_notes(rival_note, focal_source) or None
     if focal_source is not None:

@@ -53,14 +53,16 @@ class FrontendSettings:
     """Lowe ratio for mutual nearest-neighbour matching."""
     sfm: SfmSettings = field(default_factory=SfmSettings)
     """Sparse-view SfM options (classical backend)."""
-    exif_focal: Literal["fix", "refine", "ignore"] = "fix"
-    """classical backend, when no focal is given (sfm.focal): use the focal length the photos' EXIF
-    records (all photos must agree within 1%; read against the file's size, so a crop or resize is
-    accounted for, and where that leaves several readings the matches choose, ``frontend/exif.py``):
-    fix holds it in bundle adjustment where it is confirmed (else only starts from it), refine only
-    starts from it, ignore self-calibrates. fix, because three views constrain the focal weakly (the data's own
-    optimum is 0.83 x the calibrated focal on DTU scan24); fern held at its calibrated focal: depth within
-    5% on 50% of the reference points, self-calibrated 23%."""
+    exif_focal: Literal["fix", "refine", "ignore"] = "refine"
+    """classical backend, when no focal is given (sfm.focal): what the focal length the photos' EXIF
+    records is used for (all photos must agree within 1%; read against the file's size, so a crop or a
+    resize is accounted for where the tags say so, ``frontend/exif.py``). refine (the default): a start
+    of the self-calibration and a prior of about 10% (``reliability.exif_prior_sigma``), the matches
+    decide, and a result that disagrees with it by more than ``reliability.max_exif_disagreement`` is
+    not reliable; fix (``--fix-focal`` without ``--focal``): held in bundle adjustment where the matches
+    confirm it; ignore: self-calibrated. Not fix by default, because the tags describe the camera's
+    recorded frame, which is often not the file's: holding them put kangaroo's 20:9 phone photos 17%
+    short and ethiopian_head's square crops of DSLR frames 20% short, both called reliable (issue 37)."""
     exif_focal_min_fit: float = 0.75
     """The EXIF focal is kept only if its reconstruction reprojects at least this fraction as many
     observations within sfm.focal_select_px as the self-calibrated one; otherwise the self-calibrated
@@ -105,16 +107,21 @@ class FrontendSettings:
 
 def set_known_focal(settings: FrontendSettings, focal: Optional[float], fix_focal: bool) -> None:
     """Give the classical backend a known focal length in pixels of the photos at their own size
-    (``--focal``), held fixed in bundle adjustment with ``fix_focal`` (``--fix-focal``), else refined from it.
+    (``--focal``), held fixed in bundle adjustment with ``fix_focal`` (``--fix-focal``), else refined from
+    it; ``fix_focal`` without a focal holds the photos' EXIF focal (``exif_focal="fix"``).
 
-    Convention: ``focal=None`` with ``fix_focal`` off leaves the focal to EXIF or self-calibration.
-    Raises :class:`~sparsepose_method.errors.SparsePoseInputError` for ``fix_focal`` without a focal and
-    for a focal that is not a positive number.
+    Convention: ``focal=None`` with ``fix_focal`` off leaves the focal to EXIF (as a prior) or
+    self-calibration. Raises :class:`~sparsepose_method.errors.SparsePoseInputError` for a focal that is
+    not a positive number, and for ``fix_focal`` without a focal where EXIF is ignored.
     """
     from sparsepose_method.errors import SparsePoseInputError
 
     if fix_focal and focal is None:
-        raise SparsePoseInputError("--fix-focal needs --focal.", "Pass the focal length in pixels with --focal, or drop --fix-focal.")
+        if settings.exif_focal == "ignore":
+            raise SparsePoseInputError("--fix-focal needs --focal, or the photos' EXIF focal, which --exif-focal ignore leaves out.",
+                                       "Pass the focal length in pixels with --focal, or drop --exif-focal ignore to hold the EXIF focal.")
+        settings.exif_focal = "fix"
+        return
     if focal is None:
         return
     if not focal > 0:

@@ -64,18 +64,18 @@ class RayBatchSize:
 
 
 def image_statistics(images: List[Dict]) -> Dict:
-    """What the scene plan needs from the training images: border pixels ``(K_i, 3)``, median luminance and
+    """What the scene plan needs from the training images (their unmasked pixels): border pixels ``(K_i, 3)``, median luminance and
     the fractions of pixels in low-frequency regions and in depth-patch regions, and the shares of the
     latter that are white or black (None without such maps)."""
-    total = sum(d["image"].shape[0] * d["image"].shape[1] for d in images)
+    total = sum(float(d["mask"].sum()) if "mask" in d else d["image"].shape[0] * d["image"].shape[1] for d in images)
 
     def fraction(key: str) -> Optional[float]:
         counts = [float(d[key].sum()) for d in images if key in d]
         return float(sum(counts) / total) if len(counts) == len(images) else None
 
-    return {
-        "border_pixels": [border_pixels(d["image"]) for d in images],
-        "median_luminance": [median_luminance(d["image"]) for d in images],
+    return {  # masked pixels (nerfstudio's masks) are no evidence of the scene
+        "border_pixels": [border_pixels(d["image"], used=d.get("mask")) for d in images],
+        "median_luminance": [median_luminance(d["image"], used=d.get("mask")) for d in images],
         "low_frequency_fraction": fraction("low_frequency"),
         "patch_region_fraction": fraction("depth_patch_region"),
         "patch_region_colours": background_colour_fractions(

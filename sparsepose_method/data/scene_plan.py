@@ -197,18 +197,24 @@ def uniform_background(border_pixels: torch.Tensor) -> Tuple[Optional[str], str]
     return (colour if fractions[colour] >= BACKGROUND_BORDER_FRACTION else None), evidence
 
 
-def border_pixels(image: torch.Tensor, width: int = 2) -> torch.Tensor:
-    """The ``width``-pixel frame of an ``(H, W, 3)`` image as ``(K, 3)``."""
+def border_pixels(image: torch.Tensor, width: int = 2, used: Optional[torch.Tensor] = None) -> torch.Tensor:
+    """The ``width``-pixel frame of an ``(H, W, 3)`` image as ``(K, 3)``; with ``used`` (``(H, W)`` or
+    ``(H, W, 1)`` bool, a nerfstudio mask) only its True pixels of the frame."""
     height, w = image.shape[:2]
     mask = torch.zeros(height, w, dtype=torch.bool)
     mask[:width], mask[-width:], mask[:, :width], mask[:, -width:] = True, True, True, True
+    if used is not None:
+        mask &= used.reshape(height, w).bool()
     return image[..., :3][mask]
 
 
-def median_luminance(image: torch.Tensor) -> float:
-    """Median of the Rec. 601 luma of an ``(H, W, 3)`` image in [0, 1]."""
+def median_luminance(image: torch.Tensor, used: Optional[torch.Tensor] = None) -> float:
+    """Median of the Rec. 601 luma of an ``(H, W, 3)`` image in [0, 1], over the True pixels of ``used``
+    (``(H, W)`` or ``(H, W, 1)`` bool) when given. Convention: no pixel used gives NaN."""
     luma = image[..., 0] * 0.299 + image[..., 1] * 0.587 + image[..., 2] * 0.114
-    return float(luma.median())
+    if used is not None:
+        luma = luma[used.reshape(luma.shape).bool()]
+    return float(luma.median()) if luma.numel() else float("nan")
 
 
 

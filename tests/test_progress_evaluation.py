@@ -25,6 +25,55 @@ def test_evaluation_scale_fits_the_allowed_time():
     assert evaluation_scale(0, 1000.0, 10.0) == 0.0
 
 
+def test_intermediate_evaluations_keep_half_the_share():
+    from sparsepose_method.eval.progress import intermediate_evaluation_fits
+
+    assert intermediate_evaluation_fits(100.0, 0.0, 10.0, 0.2)  # 10 <= 0.1 * 100
+    assert not intermediate_evaluation_fits(100.0, 5.0, 10.0, 0.2)
+    assert not intermediate_evaluation_fits(0.0, 0.0, 1.0, 0.2)  # nothing trained yet
+    assert not intermediate_evaluation_fits(100.0, 0.0, float("nan"), 0.2)
+    assert not intermediate_evaluation_fits(100.0, 0.0, 1.0, 0.0)
+
+
+def test_a_budgeted_recorder_skips_points_until_training_has_earned_them(monkeypatch, tmp_path):
+    """Training steps of 1 s, evaluations of 5 s, a 20% share: intermediate points are evaluated only once
+    10% of the training time covers them, the last step always; all evaluations stay within the share."""
+    from types import SimpleNamespace
+
+    import sparsepose_method.eval.progress as progress_module
+
+    clock = [0.0]
+    monkeypatch.setattr(progress_module.time, "perf_counter", lambda: clock[0])
+
+    def train_iteration(step):
+        clock[0] += 1.0
+        return torch.tensor(0.0), {}, {}
+
+    trainer = SimpleNamespace(train_iteration=train_iteration,
+                              pipeline=SimpleNamespace(datamanager=SimpleNamespace(config=SimpleNamespace(train_num_rays_per_batch=1000))))
+    recorder = progress_module.TrainingProgress(trainer, tmp_path, progress_module.log_spaced_steps(300, 12), "test",
+                                                sampled_pixels=4000, last_step=299, final_eval="budgeted",
+                                                train_sampled_pixels=1000, eval_time_fraction=0.2)
+    evaluated = []
+
+    def evaluate(step, losses, kind="full"):
+        clock[0] += 5.0
+        recorder.eval_seconds += 5.0
+        recorder.rows.append({"step": step})
+        evaluated.append((step, kind))
+        return {}
+
+    recorder.evaluate = evaluate
+    for step in range(300):
+        trainer.train_iteration(step)
+    steps = [s for s, _ in evaluated]
+    assert evaluated[-1] == (299, "budgeted") and all(kind == "sampled" for _, kind in evaluated[:-1])
+    # Before any evaluation the cost is estimated from the training's ray rate: 5000 rays at 1000 rays/s.
+    assert steps[0] >= 49 and recorder.skipped_steps > 0
+    intermediate = 5.0 * (len(evaluated) - 1)
+    assert intermediate <= 0.1 * 300 and recorder.eval_seconds <= 0.2 * 300 + 5.0
+
+
 def test_image_metrics_at_full_scale_are_nerfstudios(trained_run):
     from sparsepose_method.eval.progress import image_metrics_at_scale
 
@@ -76,27 +125,27 @@ def budgeted_run(tmp_path_factory, fern_dir):
     config = tiny_trainer_config(fern_dir, tmp_path_factory.mktemp("budgeted"), steps=40)
     config.pipeline.progress_sampled_pixels = 512
     config.pipeline.progress_train_pixels = 256
-    config.pipeline.progress_eval_points = 4
+    config.pipeline.progress_eval_points = 3
     config.pipeline.final_eval = "budgeted"
-    config.pipeline.eval_time_fraction = 0.2
+    config.pipeline.eval_time_fraction = 1.0  # a tiny run's evaluations cost about its training: let them run
     trainer = train(config)
     return trainer, trainer.pipeline.progress
 
 
-def test_every_progress_row_reports_the_training_views_fit(budgeted_run):
-    _, progress = budgeted_run
-    assert len(progress.rows) >= 3
-    for row in progress.rows:
-        assert math.isfinite(row["psnr_train_sampled"]) and math.isfinite(row["psnr_sampled"])
+def test_every_progress_row_reports_the_training_views_fit(trained_run):
     from sparsepose_method.eval.progress import read_progress
 
+    progress = trained_run["trainer"].pipeline.progress
+    assert len(progress.rows) >= 3
+    for row in progress.rows:
+        assert math.isfinite(row["psnr_train_sampled"]) and math.isfinite(row["psnr"])
     saved = read_progress(progress.csv_path)
     assert [r["psnr_train_sampled"] for r in saved] == pytest.approx([r["psnr_train_sampled"] for r in progress.rows], rel=1e-5)
 
 
 def test_budgeted_final_evaluation_renders_the_size_the_share_allows(budgeted_run):
     """Only the last row has image metrics, at the scale that the measured render rate and what the
-    earlier rows left of 20% of the training time give (never more than full size), and says so."""
+    earlier rows left of the share of the training time give (never more than full size), and says so."""
     from sparsepose_method.eval.progress import MIN_EVAL_SIDE
 
     trainer, progress = budgeted_run
@@ -124,8 +173,9 @@ def test_budgeted_scale_follows_the_measured_rate(budgeted_run):
     saved = progress.train_seconds, progress.eval_seconds
     try:
         progress.train_seconds, progress.eval_seconds = 1000.0, 0.0
-        assert progress._budgeted_scale(trainer.pipeline) == pytest.approx(evaluation_scale(full_pixels, rate, 200.0))
-        progress.eval_seconds = 250.0  # earlier evaluations overspent the share: no image metrics
+        assert progress._budgeted_scale(trainer.pipeline) == pytest.approx(evaluation_scale(full_pixels, rate, 1000.0))
+        assert progress._budgeted_scale(trainer.pipeline, spent_now=500.0) == pytest.approx(evaluation_scale(full_pixels, rate, 500.0))
+        progress.eval_seconds = 1250.0  # earlier evaluations overspent the share: no image metrics
         assert progress._budgeted_scale(trainer.pipeline) == 0.0
     finally:
         progress.train_seconds, progress.eval_seconds = saved

@@ -57,6 +57,9 @@ means the model has not fitted its own photos (underfit). ``eval_scale`` is the 
 ``psnr`` / ``ssim`` / ``lpips`` as a fraction of the held-out views' own (1 = full size; empty where the
 row has no image metrics)."""
 
+DEPTH_ERROR_RAYS = 2048
+"""Training rays of each evaluation's rendered depth against the prior (:func:`depth_error_against_prior`)."""
+
 MIN_EVAL_SIDE = 32
 """A budgeted final evaluation whose held-out views would be smaller than this (shorter side, px) reports
 the sampled PSNRs only: SSIM's 11-px window and LPIPS see little in a smaller image."""
@@ -197,6 +200,20 @@ def evaluation_scale(full_pixels: int, rays_per_second: float, seconds_allowed: 
     return float(min(1.0, math.sqrt(rays_per_second * seconds_allowed / full_pixels)))
 
 
+def intermediate_evaluation_fits(train_seconds: float, eval_seconds: float, cost_seconds: float, fraction: float) -> bool:
+    """Whether an intermediate evaluation costing ``cost_seconds`` keeps the intermediate evaluations
+    within half of ``fraction`` of the training time so far: ``eval_seconds + cost <= fraction / 2 *
+    train_seconds`` (the other half is the final evaluation's).
+
+    The share accrues with training, so a short run skips its early points instead of spending its
+    evaluation time before it has trained: with a 20% share and 5-s evaluations the first comes after
+    50 s of training.
+
+    Convention: an unknown cost (NaN) or a share of 0 never fits.
+    """
+    return bool(eval_seconds + cost_seconds <= 0.5 * fraction * train_seconds)
+
+
 def image_metrics_at_scale(pipeline, scale: float) -> Dict[str, float]:
     """PSNR / SSIM / LPIPS of every held-out view rendered at ``scale`` times its size, against the photo
     resized to the same size by area averaging (what a camera of that size would record), averaged over
@@ -276,6 +293,10 @@ class TrainingProgress:
         self.depth_maps = depth_maps
         self.train_seconds = 0.0
         self.eval_seconds = 0.0
+        self.steps_trained = 0
+        self.skipped_steps = 0
+        """Due evaluations a ``budgeted`` run left out to keep within its share (see
+        :func:`intermediate_evaluation_fits`)."""
         self.rendered_rays = 0
         """Rays the evaluations rendered so far (with ``render_seconds``: the measured render rate)."""
         self.render_seconds = 0.0
@@ -297,8 +318,13 @@ class TrainingProgress:
         if torch.cuda.is_available():
             torch.cuda.synchronize()
         self.train_seconds += time.perf_counter() - start
+        self.steps_trained += 1
         due = step in self.eval_steps
         final = step == self.last_step
+        if due and not final and self.final_eval == "budgeted" and self.sampled_pixels:
+            fits = intermediate_evaluation_fits(self.train_seconds, self.eval_seconds, self._evaluation_cost_s(), self.eval_time_fraction)
+            self.skipped_steps += 0 if fits else 1
+            due = fits
         if due or final:
             kind = "full" if self.sampled_pixels is None else (self.final_eval if final else "sampled")
             row = self.evaluate(step, {"loss_total": loss, **loss_dict}, kind=kind)
@@ -329,13 +355,25 @@ class TrainingProgress:
         self.rendered_rays += max(1, num_pixels // len(dataset)) * len(dataset)
         return value
 
-    def _budgeted_scale(self, pipeline) -> float:
+    def _evaluation_cost_s(self) -> float:
+        """Seconds one sampled evaluation takes: measured once one has run; before, its rays at the
+        training's own ray rate (rendering without gradients measured 1-1.2x as fast here)."""
+        if self.rows:
+            return self.eval_seconds / len(self.rows)
+        pipeline = self.trainer.pipeline
+        rays = (self.sampled_pixels or 0) + self.train_sampled_pixels + (DEPTH_ERROR_RAYS if self.depth_maps is not None else 0)
+        rays_per_batch = getattr(pipeline.datamanager.config, "train_num_rays_per_batch", 0)
+        rate = self.steps_trained * rays_per_batch / self.train_seconds if self.train_seconds > 0 else 0.0
+        return rays / rate if rate > 0 else float("nan")
+
+    def _budgeted_scale(self, pipeline, spent_now: float = 0.0) -> float:
         """The image scale of a ``budgeted`` final evaluation (:func:`evaluation_scale`) from the render
-        rate the earlier evaluations measured and the share of the training time they left."""
+        rate the evaluations measured and the share of the training time that the earlier ones and the
+        ``spent_now`` seconds of this one left."""
         cameras = pipeline.datamanager.eval_dataset.cameras
         full_pixels = int((cameras.width * cameras.height).sum())
         rate = self.rendered_rays / self.render_seconds if self.render_seconds > 0 else 0.0
-        allowed = self.eval_time_fraction * self.train_seconds - self.eval_seconds
+        allowed = self.eval_time_fraction * self.train_seconds - self.eval_seconds - spent_now
         return evaluation_scale(full_pixels, rate, allowed)
 
     def evaluate(self, step: int, losses: Dict[str, torch.Tensor], kind: FinalEval = "full") -> Dict:
@@ -354,25 +392,31 @@ class TrainingProgress:
             if self.train_sampled_pixels > 0:
                 metrics["psnr_train_sampled"] = self._timed_sampled_psnr(pipeline, self.train_sampled_pixels, "training")
                 said.append(f"on {self.train_sampled_pixels} sampled training pixels")
-            scale = 1.0 if kind == "full" else self._budgeted_scale(pipeline) if kind == "budgeted" else 0.0
-            if kind == "full":
-                metrics.update(pipeline.get_average_eval_image_metrics(step=step))
-                said.append("PSNR/SSIM/LPIPS of every held-out view at full size")
-            elif kind == "budgeted" and scale * float(pipeline.datamanager.eval_dataset.cameras.height.min()) >= MIN_EVAL_SIDE:
-                metrics.update(image_metrics_at_scale(pipeline, scale))
-                said.append(f"PSNR/SSIM/LPIPS of every held-out view at {scale:.2f}x its size (the size whose render "
-                            f"fits {self.eval_time_fraction:.0%} of the training time with the evaluations before)")
-            elif kind == "budgeted":
-                scale = 0.0
-                said.append(f"no full-view metrics: held-out views small enough to fit {self.eval_time_fraction:.0%} of the "
-                            f"training time would be under {MIN_EVAL_SIDE} px")
-            if scale > 0:
-                metrics["eval_scale"] = scale
             model = getattr(pipeline.model, "module", pipeline.model)
             if self.depth_maps is not None:
-                error = depth_error_against_prior(model, pipeline.datamanager.train_dataset.cameras, self.depth_maps)
+                error = depth_error_against_prior(model, pipeline.datamanager.train_dataset.cameras, self.depth_maps,
+                                                  num_rays=DEPTH_ERROR_RAYS)
                 if error is not None:
                     metrics["depth_abs_rel_vs_prior"] = error
+            scale = 0.0
+            if kind == "full":
+                scale = 1.0
+                metrics.update(pipeline.get_average_eval_image_metrics(step=step))
+                said.append("PSNR/SSIM/LPIPS of every held-out view at full size")
+            elif kind == "budgeted":
+                scale = self._budgeted_scale(pipeline, spent_now=time.perf_counter() - start)
+                if scale * float(pipeline.datamanager.eval_dataset.cameras.height.min()) >= MIN_EVAL_SIDE:
+                    metrics.update(image_metrics_at_scale(pipeline, scale))
+                    said.append(f"PSNR/SSIM/LPIPS of every held-out view at {scale:.2f}x its size (the size whose "
+                                f"render fits {self.eval_time_fraction:.0%} of the training time with the other evaluations)")
+                else:
+                    scale = 0.0
+                    said.append(f"no full-view metrics: held-out views small enough to fit {self.eval_time_fraction:.0%} "
+                                f"of the training time would be under {MIN_EVAL_SIDE} px")
+                if self.skipped_steps:
+                    said.append(f"{self.skipped_steps} earlier evaluation points left out to stay within that share")
+            if scale > 0:
+                metrics["eval_scale"] = scale
         finally:
             pipeline.train()
         self.eval_seconds += time.perf_counter() - start

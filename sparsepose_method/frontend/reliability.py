@@ -600,9 +600,7 @@ def assess_feature_model(
         if doubts:
             longer = float(np.max(sizes))
             estimate = float(model.intrinsics[0, 0, 0])
-            # Near-pure translation: the profile's curvature is no evidence, so the prior alone decides.
-            curvature = 0.0 if any(r["rule"] == "translation_only" for r in doubts) else profile["curvature"]
-            chosen = camera_prior_focal(estimate, curvature, prior_px, prior_sigma)
+            chosen = camera_prior_focal(estimate, profile["curvature"], prior_px, prior_sigma)
             evidence["focal_self_calibrated_relative"] = round(estimate / longer, 4)
             if abs(math.log(chosen / estimate)) > 0.01:
                 from sparsepose_method.frontend.colmap_model import adjusted_at_focal

@@ -74,6 +74,21 @@ def test_a_budgeted_recorder_skips_points_until_training_has_earned_them(monkeyp
     assert intermediate <= 0.1 * 300 and recorder.eval_seconds <= 0.2 * 300 + 5.0
 
 
+def test_a_budgeted_final_evaluation_cuts_its_sampled_parts_to_their_floors(tmp_path):
+    from types import SimpleNamespace
+
+    from sparsepose_method.eval.progress import MIN_SAMPLED_RAYS, TrainingProgress
+
+    trainer = SimpleNamespace(train_iteration=lambda step: None, pipeline=None)
+    recorder = TrainingProgress(trainer, tmp_path, [], "test", depth_maps=[], sampled_pixels=8192,
+                                train_sampled_pixels=4096, final_eval="budgeted")
+    assert recorder._sampled_rays() == {"held_out": 8192, "training": 4096, "depth": 2048}
+    assert recorder._sampled_rays(0.5) == {"held_out": 4096, "training": 2048, "depth": 1024}
+    assert recorder._sampled_rays(0.0) == MIN_SAMPLED_RAYS
+    off = TrainingProgress(trainer, tmp_path / "off", [], "test", sampled_pixels=8192, train_sampled_pixels=0)
+    assert off._sampled_rays(0.0) == {"held_out": 1024, "training": 0, "depth": 0}
+
+
 def test_image_metrics_at_full_scale_are_nerfstudios(trained_run):
     from sparsepose_method.eval.progress import image_metrics_at_scale
 

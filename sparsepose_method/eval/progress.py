@@ -60,6 +60,10 @@ row has no image metrics)."""
 DEPTH_ERROR_RAYS = 2048
 """Training rays of each evaluation's rendered depth against the prior (:func:`depth_error_against_prior`)."""
 
+MIN_SAMPLED_RAYS = {"held_out": 1024, "training": 512, "depth": 512}
+"""Floors of a budgeted final evaluation's sampled parts (a PSNR over 1024 pixels varies by about 0.1 dB
+with the draw)."""
+
 MIN_EVAL_SIDE = 32
 """A budgeted final evaluation whose held-out views would be smaller than this (shorter side, px) reports
 the sampled PSNRs only: SSIM's 11-px window and LPIPS see little in a smaller image."""
@@ -346,25 +350,36 @@ class TrainingProgress:
         self.eval_steps = set(s for s in log_spaced_steps(total_steps, count) if s >= first_step)
         self.last_step = int(total_steps) - 1
 
-    def _timed_sampled_psnr(self, pipeline, num_pixels: int, views: Literal["held_out", "training"]) -> float:
-        """:func:`sampled_psnr`, counting its rays and seconds into the measured render rate."""
-        dataset = pipeline.datamanager.eval_dataset if views == "held_out" else pipeline.datamanager.train_dataset
+    def _timed(self, rays: int, compute):
+        """``compute()``, counting its ``rays`` and seconds into the measured render rate."""
         start = time.perf_counter()
-        value = sampled_psnr(pipeline, num_pixels, views=views)
+        value = compute()
         self.render_seconds += time.perf_counter() - start
-        self.rendered_rays += max(1, num_pixels // len(dataset)) * len(dataset)
+        self.rendered_rays += rays
         return value
 
+    def _render_rate(self) -> float:
+        """Rays per second the evaluations render: measured once one has run; before, the training's own
+        ray rate (rendering without gradients measured 1-1.2x as fast here). 0 when neither is known."""
+        if self.render_seconds > 0:
+            return self.rendered_rays / self.render_seconds
+        rays_per_batch = getattr(self.trainer.pipeline.datamanager.config, "train_num_rays_per_batch", 0)
+        return self.steps_trained * rays_per_batch / self.train_seconds if self.train_seconds > 0 else 0.0
+
+    def _sampled_rays(self, factor: float = 1.0) -> Dict[str, int]:
+        """Rays of one evaluation's sampled parts, each cut by ``factor`` down to its floor
+        (:data:`MIN_SAMPLED_RAYS`); a part that is off stays 0."""
+        full = {"held_out": self.sampled_pixels or 0, "training": self.train_sampled_pixels,
+                "depth": DEPTH_ERROR_RAYS if self.depth_maps is not None else 0}
+        return {key: 0 if count == 0 else min(count, max(MIN_SAMPLED_RAYS[key], round(count * factor))) for key, count in full.items()}
+
     def _evaluation_cost_s(self) -> float:
-        """Seconds one sampled evaluation takes: measured once one has run; before, its rays at the
-        training's own ray rate (rendering without gradients measured 1-1.2x as fast here)."""
+        """Seconds one sampled evaluation takes: the mean of those that ran, else its rays at
+        :meth:`_render_rate` (NaN when no rate is known yet)."""
         if self.rows:
             return self.eval_seconds / len(self.rows)
-        pipeline = self.trainer.pipeline
-        rays = (self.sampled_pixels or 0) + self.train_sampled_pixels + (DEPTH_ERROR_RAYS if self.depth_maps is not None else 0)
-        rays_per_batch = getattr(pipeline.datamanager.config, "train_num_rays_per_batch", 0)
-        rate = self.steps_trained * rays_per_batch / self.train_seconds if self.train_seconds > 0 else 0.0
-        return rays / rate if rate > 0 else float("nan")
+        rate = self._render_rate()
+        return sum(self._sampled_rays().values()) / rate if rate > 0 else float("nan")
 
     def _budgeted_scale(self, pipeline, spent_now: float = 0.0) -> float:
         """The image scale of a ``budgeted`` final evaluation (:func:`evaluation_scale`) from the render
@@ -372,9 +387,8 @@ class TrainingProgress:
         ``spent_now`` seconds of this one left."""
         cameras = pipeline.datamanager.eval_dataset.cameras
         full_pixels = int((cameras.width * cameras.height).sum())
-        rate = self.rendered_rays / self.render_seconds if self.render_seconds > 0 else 0.0
         allowed = self.eval_time_fraction * self.train_seconds - self.eval_seconds - spent_now
-        return evaluation_scale(full_pixels, rate, allowed)
+        return evaluation_scale(full_pixels, self._render_rate(), allowed)
 
     def evaluate(self, step: int, losses: Dict[str, torch.Tensor], kind: FinalEval = "full") -> Dict:
         """Evaluate now and append a row (not counted as training time). ``kind``: ``full`` renders every
@@ -385,17 +399,23 @@ class TrainingProgress:
         pipeline.eval()
         said: List[str] = []
         try:
+            factor = 1.0
+            if kind == "budgeted":  # the sampled parts too are cut to what the share leaves
+                allowed = self.eval_time_fraction * self.train_seconds - self.eval_seconds
+                factor = min(1.0, max(0.0, allowed) * self._render_rate() / max(1, sum(self._sampled_rays().values())))
+            counts = self._sampled_rays(factor)
             metrics: Dict[str, float] = {}
-            if self.sampled_pixels:
-                metrics["psnr_sampled"] = self._timed_sampled_psnr(pipeline, self.sampled_pixels, "held_out")
-                said.append(f"PSNR on {self.sampled_pixels} sampled held-out pixels")
-            if self.train_sampled_pixels > 0:
-                metrics["psnr_train_sampled"] = self._timed_sampled_psnr(pipeline, self.train_sampled_pixels, "training")
-                said.append(f"on {self.train_sampled_pixels} sampled training pixels")
+            for views, column, words in (("held_out", "psnr_sampled", "PSNR on {} sampled held-out pixels"),
+                                         ("training", "psnr_train_sampled", "on {} sampled training pixels")):
+                if counts[views] > 0:
+                    dataset = pipeline.datamanager.eval_dataset if views == "held_out" else pipeline.datamanager.train_dataset
+                    per_image = max(1, counts[views] // len(dataset))
+                    metrics[column] = self._timed(per_image * len(dataset), lambda: sampled_psnr(pipeline, counts[views], views=views))
+                    said.append(words.format(counts[views]))
             model = getattr(pipeline.model, "module", pipeline.model)
-            if self.depth_maps is not None:
-                error = depth_error_against_prior(model, pipeline.datamanager.train_dataset.cameras, self.depth_maps,
-                                                  num_rays=DEPTH_ERROR_RAYS)
+            if counts["depth"] > 0:
+                error = self._timed(counts["depth"], lambda: depth_error_against_prior(
+                    model, pipeline.datamanager.train_dataset.cameras, self.depth_maps, num_rays=counts["depth"]))
                 if error is not None:
                     metrics["depth_abs_rel_vs_prior"] = error
             scale = 0.0

@@ -33,7 +33,7 @@ from __future__ import annotations
 import json
 import re
 from pathlib import Path, PurePath
-from typing import Dict, List, Literal, Optional, Sequence, Tuple
+from typing import Callable, Dict, List, Literal, Optional, Sequence, Tuple
 
 import numpy as np
 
@@ -215,6 +215,69 @@ def check_image_sizes(
             )
 
 
+# ----------------------------------------------------------------------------- other tools' layouts
+
+
+def _first_frame(meta_path: Path) -> dict:
+    try:
+        frames = json.loads(meta_path.read_text()).get("frames") or [{}]
+    except (OSError, ValueError, AttributeError):
+        return {}
+    return frames[0] if isinstance(frames[0], dict) else {}
+
+
+# nerfstudio's other dataparsers' layouts, each refused with why and what to do instead: (subcommand,
+# test of a folder, reason, remedy). The table in docs/dataparsers.md lists these and the layouts read.
+FOREIGN_LAYOUTS: Tuple[Tuple[str, Callable[[Path], bool], str, str], ...] = (
+    ("dnerf-data", lambda f: (f / "transforms_train.json").is_file() and "time" in _first_frame(f / "transforms_train.json"),
+     "a D-NeRF dynamic scene (its frames carry a time): sparsepose's radiance field is static",
+     "Train a dynamic method on it (nerfstudio's tensorf/dnerf-style methods), or keep only frames of one time."),
+    ("dycheck-data", lambda f: (f / "dataset.json").is_file() and (f / "scene.json").is_file(),
+     "a DyCheck (iPhone) dynamic capture: sparsepose's radiance field is static",
+     "Train a dynamic method on it, or give sparsepose still photos of a still scene."),
+    ("nuscenes-data", lambda f: any(d.is_dir() and d.name.startswith("v1.0-") for d in f.iterdir()),
+     "a nuScenes driving log: moving cameras on a car among moving objects, read through nuscenes-devkit",
+     "Use nerfstudio's nuscenes-data with a method made for it; sparsepose expects a few photos of one still scene."),
+    ("phototourism-data", lambda f: (f / "dense" / "sparse").is_dir() and (f / "dense" / "images").is_dir(),
+     "a Phototourism scene, whose COLMAP model and images are in dense/",
+     "Pass --data FOLDER/dense: it is a COLMAP model (dense/sparse) with its images (dense/images), which "
+     "sparsepose reads (the photos' differing appearance is then one scene's, without nerfstudio-W's "
+     "per-image appearance)."),
+    ("scannet-data", lambda f: all((f / d).is_dir() for d in ("color", "pose", "intrinsic")),
+     "a ScanNet scan (color/, depth/, pose/, intrinsic/), a layout sparsepose does not read",
+     "Write its cameras as a transforms.json (nerfstudio's scannet-data parser has the conventions), or point "
+     "--data at color/ alone to let the front end estimate the poses of a few of its photos."),
+    ("scannetpp-data", lambda f: (f / "dslr" / "nerfstudio" / "transforms.json").is_file(),
+     "a ScanNet++ scene, whose transforms.json (dslr/nerfstudio/) names images in another folder (dslr/resized_images/)",
+     "Copy dslr/nerfstudio/transforms.json next to the images it names (file_path relative to it), and pass "
+     "that folder as --data."),
+    ("sdfstudio-data", lambda f: (f / "meta_data.json").is_file(),
+     "an SDFStudio dataset (meta_data.json), a layout sparsepose does not read",
+     "Write its cameras as a transforms.json (camtoworld is OpenGL's c2w, intrinsics its fl/cx/cy), or use "
+     "sdfstudio's own methods."),
+    ("sitcoms3d-data", lambda f: (f / "cameras.json").is_file(),
+     "a Sitcoms3D scene (cameras.json with panoptic segmentations), a layout sparsepose does not read",
+     "Write its cameras as a transforms.json, or point --data at its images/ for the front end."),
+    ("nerfosr-data", lambda f: (f / "final").is_dir() and any((d / "pose").is_dir() for d in (f / "final").iterdir()),
+     "a NeRF-OSR outdoor relighting scene (final/<split>/pose, intrinsics): sparsepose does not read it",
+     "Write its cameras as a transforms.json, or use nerfstudio's nerfosr-data with a method made for it."),
+    ("arkit-data", lambda f: any(d.is_dir() and d.name.endswith("_frames") and (d / "lowres_wide.traj").is_file()
+                                 for d in f.iterdir()),
+     "an ARKitScenes capture (<video>_frames/lowres_wide.traj), a layout sparsepose does not read",
+     "Write its cameras as a transforms.json (nerfstudio's arkit-data parser has the conventions), or point "
+     "--data at <video>_frames/lowres_wide for the front end."),
+)
+
+
+def foreign_layout(folder: Path) -> Optional[Tuple[str, str, str]]:
+    """``(nerfstudio subcommand, reason, remedy)`` when ``folder`` holds one of nerfstudio's other
+    dataparsers' layouts that sparsepose refuses (:data:`FOREIGN_LAYOUTS`), else None."""
+    for parser, holds, reason, remedy in FOREIGN_LAYOUTS:
+        if holds(folder):
+            return parser, reason, remedy
+    return None
+
+
 # --------------------------------------------------------------------------------------------- detect
 
 
@@ -227,6 +290,12 @@ def detect_scene_format(folder: Path) -> SceneFormat:
             "Pass --data with the folder that holds your photos (or a scene with poses, or a prior "
             "written by sparsepose-estimate).",
         )
+    if folder.is_file() and folder.suffix == ".npz":
+        raise SparsePoseInputError(
+            f"The data path {folder} is an .npz file: the layout of nerfstudio's minimal-parser (cameras already "
+            "parsed and normalized, written for its tests), which sparsepose does not read.",
+            "Pass the dataset the .npz was made from (a folder with transforms.json, a COLMAP model, ...).",
+        )
     if not folder.is_dir():
         raise SparsePoseInputError(
             f"The data path {folder} is a file, not a folder.",
@@ -235,6 +304,10 @@ def detect_scene_format(folder: Path) -> SceneFormat:
     manifest = folder / "manifest.json"
     if manifest.exists():
         return "prior"
+    foreign = foreign_layout(folder)
+    if foreign is not None:
+        parser, reason, remedy = foreign
+        raise SparsePoseInputError(f"{folder} holds {reason} (nerfstudio reads it with {parser}).", remedy)
     if (folder / "transforms_train.json").exists():
         return "blender"
     if (folder / "transforms.json").exists():

@@ -12,25 +12,33 @@ from typing import Dict, Optional, Tuple
 import numpy as np
 from PIL import Image
 
+from conftest import camera_ring
+
 OPENGL_TO_OPENCV = np.diag([1.0, -1.0, -1.0, 1.0])
 BALL_RADIUS = 0.8
 WALL_Z = 1.5
 
 
-def arc_cameras(num: int, radius: float = 3.0, spread_deg: float = 60.0) -> np.ndarray:
-    """``(num, 4, 4)`` OpenCV camera-to-world matrices on an arc around the origin, looking at it, at
-    heights that vary a little (so that no three centres are on one line)."""
-    c2w = []
-    for k, angle in enumerate(np.radians(np.linspace(-spread_deg / 2, spread_deg / 2, num))):
-        center = np.array([radius * np.sin(angle), 0.3 * np.sin(2.0 * k), -radius * np.cos(angle)])
-        z = -center / np.linalg.norm(center)
-        x = np.cross([0.0, 1.0, 0.0], z)
-        x /= np.linalg.norm(x)
-        pose = np.eye(4)
-        pose[:3, :3] = np.stack([x, np.cross(z, x), z], axis=1)
-        pose[:3, 3] = center
-        c2w.append(pose)
-    return np.stack(c2w)
+def arc_cameras(num: int) -> np.ndarray:
+    """``(num, 4, 4)`` OpenCV cameras on a 60-degree arc of radius 3 looking at the ball, at heights that
+    vary a little (:func:`conftest.camera_ring`)."""
+    return camera_ring(num, radius=3.0, spread_deg=60.0, wobble=0.3)
+
+
+def write_colmap_text_model(model_dir: Path, camera_line: str, names, cam_to_world) -> None:
+    """A COLMAP text model (``cameras.txt`` with ``camera_line`` as camera 1, ``images.txt`` with one
+    image per name at its OpenCV camera-to-world, no points) in ``model_dir``."""
+    from scipy.spatial.transform import Rotation
+
+    model_dir.mkdir(parents=True, exist_ok=True)
+    (model_dir / "cameras.txt").write_text(camera_line + "\n")
+    lines = []
+    for i, (name, pose) in enumerate(zip(names, cam_to_world)):
+        w2c = np.linalg.inv(pose)
+        qx, qy, qz, qw = Rotation.from_matrix(w2c[:3, :3]).as_quat()
+        lines += [f"{i + 1} {qw} {qx} {qy} {qz} {w2c[0, 3]} {w2c[1, 3]} {w2c[2, 3]} 1 {name}", ""]
+    (model_dir / "images.txt").write_text("\n".join(lines) + "\n")
+    (model_dir / "points3D.txt").write_text("")
 
 
 def _texture(points: np.ndarray) -> np.ndarray:

@@ -12,10 +12,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 from PIL import Image
-from scipy.spatial.transform import Rotation
 
 from conftest import REPO
-from layouts import OPENGL_TO_OPENCV, arc_cameras, render, write_transforms_scene
+from layouts import OPENGL_TO_OPENCV, arc_cameras, render, write_colmap_text_model, write_transforms_scene
 from sparsepose_method.data.scene_readers import detect_scene_format, read_posed_views
 from sparsepose_method.errors import SparsePoseInputError
 
@@ -86,17 +85,10 @@ def test_blender_transforms_are_read_as_nerfstudio_reads_them(tmp_path: Path):
 
 
 def test_colmap_model_is_read_with_its_images_n_folder(tmp_path: Path):
-    c2w = write_images(tmp_path / "images_2", 4, [f"{i:04d}.png" for i in range(4)])
-    model = tmp_path / "sparse" / "0"
-    model.mkdir(parents=True)
-    (model / "cameras.txt").write_text(f"1 PINHOLE 128 96 {2 * K[0, 0]} {2 * K[1, 1]} {2 * K[0, 2]} {2 * K[1, 2]}\n")
-    lines = []
-    for i, pose in enumerate(c2w):
-        w2c = np.linalg.inv(pose)
-        qx, qy, qz, qw = Rotation.from_matrix(w2c[:3, :3]).as_quat()
-        lines += [f"{i + 1} {qw} {qx} {qy} {qz} {w2c[0, 3]} {w2c[1, 3]} {w2c[2, 3]} 1 {i:04d}.png", ""]
-    (model / "images.txt").write_text("\n".join(lines) + "\n")
-    (model / "points3D.txt").write_text("")
+    names = [f"{i:04d}.png" for i in range(4)]
+    c2w = write_images(tmp_path / "images_2", 4, names)
+    write_colmap_text_model(tmp_path / "sparse" / "0", f"1 PINHOLE 128 96 {2 * K[0, 0]} {2 * K[1, 1]} {2 * K[0, 2]} {2 * K[1, 2]}",
+                            names, c2w)
     views = read_posed_views(tmp_path)
     np.testing.assert_allclose(views.intrinsics, np.stack([K] * 4), atol=1e-6)
     np.testing.assert_allclose(views.cam_to_world, np.stack(c2w), atol=1e-6)
@@ -141,19 +133,13 @@ def test_nuscenes_log_is_refused(tmp_path: Path):
 def test_phototourism_scene_is_refused_at_the_top_and_read_from_dense(tmp_path: Path):
     write_transforms_scene(tmp_path / "scratch", num_views=3, factor=1)
     views = read_posed_views(tmp_path / "scratch")
-    (tmp_path / "dense" / "sparse").mkdir(parents=True)
-    (tmp_path / "dense" / "images").mkdir()
+    (tmp_path / "dense" / "images").mkdir(parents=True)
     (tmp_path / "scene.tsv").write_text("filename\tid\tsplit\tdataset\n")
-    k = views.intrinsics[0]
-    (tmp_path / "dense" / "sparse" / "cameras.txt").write_text(f"1 PINHOLE 256 192 {k[0, 0]} {k[1, 1]} {k[0, 2]} {k[1, 2]}\n")
-    lines = []
-    for i, (path, pose) in enumerate(zip(views.image_paths, views.cam_to_world)):
+    for path in views.image_paths:
         Image.open(path).save(tmp_path / "dense" / "images" / path.name)
-        w2c = np.linalg.inv(pose)
-        qx, qy, qz, qw = Rotation.from_matrix(w2c[:3, :3]).as_quat()
-        lines += [f"{i + 1} {qw} {qx} {qy} {qz} {w2c[0, 3]} {w2c[1, 3]} {w2c[2, 3]} 1 {path.name}", ""]
-    (tmp_path / "dense" / "sparse" / "images.txt").write_text("\n".join(lines) + "\n")
-    (tmp_path / "dense" / "sparse" / "points3D.txt").write_text("")
+    k = views.intrinsics[0]
+    write_colmap_text_model(tmp_path / "dense" / "sparse", f"1 PINHOLE 256 192 {k[0, 0]} {k[1, 1]} {k[0, 2]} {k[1, 2]}",
+                            views.names, views.cam_to_world)
     refused(tmp_path, "phototourism-data", "Pass --data FOLDER/dense")
     dense = read_posed_views(tmp_path / "dense")
     np.testing.assert_allclose(dense.cam_to_world, views.cam_to_world, atol=1e-6)

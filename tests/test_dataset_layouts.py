@@ -11,10 +11,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 from PIL import Image
-from scipy.spatial.transform import Rotation
 
 from conftest import plane_prior, tiny_trainer_config, train
-from layouts import write_transforms_scene
+from layouts import write_colmap_text_model, write_transforms_scene
 from sparsepose_method.data.dataparser import SparsePoseDataParserConfig
 from sparsepose_method.data.scene_readers import (
     aspect_mismatches,
@@ -90,19 +89,12 @@ def test_full_size_folder_is_read_when_it_fits_and_images_n_when_asked(tmp_path:
 def _fern_colmap(fern_dir: Path, folder: Path) -> None:
     """A COLMAP text model of fern's first 4 views for the 4032x3024 originals, with only images_8/."""
     llff = read_llff(fern_dir)
-    model = folder / "sparse" / "0"
-    model.mkdir(parents=True)
-    (folder / "images_8").mkdir()
-    k = llff.intrinsics[0] * np.array([[8.0], [8.0], [1.0]])
-    (model / "cameras.txt").write_text(f"1 PINHOLE 4032 3024 {k[0, 0]} {k[1, 1]} {k[0, 2]} {k[1, 2]}\n")
-    lines = []
+    (folder / "images_8").mkdir(parents=True)
     for i in range(4):
         shutil.copy(llff.image_paths[i], folder / "images_8" / llff.names[i])
-        w2c = np.linalg.inv(llff.cam_to_world[i])
-        qx, qy, qz, qw = Rotation.from_matrix(w2c[:3, :3]).as_quat()
-        lines += [f"{i + 1} {qw} {qx} {qy} {qz} {w2c[0, 3]} {w2c[1, 3]} {w2c[2, 3]} 1 {llff.names[i]}", ""]
-    (model / "images.txt").write_text("\n".join(lines) + "\n")
-    (model / "points3D.txt").write_text("")
+    k = llff.intrinsics[0] * np.array([[8.0], [8.0], [1.0]])
+    write_colmap_text_model(folder / "sparse" / "0", f"1 PINHOLE 4032 3024 {k[0, 0]} {k[1, 1]} {k[0, 2]} {k[1, 2]}",
+                            llff.names[:4], llff.cam_to_world[:4])
 
 
 def test_colmap_and_llff_read_images_n_without_images(fern_dir: Path, tmp_path: Path):

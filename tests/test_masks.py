@@ -19,6 +19,7 @@ from sparsepose_method.data.dataset import SparsePoseDataset
 from sparsepose_method.data.ray_sampler import PixelPool
 from sparsepose_method.data.scene_readers import read_posed_views
 from sparsepose_method.errors import SparsePoseInputError
+from sparsepose_method.eval.progress import image_metrics_at_scale
 from sparsepose_method.image_metrics import masked_image_metrics, psnr, ssim
 
 
@@ -107,7 +108,9 @@ def test_masked_pixels_change_neither_the_loss_nor_the_metrics(tmp_path: Path):
         pipeline.eval()
         with torch.no_grad():
             metrics = pipeline.get_average_eval_image_metrics()
-        results.append((losses, {key: metrics[key] for key in ("psnr", "ssim")}))
+        # The budgeted final evaluation (CPU default) renders the held-out views smaller: masks still apply.
+        halved = image_metrics_at_scale(pipeline, 0.5)
+        results.append((losses, {key: metrics[key] for key in ("psnr", "ssim")} | {f"{k}_half": halved[k] for k in ("psnr", "ssim")}))
     (clean_losses, clean_metrics), (scrambled_losses, scrambled_metrics) = results
     for clean, scrambled in zip(clean_losses, scrambled_losses):
         assert clean.keys() == scrambled.keys() and all(torch.equal(clean[k], scrambled[k]) for k in clean)

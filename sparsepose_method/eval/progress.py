@@ -234,13 +234,17 @@ def image_metrics_at_scale(pipeline, scale: float) -> Dict[str, float]:
     was_training = model.training
     model.eval()
     for i in range(len(dataset)):
-        image = dataset[i]["image"]
+        item = dataset[i]
+        image = item["image"]
+        batch = {"image": image} if "mask" not in item else {"image": image, "mask": item["mask"]}
         size = (int(cameras.height[i]), int(cameras.width[i]))
         if size != tuple(image.shape[:2]):
-            image = torch.nn.functional.interpolate(image.permute(2, 0, 1)[None].float(), size=size, mode="area")[0].permute(1, 2, 0)
+            batch["image"] = torch.nn.functional.interpolate(image.permute(2, 0, 1)[None].float(), size=size, mode="area")[0].permute(1, 2, 0)
+            if "mask" in batch:  # nerfstudio's mask: its False pixels are not scored at any size
+                batch["mask"] = torch.nn.functional.interpolate(item["mask"].permute(2, 0, 1)[None].float(), size=size)[0].permute(1, 2, 0) > 0.5
         with torch.no_grad():
             outputs = model.get_outputs_for_camera(cameras[i : i + 1].to(model.device))
-            metrics, _ = model.get_image_metrics_and_images(outputs, {"image": image})
+            metrics, _ = model.get_image_metrics_and_images(outputs, batch)
         for key, value in metrics.items():
             totals.setdefault(key, []).append(float(value))
     model.train(was_training)

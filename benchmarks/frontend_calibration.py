@@ -503,6 +503,8 @@ def rule_table(rows: List[Dict[str, str]]) -> Dict[str, object]:
            "profile": np.full(n, np.nan), "self_calibrated": np.zeros(n, dtype=bool)}
     out["accurate_trusted"], out["error_trusted"] = out["accurate"].copy(), out["error"].copy()
     out["contains"] = np.zeros((n, len(TUNED["focal_model_error"])), dtype=bool)
+    out["contains_profile"] = np.zeros((n, len(TUNED["focal_model_error"])), dtype=bool)
+    vouched = ReliabilitySettings().max_focal_half_width
     for r, row in enumerate(rows):
         if not row.get("evidence"):
             continue
@@ -521,8 +523,9 @@ def rule_table(rows: List[Dict[str, str]]) -> Dict[str, object]:
         error = out["error_trusted"][r] if row["focal_reliable"] != "True" else out["error"][r]
         for v, model_error in enumerate(TUNED["focal_model_error"]):
             if math.isfinite(out["profile"][r]) and math.isfinite(error):
-                out["contains"][r, v] = (abs(math.log1p(error))
-                                         <= math.log1p(stated_half_width(out["profile"][r], model_error)) + 1e-9)
+                half = stated_half_width(out["profile"][r], model_error)
+                out["contains_profile"][r, v] = abs(math.log1p(error)) <= math.log1p(half) + 1e-9
+                out["contains"][r, v] = abs(math.log1p(error)) <= math.log1p(max(half, vouched)) + 1e-9
         for name, values in TUNED.items():
             for v, value in enumerate(values):
                 fired = [f for f in verdict_reasons(evidence, ReliabilitySettings(**{name: value}))
@@ -532,12 +535,14 @@ def rule_table(rows: List[Dict[str, str]]) -> Dict[str, object]:
     return out
 
 
-def replayed_outcome(table: Dict[str, object], choice: Dict[str, int]) -> Tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """``(reliable, accurate, stated, contains)`` ``(R,)`` of every case under thresholds ``choice`` (name
-    -> index into :data:`TUNED`): the verdict, the accuracy (where the replayed verdict trusts a focal the
-    recorded run doubted and then weighed against a prior, with the matches' own focal: what the front
-    end would then have kept), whether a focal interval is stated (reliable, self-calibrated, profiled)
-    and whether it contains the reference (the profile's half width with ``focal_model_error``)."""
+def replayed_outcome(table: Dict[str, object], choice: Dict[str, int]) -> Tuple[np.ndarray, ...]:
+    """``(reliable, accurate, stated, contains, contains_profile)`` ``(R,)`` of every case under thresholds
+    ``choice`` (name -> index into :data:`TUNED`): the verdict, the accuracy (where the replayed verdict
+    trusts a focal the recorded run doubted and then weighed against a prior, with the matches' own
+    focal: what the front end would then have kept), whether a focal interval is stated (reliable,
+    self-calibrated, profiled), whether the stated interval contains the reference (the accuracy the
+    verdict vouches for, ``max_focal_half_width``, or the profile's interval where wider: it never is on a
+    reliable case) and whether the profile's own interval (its half width with ``focal_model_error``) does."""
     reliable, focal_ok = table["fixed_ok"].copy(), table["fixed_focal_ok"].copy()
     for name, v in choice.items():
         reliable &= table["passes"][name][:, v]
@@ -545,22 +550,29 @@ def replayed_outcome(table: Dict[str, object], choice: Dict[str, int]) -> Tuple[
     trusted = focal_ok & ~table["recorded_focal_ok"]
     accurate = np.where(trusted, table["accurate_trusted"], table["accurate"])
     stated = reliable & table["self_calibrated"] & np.isfinite(table["profile"])
-    return reliable, accurate, stated, stated & table["contains"][:, choice["focal_model_error"]]
+    column = choice["focal_model_error"]
+    return reliable, accurate, stated, stated & table["contains"][:, column], stated & table["contains_profile"][:, column]
 
 
-def choose_thresholds(table: Dict[str, object], train: np.ndarray) -> Dict[str, int]:
+def choose_thresholds(table: Dict[str, object], train: np.ndarray, coverage_of: str = "profile") -> Dict[str, int]:
     """The thresholds chosen on the ``train`` rows alone: among the settings of :data:`TUNED` that call
-    no inaccurate training case reliable and whose stated intervals contain the reference on at least
-    :data:`COVERAGE` of the training cases that state one, the one calling most accurate training cases
-    reliable (ties: the fewest grid steps from the defaults, then the stricter: lower indices)."""
+    no inaccurate training case reliable and under which the focal interval contains the reference on at
+    least :data:`COVERAGE` of the training cases that state one, the one calling most accurate training
+    cases reliable (ties: the fewest grid steps from the defaults, then the stricter: lower indices).
+
+    ``coverage_of``: ``profile`` (the profile's own interval must be honest on the training scenes: where
+    it is not, the matches did not pin the focal as the thresholds let the verdict say) or ``vouched``
+    (only the +-``max_focal_half_width`` a reliable verdict states).
+    """
     from sparsepose_method.frontend.reliability import ReliabilitySettings
 
     default = {k: TUNED[k].index(getattr(ReliabilitySettings(), k)) for k in TUNED}
     best, best_key = None, None
     for combo in itertools.product(*(range(len(v)) for v in TUNED.values())):
         choice = dict(zip(TUNED, combo))
-        reliable, accurate, stated, contains = replayed_outcome(table, choice)
-        if (reliable & ~accurate & train).any() or (contains & train).sum() < COVERAGE * (stated & train).sum():
+        reliable, accurate, stated, contains, contains_profile = replayed_outcome(table, choice)
+        covered = contains_profile if coverage_of == "profile" else contains
+        if (reliable & ~accurate & train).any() or (covered & train).sum() < COVERAGE * (stated & train).sum():
             continue
         key = (int((reliable & accurate & train).sum()), -sum(abs(choice[k] - default[k]) for k in TUNED), -sum(combo))
         if best_key is None or key > best_key:
@@ -568,20 +580,21 @@ def choose_thresholds(table: Dict[str, object], train: np.ndarray) -> Dict[str, 
     return best
 
 
-def leave_one_scene_out(rows: List[Dict[str, str]]) -> Dict[str, object]:
+def leave_one_scene_out(rows: List[Dict[str, str]], coverage_of: str = "profile") -> Dict[str, object]:
     """Every scene's cases scored with thresholds chosen on the other scenes' cases (all variants of a
-    scene leave together, :func:`choose_thresholds`): ``{"reliable", "accurate", "stated", "contains"
-    (R,), "choices": {scene: {name: value}}}``."""
+    scene leave together, :func:`choose_thresholds` with ``coverage_of``): ``{"reliable", "accurate",
+    "stated", "contains", "contains_profile" (R,), "choices": {scene: {name: value}}}``."""
     table = rule_table(rows)
     scenes = np.array([r["scene"] for r in rows])
     n = len(rows)
-    out = {key: np.zeros(n, dtype=bool) for key in ("reliable", "accurate", "stated", "contains")}
+    keys = ("reliable", "accurate", "stated", "contains", "contains_profile")
+    out = {key: np.zeros(n, dtype=bool) for key in keys}
     out["choices"] = {}
     for scene in dict.fromkeys(scenes):
         held = scenes == scene
-        choice = choose_thresholds(table, ~held)
+        choice = choose_thresholds(table, ~held, coverage_of)
         out["choices"][scene] = {k: TUNED[k][v] for k, v in choice.items()}
-        for key, values in zip(("reliable", "accurate", "stated", "contains"), replayed_outcome(table, choice)):
+        for key, values in zip(keys, replayed_outcome(table, choice)):
             out[key][held] = values[held]
     return out
 
@@ -623,8 +636,10 @@ def loso_markdown(rows: List[Dict[str, str]], before: List[Dict[str, str]], befo
              "Every threshold of `ReliabilitySettings` that was chosen from measurements (`TUNED` in the script: "
              + ", ".join(f"`{k}` {'/'.join(f'{v:g}' for v in vals)}" for k, vals in TUNED.items())
              + ") is chosen again for each scene on the other scenes' cases alone (all variants of a scene leave "
-             "together): the setting that calls no inaccurate case of the other scenes reliable and most of their "
-             "accurate ones reliable (ties: nearest the defaults, then the stricter). That scene's cases are then "
+             "together): the setting that calls no inaccurate case of the other scenes reliable, under which the "
+             "focal profile's own interval contains the reference on at least 95% of the other scenes' cases that "
+             "state one, and that calls most of their accurate cases reliable (ties: nearest the defaults, then the "
+             "stricter). That scene's cases are then "
              "scored with it, from the evidence each case recorded (`evidence` in the CSV; "
              "`sparsepose_method.frontend.reliability.verdict_reasons` is the verdict's own code). Where the "
              "replayed verdict trusts a focal the run doubted, the case is scored with the matches' own focal.", "",
@@ -638,10 +653,21 @@ def loso_markdown(rows: List[Dict[str, str]], before: List[Dict[str, str]], befo
         lines.append(f"| {label} | {c['cases']} | {c['acc_rel']} | {c['acc_unrel']} | **{c['wrong_rel']}** | {c['wrong_unrel']} "
                      f"| {i['acc_rel']} | {i['wrong_rel']} | {before_cells} |")
     wrong = [r["case"] for k, r in enumerate(rows) if result["reliable"][k] and not result["accurate"][k]]
-    stated, contains = int(result["stated"].sum()), int(result["contains"].sum())
+    loose = leave_one_scene_out(rows, coverage_of="vouched")
+    loose_wrong = [r["case"] for k, r in enumerate(rows) if loose["reliable"][k] and not loose["accurate"][k]]
+    loose_right = int((loose["reliable"] & loose["accurate"]).sum())
+    stated, contains, profile = int(result["stated"].sum()), int(result["contains"].sum()), int(result["contains_profile"].sum())
     lines += ["", f"Wrong and reliable, leave one scene out: **{len(wrong)}**" + (f" ({', '.join(wrong)})" if wrong else "") + ".", "",
-              f"Focal interval, leave one scene out: stated on {stated} cases (reliable, self-calibrated), containing the "
-              f"reference on {contains} ({100 * contains / max(stated, 1):.0f}%).", "",
+              f"Focal interval, leave one scene out: stated on {stated} cases (reliable, self-calibrated): the "
+              f"+-{100 * _defaults().max_focal_half_width:.0f}% the verdict vouches for contains the reference on {contains} "
+              f"({100 * contains / max(stated, 1):.0f}%); the profile's own interval (99% profile likelihood with "
+              f"`focal_model_error` in quadrature), which the verdict therefore does not state as its bound, on {profile} "
+              f"({100 * profile / max(stated, 1):.0f}%).", "",
+              "Sensitivity to the selection rule: where the thresholds need only keep the stated +-5% honest on the "
+              "other scenes (not the profile's own interval), leave one scene out calls "
+              f"{loose_right} accurate cases reliable and **{len(loose_wrong)}** wrong ones"
+              + (f" ({', '.join(loose_wrong)})" if loose_wrong else "") + ": the other scenes then allow a self-calibrated "
+              "focal from views that turn less, which the left-out scene contradicts.", "",
               "Thresholds chosen per left-out scene (the defaults: "
               + ", ".join(f"`{k}` {getattr(_defaults(), k):g}" for k in TUNED) + "):", "",
               "| left out | " + " | ".join(f"`{k}`" for k in TUNED) + " |", "|---|" + "---|" * len(TUNED)]

@@ -45,7 +45,7 @@ def test_a_threshold_fitted_on_the_other_scenes_is_scored_on_the_left_out_one():
     rows = [_row("a", 4.0, True), _row("b", 4.0, False), _row("c", 20.0, True)]
     table = calibration.rule_table(rows)
     in_sample = calibration.choose_thresholds(table, np.ones(3, dtype=bool))
-    reliable, accurate, _, _ = calibration.replayed_outcome(table, in_sample)
+    reliable, accurate, _, _, _ = calibration.replayed_outcome(table, in_sample)
     assert not (reliable & ~accurate).any() and reliable[2]
     result = calibration.leave_one_scene_out(rows)
     assert result["choices"]["b"]["min_view_rotation_for_focal_deg"] == 0.0
@@ -67,4 +67,4 @@ def test_a_trusted_focal_is_scored_with_the_matches_own_focal():
     doubting = calibration.replayed_outcome(table, default)
     assert not doubting[0][0] and not doubting[1][0]
     trusting = calibration.replayed_outcome(table, {**default, "min_view_rotation_for_focal_deg": 3})
-    assert trusting[0][0] and trusting[1][0] and trusting[2][0] and trusting[3][0]
+    assert trusting[0][0] and trusting[1][0] and trusting[2][0] and trusting[3][0] and trusting[4][0]

@@ -124,6 +124,9 @@ def test_describe_names_reasons_and_remedies():
     text = describe({"reliable": False, "reasons": ["the matches do not pin the focal length"], "remedies": ["pass --focal"]})
     assert "NOT reliable" in text and "pin the focal" in text and "--focal" in text
     assert "reliable" in describe({"reliable": True, "evidence": {"reprojection_error_px": 0.4}})
+    # A reliable self-calibrated focal states the accuracy the verdict vouches for, the profile beside it.
+    vouched = describe({"reliable": True, "evidence": {"focal_interval_half_width": 0.026, "focal_vouched_half_width": 0.05}})
+    assert "focal +- 5% (profile +-2.6%)" in vouched
 
 
 # ------------------------------------------------------------------------------------- real scenes

@@ -589,6 +589,9 @@ def assess_feature_model(
         stated = stated_half_width(profile["half_width"], settings.focal_model_error)
         evidence["focal_profile_half_width"] = round(profile["half_width"], 4) if math.isfinite(profile["half_width"]) else None
         evidence["focal_interval_half_width"] = round(stated, 4) if math.isfinite(stated) else None
+        # What a reliable verdict states: the accuracy it vouches for, not the profile's interval, which
+        # missed the reference on reliable cases scored leave one scene out (frontend_calibration.md).
+        evidence["focal_vouched_half_width"] = settings.max_focal_half_width
         evidence["focal_profile_chi2"] = [round(float(x), 2) for x in profile["chi2"]]
         evidence["focal_matches_relative"] = round(float(model.focal_relative), 4)
         # The typical pair (median), not the widest: with many views the widest pairs turn most.
@@ -691,8 +694,9 @@ def training_refinement(quality: Dict[str, object]) -> str:
 def _headline(quality: Dict[str, object]) -> Dict[str, object]:
     ev = quality.get("evidence", {}) or {}
     out = {}
-    if ev.get("focal_interval_half_width") is not None:
-        out["focal +-"] = f"{100 * ev['focal_interval_half_width']:.1f}%"
+    if ev.get("focal_vouched_half_width") is not None and ev.get("focal_interval_half_width") is not None:
+        out["focal +-"] = (f"{100 * max(ev['focal_vouched_half_width'], ev['focal_interval_half_width']):.0f}% "
+                           f"(profile +-{100 * ev['focal_interval_half_width']:.1f}%)")
     if ev.get("reprojection_error_px") is not None:
         out["reprojection"] = f"{ev['reprojection_error_px']:.2f} px"
     if ev.get("pair_rotation_disagreement_deg"):

@@ -1,0 +1,96 @@
+"""Pose time of the front end against an earlier revision, alternated in one session (issue 37).
+
+    python benchmarks/frontend_timing_ab.py [--before-rev b7cf077] [--rounds 2] [--views 3] [--repeats 3]
+
+Checks out ``--before-rev`` into a temporary git worktree, then runs ``benchmarks/frontend_timing.py``
+(poses only, one thread, ``--repeats`` runs per case, the median kept) of that revision and of this
+tree in turn, ``--rounds`` times, so that both see the same machine (its speed drifts over a day and
+with other work). The table gives each case's median pose time per round and the ratio this tree /
+before (the median over rounds of the per-round ratio), against the target of 4 s for 3 views.
+
+Writes ``benchmarks/results/frontend_timing_ab.csv`` and ``.md``; the worktree is removed afterwards.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import datetime as dt
+import os
+import shlex
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+from typing import Dict, List
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "benchmarks"))
+
+from frontend_poses import cpu_model  # noqa: E402
+
+RESULTS = ROOT / "benchmarks" / "results"
+TARGET_3_VIEWS = 4.0
+
+
+def run_timing(tree: Path, data: Path, views: List[int], repeats: int, out: Path) -> List[Dict[str, str]]:
+    """``tree``'s ``benchmarks/frontend_timing.py`` run in a fresh process (one BLAS thread): its rows."""
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    command = [sys.executable, str(tree / "benchmarks" / "frontend_timing.py"), "--data", str(data), "--repeats", str(repeats),
+               "--out", str(out), "--views", *map(str, views)]
+    subprocess.run(command, cwd=tree, env=env, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    with open(out.with_suffix(".csv"), newline="") as handle:
+        return list(csv.DictReader(handle))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--data", type=Path, default=ROOT.parent / "shared" / "data")
+    parser.add_argument("--before-rev", default="b7cf077")
+    parser.add_argument("--rounds", type=int, default=2)
+    parser.add_argument("--views", type=int, nargs="+", default=[3])
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--out", type=Path, default=RESULTS / "frontend_timing_ab")
+    args = parser.parse_args()
+    started = dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds")
+    data = args.data.resolve()
+    times: Dict[str, Dict[str, List[float]]] = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        before = Path(tmp) / "before"
+        subprocess.run(["git", "worktree", "add", "--detach", str(before), args.before_rev], cwd=ROOT, check=True,
+                       stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        try:
+            for k in range(args.rounds):
+                for label, tree in (("before", before), ("after", ROOT)):
+                    rows = run_timing(tree, data, args.views, args.repeats, Path(tmp) / f"{label}-{k}" / "frontend_timing")
+                    for row in rows:
+                        times.setdefault(row["case"], {"before": [], "after": []})[label].append(float(row["pose_seconds"]))
+                    print(f"round {k + 1} {label}: " + ", ".join(f"{r['case']} {r['pose_seconds']} s" for r in rows), flush=True)
+        finally:
+            subprocess.run(["git", "worktree", "remove", "--force", str(before)], cwd=ROOT, check=False)
+    command = "python benchmarks/frontend_timing_ab.py" + "".join(f" {shlex.quote(a)}" for a in sys.argv[1:])
+    header = ["case"] + [f"{label}, round {k + 1}" for k in range(args.rounds) for label in ("before", "after")] + [
+        "after / before", f"after <= {TARGET_3_VIEWS:g} s (3 views)"]
+    lines = [f"# Pose time, this tree against {args.before_rev} (issue 37)", "", "```", f"command: {command}",
+             f"machine: {cpu_model()}", f"date: {started}", "```", "",
+             f"Median pose seconds of {args.repeats} runs per case and round (`benchmarks/frontend_timing.py`, poses only, one "
+             f"thread); each round runs {args.before_rev} (a temporary git worktree) and then this tree, so both see the same "
+             "machine. The ratio is the median over rounds of after / before.", "",
+             "| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    with open(args.out.with_suffix(".csv"), "w", newline="") as handle:
+        writer = csv.writer(handle)
+        writer.writerow(header)
+        for case, t in times.items():
+            ratio = float(np.median(np.array(t["after"]) / np.array(t["before"])))
+            met = "" if not case.split("/")[1].startswith("3") else str(max(t["after"]) <= TARGET_3_VIEWS)
+            cells = [case] + [f"{t[label][k]:.2f}" for k in range(args.rounds) for label in ("before", "after")] + [f"{ratio:.2f}", met]
+            writer.writerow(cells)
+            lines.append("| " + " | ".join(cells) + " |")
+    args.out.with_suffix(".md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()

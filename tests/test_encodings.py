@@ -64,3 +64,43 @@ def test_gradient_matches_reference():
     grid.hash_table.grad = None
     (reference_hash_grid(grid, points) * weights).sum().backward()
     torch.testing.assert_close(fast, grid.hash_table.grad, atol=1e-5, rtol=1e-5)
+
+
+def test_first_levels_only_are_the_full_grid_with_the_rest_zeroed():
+    """Looking up K of L levels gives exactly the full encoding with levels K.. set to 0, and exactly its
+    gradient under that mask (dense and hashed levels both cut)."""
+    torch.manual_seed(2)
+    grid = HashGrid(num_levels=5, min_res=4, max_res=200, log2_hashmap_size=11, features_per_level=3, init_scale=1.0)
+    points = torch.rand(200, 3)
+    upstream = torch.randn(200, 15)
+    assert torch.count_nonzero(grid(points, num_levels=0)) == 0  # nothing looked up, nothing to train
+    for levels in (1, 2, 4, 5, 9):
+        mask = (torch.arange(5) < levels).float().repeat_interleave(3)
+        grid.hash_table.grad = None
+        full = grid(points) * mask
+        (full * upstream).sum().backward()
+        expected_grad = grid.hash_table.grad.clone()
+        grid.hash_table.grad = None
+        cut = grid(points, num_levels=levels)
+        (cut * upstream).sum().backward()
+        assert torch.equal(cut, full.detach()), levels
+        torch.testing.assert_close(grid.hash_table.grad, expected_grad, atol=0, rtol=0)
+
+
+def test_annealed_encoding_looks_up_only_the_levels_its_mask_opens(monkeypatch):
+    from sparsepose_method.model.encodings import AnnealedHashEncoding
+
+    torch.manual_seed(3)
+    encoding = AnnealedHashEncoding(num_levels=6, min_res=4, max_res=128, log2_hashmap_size=10, features_per_level=2)
+    encoding.set_active_bands(2.5, "cosine")  # levels 0, 1 open, 2 partly, 3.. closed
+    assert encoding.active_levels() == 3
+    asked = []
+    original = HashGrid.forward
+    monkeypatch.setattr(HashGrid, "forward", lambda self, x, num_levels=None: asked.append(num_levels) or original(self, x, num_levels))
+    points = torch.rand(50, 3)
+    out = encoding(points)
+    assert asked == [3]
+    reference = original(encoding.grid, points) * encoding.band_weights.repeat_interleave(2)
+    torch.testing.assert_close(out, reference, atol=0, rtol=0)
+    encoding.set_active_bands(0.0, "cosine")
+    assert encoding.active_levels() == 0 and torch.count_nonzero(encoding(points)) == 0

@@ -8,7 +8,7 @@ trainer had, not one recomputed from a step counter.
 from __future__ import annotations
 
 import math
-from typing import Literal
+from typing import Literal, Optional
 
 import numpy as np
 import torch
@@ -96,38 +96,49 @@ class HashGrid(nn.Module):
         return self.num_levels * self.features_per_level
 
     def corner_indices(self, lower: torch.Tensor) -> torch.Tensor:
-        """Table rows ``(P, L, 8)`` (int64) of the 8 cell corners above ``lower`` ``(P, L, 3)`` int32."""
-        count, dense = lower.shape[0], self.num_dense_levels
-        low = lower * self.axis_multipliers  # per-axis term of the lower corner, (P, L, 3)
-        high = low + self.axis_multipliers  # ... and of the upper corner
+        """Table rows ``(P, K, 8)`` (int64) of the 8 cell corners above ``lower`` ``(P, K, 3)`` int32, for
+        the first ``K <= L`` levels."""
+        count, levels = lower.shape[0], lower.shape[1]
+        dense = min(self.num_dense_levels, levels)
+        low = lower * self.axis_multipliers[:levels]  # per-axis term of the lower corner, (P, K, 3)
+        high = low + self.axis_multipliers[:levels]  # ... and of the upper corner
         parts = []
         if dense > 0:
             lo, hi = low[:, :dense], high[:, :dense]
             x = torch.stack([lo[..., 0], hi[..., 0]], -1) + self.level_offsets[:dense, None]
             y, z = torch.stack([lo[..., 1], hi[..., 1]], -1), torch.stack([lo[..., 2], hi[..., 2]], -1)
             parts.append((x[..., :, None, None] + y[..., None, :, None] + z[..., None, None, :]).reshape(count, dense, 8))
-        if dense < self.num_levels:
+        if dense < levels:
             lo, hi = low[:, dense:], high[:, dense:]
             x, y, z = (torch.stack([lo[..., a], hi[..., a]], -1) for a in range(3))
             hashed = (x[..., :, None, None] ^ y[..., None, :, None] ^ z[..., None, None, :]) & (self.table_size - 1)
-            hashed = hashed + self.level_offsets[dense:, None, None, None]
-            parts.append(hashed.reshape(count, self.num_levels - dense, 8))
+            hashed = hashed + self.level_offsets[dense:levels, None, None, None]
+            parts.append(hashed.reshape(count, levels - dense, 8))
         # index_add_ (the gather's backward) is much faster with int64 indices.
         return (torch.cat(parts, dim=1) if len(parts) > 1 else parts[0]).long()
 
-    def forward(self, positions: torch.Tensor) -> torch.Tensor:
+    def forward(self, positions: torch.Tensor, num_levels: Optional[int] = None) -> torch.Tensor:
+        """Encode ``positions`` ``(..., 3)``; ``num_levels`` ``K``: only the first K levels are looked up
+        and the others are 0 (what a coarse-to-fine mask would leave of them, at a fraction of the cost).
+
+        Convention: ``num_levels`` None or above ``L`` looks up every level; 0 gives all zeros.
+        """
         batch_shape = positions.shape[:-1]
         points = positions.reshape(-1, 3).float()
         count = points.shape[0]
-        scaled = points[:, None, :] * self.resolutions[:, None]  # (P, L, 3)
-        lower = torch.floor(scaled)
-        frac = scaled - lower
-        features = _GatherRows.apply(self.hash_table, self.corner_indices(lower.to(torch.int32)))  # (P, L, 8, F)
-        axis_weights = torch.stack([1.0 - frac, frac], dim=-1)  # (P, L, 3, 2)
-        weights = (
-            axis_weights[:, :, 0, :, None, None] * axis_weights[:, :, 1, None, :, None] * axis_weights[:, :, 2, None, None, :]
-        ).reshape(count, self.num_levels, 1, 8)
-        encoded = torch.matmul(weights, features.to(weights.dtype)).squeeze(-2)  # (P, L, F)
+        levels = self.num_levels if num_levels is None else max(0, min(int(num_levels), self.num_levels))
+        encoded = points.new_zeros(count, self.num_levels, self.features_per_level)
+        if levels > 0:
+            scaled = points[:, None, :] * self.resolutions[:levels, None]  # (P, K, 3)
+            lower = torch.floor(scaled)
+            frac = scaled - lower
+            features = _GatherRows.apply(self.hash_table, self.corner_indices(lower.to(torch.int32)))  # (P, K, 8, F)
+            axis_weights = torch.stack([1.0 - frac, frac], dim=-1)  # (P, K, 3, 2)
+            weights = (
+                axis_weights[:, :, 0, :, None, None] * axis_weights[:, :, 1, None, :, None] * axis_weights[:, :, 2, None, None, :]
+            ).reshape(count, levels, 1, 8)
+            looked_up = torch.matmul(weights, features.to(weights.dtype)).squeeze(-2)  # (P, K, F)
+            encoded = looked_up if levels == self.num_levels else torch.cat([looked_up, encoded[:, levels:]], dim=1)
         return encoded.reshape(*batch_shape, self.num_levels * self.features_per_level)
 
 
@@ -203,8 +214,18 @@ class AnnealedHashEncoding(_AnnealedBands):
     def get_out_dim(self) -> int:
         return self.num_bands * self.features_per_level
 
+    def active_levels(self) -> int:
+        """Levels up to the last with a non-zero weight (the mask is coarse-to-fine, so the rest are 0)."""
+        nonzero = torch.nonzero(self.band_weights > 0)
+        return int(nonzero.max()) + 1 if len(nonzero) else 0
+
     def forward(self, positions: torch.Tensor) -> torch.Tensor:
-        features = self.grid(positions)
+        if isinstance(self.grid, HashGrid):
+            # Levels the mask zeroes are not looked up: the same output and gradients, and a training step
+            # 1.15-1.6x faster while the annealing opens (benchmarks/results/speed/throughput.md).
+            features = self.grid(positions, num_levels=self.active_levels())
+        else:
+            features = self.grid(positions)
         weights = self.band_weights.to(features.dtype).repeat_interleave(self.features_per_level)
         return features * weights
 

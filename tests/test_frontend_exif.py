@@ -186,6 +186,8 @@ def test_dataparser_passes_exif_focal_to_the_front_end():
     for mode in ("fix", "refine", "ignore"):
         parser = SparsePoseDataParserConfig(data=SHARED_DATA / "fern_llff", exif_focal=mode).setup()
         assert parser._frontend_settings().exif_focal == mode
+    # ns-train's default is the front end's: the EXIF focal as a prior, not held (issue 37)
+    assert SparsePoseDataParserConfig(data=SHARED_DATA / "fern_llff").setup()._frontend_settings().exif_focal == "refine"
 
 
 def test_dataparser_passes_a_known_focal_to_the_front_end():

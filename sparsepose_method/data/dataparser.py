@@ -64,9 +64,10 @@ class SparsePoseDataParserConfig(DataParserConfig):
     classical), classical, mast3r, or given (poses from a dataset next to the photos)."""
     mast3r_checkpoint: Optional[str] = None
     """Local MASt3R checkpoint for the mast3r front end (nothing is ever downloaded)."""
-    exif_focal: Literal["fix", "refine", "ignore"] = "fix"
-    """classical front end: use the focal length recorded in the photos' EXIF (when all agree), held fixed
-    or refined, or ignore it and self-calibrate."""
+    exif_focal: Literal["fix", "refine", "ignore"] = "refine"
+    """classical front end: the focal length recorded in the photos' EXIF (when all agree) as a start and
+    prior of the self-calibration, checked against the matches (refine: EXIF often describes another frame
+    than the file's), held fixed (fix, as --fix-focal without --focal), or ignored."""
     focal: Optional[float] = None
     """Photo folders, classical front end: the photos' focal length in pixels of their own size (shared by
     all views), as ``sparsepose-estimate --focal``: from a calibration or a lens you know. It starts the

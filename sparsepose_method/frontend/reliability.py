@@ -7,8 +7,13 @@ Map of this module:
 - :func:`focal_profile`: the model re-adjusted with its focal held at other values (pycolmap Ceres).
 - :func:`pair_rotation_disagreement_deg`: each pair's own two-view rotation against the joint model's.
 - :func:`held_focal_check`: whether the matches contradict a focal that was held (EXIF, or given).
+- :func:`model_evidence`, :func:`median_view_rotation_deg`, :func:`rival_focals`, :func:`exif_disagreement`,
+  :func:`focal_prior`: what is measured on a model, and the prior an unpinned focal is weighed against
+  (the photos' EXIF where they have one, else the 28 mm camera prior).
+- :func:`verdict_reasons`: every rule of the verdict applied to the recorded evidence alone (pure), so
+  ``benchmarks/frontend_calibration.py`` can replay it with thresholds chosen leave one scene out.
 - :func:`assess_feature_model`: the evidence and verdict for a feature-matched model (may replace the
-  focal by the camera prior when the matches do not pin it); :func:`silhouette_verdict` for poses placed
+  focal by the prior when the matches do not pin it); :func:`silhouette_verdict` for poses placed
   from silhouettes.
 
 Why the focal needs its own evidence: RRA/RTA compare rotations and translation directions, which a
@@ -17,7 +22,8 @@ dB. Three views constrain the focal weakly, and where the field of view is narro
 against the poses: on ``dtu_scan24`` a 10% focal change turns the relative rotations by 3.4-4.5 degrees
 (fern 0.6, horns 0.85), and the self-calibrated focal there is 17% short of the calibrated one while
 the reprojection profile is as sharp as fern's. A sharp profile alone is therefore not trusted: the
-verdict also asks that a focal error would barely move the poses.
+verdict also asks that a focal error would barely move the poses, and that the views turn against each
+other enough for the focal to be observable at all (under pure translation it is not).
 """
 
 from __future__ import annotations

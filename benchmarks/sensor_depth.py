@@ -4,8 +4,8 @@
 
 The scene is written by the tests' ``layouts.write_transforms_scene`` as ``ns-process-data`` leaves a
 depth-sensor capture: 9 views of a textured ball before a textured wall on a 60-degree arc, only
-``images_4/`` kept (64x48), transforms.json with the 256x192 intrinsics, and per frame a 16-bit PNG of
-z-depth in millimetres at 32x24 (``depth_file_path``; a sensor's depth is coarser than its photos).
+``images_4/`` kept (96x72), transforms.json with the 384x288 intrinsics, and per frame a 16-bit PNG of
+z-depth in millimetres at 48x36 (``depth_file_path``; a sensor's depth is coarser than its photos).
 sparsepose (the tests' tiny field, 512 rays a step) trains on views 0, 4, 8 with the dataset's poses and
 is scored on views 2 and 6 (in full):
 
@@ -92,7 +92,7 @@ def main() -> int:
     done_file = runs / "rows.jsonl"
     rows = [json.loads(line) for line in done_file.read_text().splitlines()] if done_file.exists() else []
     if not scene.exists():
-        write_transforms_scene(scene, num_views=9, full_size=(256, 192), factor=4, depth=True, depth_size=(32, 24))
+        write_transforms_scene(scene, num_views=9, full_size=(384, 288), factor=4, depth=True, depth_size=(48, 36))
     load_start = os.getloadavg()
     for seed in args.seeds:
         for variant in args.variants:
@@ -106,7 +106,7 @@ def main() -> int:
     rows = [r for r in rows if r["iterations"] == args.iterations and r["seed"] in args.seeds and r["variant"] in args.variants]
     fields = list(rows[0])
     table = markdown_table(rows, fields, text=("variant", "prior_backend", "psnr", "ssim"))
-    note = ("Scene: this script's docstring (test-made, 64x48 images, depth PNGs in millimetres at 32x24). psnr / "
+    note = ("Scene: this script's docstring (test-made, 96x72 images, depth PNGs in millimetres at 48x36). psnr / "
             "ssim: the held-out views 2 and 6 in full after the last iteration, the dataset's poses. prior_backend: "
             "what made the depth prior (sensor: the depth files; given: the plane sweep on the dataset's poses). "
             "seconds: setup and training, on a CPU shared with other work.")

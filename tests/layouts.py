@@ -43,9 +43,9 @@ def write_colmap_text_model(model_dir: Path, camera_line: str, names, cam_to_wor
 
 def _texture(points: np.ndarray) -> np.ndarray:
     """A solid (3-D) colour texture, so every view sees the same surface colours."""
-    freqs = np.array([[5.0, 3.0, 4.0], [2.0, 6.0, 3.5], [4.5, 2.5, 6.0]])
+    freqs = np.array([[2.5, 1.5, 2.0], [1.0, 3.0, 1.75], [2.25, 1.25, 3.0]])
     phases = np.array([0.3, 1.7, 2.9])
-    return 0.5 + 0.25 * np.sin(points @ freqs.T + phases) + 0.2 * np.sin(11.0 * points[..., :1] + 7.0 * points[..., 1:2])
+    return 0.5 + 0.25 * np.sin(points @ freqs.T + phases) + 0.15 * np.sin(5.0 * points[..., :1] + 3.0 * points[..., 1:2])
 
 
 def render(c2w: np.ndarray, intrinsics: np.ndarray, size: Tuple[int, int]) -> Tuple[np.ndarray, np.ndarray]:

@@ -290,7 +290,7 @@ def depth_source_reason(depth_source: Optional[str]) -> str:
         return ("the dataset's sensor depth (transforms.json depth_file_path), with its own confidence, "
                 "instead of the plane sweep")
     if depth_source == "given":
-        return "dense depth by plane sweep on the dataset's poses (the dataset has no sensor depth)"
+        return "dense depth by plane sweep on the dataset's poses (no sensor depth read: none in the dataset, or --sensor-depth ignore)"
     return f"dense depth from the {depth_source} front end"
 
 

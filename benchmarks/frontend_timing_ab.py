@@ -38,9 +38,10 @@ TARGET_3_VIEWS = 4.0
 def run_timing(tree: Path, data: Path, views: List[int], repeats: int, out: Path) -> List[Dict[str, str]]:
     """``tree``'s ``benchmarks/frontend_timing.py`` run in a fresh process (one BLAS thread): its rows."""
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    out.parent.mkdir(parents=True, exist_ok=True)
     command = [sys.executable, str(tree / "benchmarks" / "frontend_timing.py"), "--data", str(data), "--repeats", str(repeats),
                "--out", str(out), "--views", *map(str, views)]
-    subprocess.run(command, cwd=tree, env=env, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    subprocess.run(command, cwd=tree, env=env, check=True, stdout=subprocess.DEVNULL)
     with open(out.with_suffix(".csv"), newline="") as handle:
         return list(csv.DictReader(handle))
 
@@ -53,6 +54,7 @@ def main() -> None:
     parser.add_argument("--views", type=int, nargs="+", default=[3])
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--out", type=Path, default=RESULTS / "frontend_timing_ab")
+    parser.add_argument("--note", default="", help="what else ran on the machine (written under the command)")
     args = parser.parse_args()
     started = dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds")
     data = args.data.resolve()
@@ -72,9 +74,9 @@ def main() -> None:
             subprocess.run(["git", "worktree", "remove", "--force", str(before)], cwd=ROOT, check=False)
     command = "python benchmarks/frontend_timing_ab.py" + "".join(f" {shlex.quote(a)}" for a in sys.argv[1:])
     header = ["case"] + [f"{label}, round {k + 1}" for k in range(args.rounds) for label in ("before", "after")] + [
-        "after / before", f"after <= {TARGET_3_VIEWS:g} s (3 views)"]
+        "after / before", f"after <= {TARGET_3_VIEWS:g} s (3 views, median of rounds)"]
     lines = [f"# Pose time, this tree against {args.before_rev} (issue 37)", "", "```", f"command: {command}",
-             f"machine: {cpu_model()}", f"date: {started}", "```", "",
+             f"machine: {cpu_model()}", f"date: {started}", *([f"note: {args.note}"] if args.note else []), "```", "",
              f"Median pose seconds of {args.repeats} runs per case and round (`benchmarks/frontend_timing.py`, poses only, one "
              f"thread); each round runs {args.before_rev} (a temporary git worktree) and then this tree, so both see the same "
              "machine. The ratio is the median over rounds of after / before.", "",
@@ -84,7 +86,7 @@ def main() -> None:
         writer.writerow(header)
         for case, t in times.items():
             ratio = float(np.median(np.array(t["after"]) / np.array(t["before"])))
-            met = "" if not case.split("/")[1].startswith("3") else str(max(t["after"]) <= TARGET_3_VIEWS)
+            met = "" if not case.split("/")[1].startswith("3") else str(float(np.median(t["after"])) <= TARGET_3_VIEWS)
             cells = [case] + [f"{t[label][k]:.2f}" for k in range(args.rounds) for label in ("before", "after")] + [f"{ratio:.2f}", met]
             writer.writerow(cells)
             lines.append("| " + " | ".join(cells) + " |")

@@ -57,8 +57,9 @@ class SparsePoseDataParserConfig(DataParserConfig):
     images_subdir: Optional[str] = None
     """LLFF: images folder to use (overrides --downscale-factor's choice)."""
     depth_prior: str = "auto"
-    """Depth prior: auto (the prior of a photo folder or prior folder; for a posed dataset, dense depth
-    estimated on its poses by the front end's given backend, cached), none, or a prior folder path."""
+    """Depth prior: auto (the prior of a photo folder or prior folder; for a posed dataset, its sensor depth
+    when its frames have depth_file_path (see --sensor-depth), else dense depth estimated on its poses by the
+    front end's given backend, cached), none, or a prior folder path."""
     frontend_backend: Literal["auto", "classical", "mast3r", "given"] = "auto"
     """Front end run on a folder of photos: auto (mast3r when installed with --mast3r-checkpoint, else
     classical), classical, mast3r, or given (poses from a dataset next to the photos)."""

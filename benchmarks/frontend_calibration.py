@@ -422,16 +422,16 @@ def write_markdown(rows: List[Dict[str, str]], path: Path, command: str, started
         f"of the accurate cases, {s[(True, 'reliable')]} of {s[(True, 'reliable')] + s[(True, 'unreliable')] + s[(True, 'error')]} "
         "were marked reliable.", "",
         "## Focal interval", "",
-        f"The verdict states a focal interval (`focal +-x%` in its headline) only where it marks the result reliable "
-        f"with a self-calibrated focal: on {s['intervals_reliable']} cases, where it contains the reference on "
-        f"{s['intervals_reliable_contain']} ({100 * s['intervals_reliable_contain'] / max(s['intervals_reliable'], 1):.0f}%). "
-        "That interval is the 99% profile-likelihood half width combined in quadrature with a 2% error the profile "
-        "cannot see (`ReliabilitySettings.focal_model_error`: the lens, the principal point). The bare profile interval "
+        f"A reliable verdict with a self-calibrated focal states the accuracy it vouches for, `focal +- 5% (profile +-x%)`: "
+        f"on {s['intervals_reliable']} cases in sample, where the profile's interval (the 99% profile-likelihood half width "
+        "combined in quadrature with a 2% error the profile cannot see, `ReliabilitySettings.focal_model_error`: the lens, "
+        f"the principal point) contains the reference on {s['intervals_reliable_contain']} "
+        f"({100 * s['intervals_reliable_contain'] / max(s['intervals_reliable'], 1):.0f}%). The bare profile interval "
         f"was measured on {s['profiles']} cases and contained the reference on {s['profiles_contain']} "
         f"({100 * s['profiles_contain'] / max(s['profiles'], 1):.0f}%); with the 2% term on {s['intervals_contain']} of "
-        f"{s['intervals']}. So no interval is stated where the verdict is unreliable: it says the focal is not pinned, "
-        "or names the doubt, instead. A focal held from EXIF or given on the command line gets no interval either; "
-        "it is checked against a self-calibrated reconstruction of the same matches (`held_focal_fit_ratio`).", "",
+        f"{s['intervals']}. Where the verdict is unreliable no interval is stated: it says the focal is not pinned, "
+        "or names the doubt, instead. A focal held from EXIF (`--fix-focal`) or given on the command line gets no interval "
+        "either; it is checked against a self-calibrated reconstruction of the same matches (`held_focal_fit_ratio`).", "",
         "## Cases", "",
     ]
     cols = ["case", "views", "verdict", "accurate", "registered", "rra5", "rta5", "max_rotation_error_deg", "focal_error",

@@ -30,6 +30,7 @@ sys.path.insert(0, str(REPO))
 
 from sparsepose_method.eval.bench import machine_description  # noqa: E402
 from sparsepose_method.eval.progress import read_progress  # noqa: E402
+from sparsepose_method.eval.report import markdown_table  # noqa: E402
 
 COLUMNS = ("date", "data", "budget_s", "final_eval", "exit_code", "setup_s", "after_setup_s", "after_setup_over_budget",
            "train_s", "eval_s", "eval_over_train", "iterations", "evaluations", "psnr_sampled", "psnr_train_sampled",
@@ -102,9 +103,7 @@ def main() -> None:
         f"command: `python benchmarks/eval_cost.py --data {args.data.name} --budget {args.budget:g} --final-eval {args.final_eval}` (one row per run)",
         f"machine: {machine_description()} (threads as ns-train sets them: OMP_NUM_THREADS={os.environ.get('OMP_NUM_THREADS', 'unset')})",
         "",
-        "| " + " | ".join(shown) + " |",
-        "|" + "---|" * len(shown),
-        *("| " + " | ".join(r[c] for c in shown) + " |" for r in rows),
+        markdown_table(rows, shown),
         "",
         "What each run's final evaluation measured (its own words):",
         "",

@@ -32,6 +32,7 @@ sys.path.insert(0, str(REPO / "benchmarks"))
 
 from scenes import SCENES  # noqa: E402
 from sparsepose_method.eval import bench  # noqa: E402
+from sparsepose_method.eval.report import markdown_table  # noqa: E402
 from sparsepose_method.model import encodings  # noqa: E402
 
 SCHEDULE_STEPS = 1500
@@ -110,16 +111,13 @@ def main() -> None:
         writer = csv.DictWriter(handle, fieldnames=columns)
         writer.writeheader()
         writer.writerows(rows)
-    fmt = lambda v: f"{v:.4g}" if isinstance(v, float) else str(v)  # noqa: E731
     lines = [
         "# Training throughput: sparsepose against nerfacto, and skipping the hash levels the annealing closes",
         "",
         f"Command: `python benchmarks/throughput.py {' '.join(sys.argv[1:])}`",
         f"Machine: {bench.machine_description()}",
         "",
-        "| " + " | ".join(columns) + " |",
-        "|" + "---|" * len(columns),
-        *("| " + " | ".join(fmt(r[c]) for c in columns) + " |" for r in rows),
+        markdown_table(rows, columns, lambda v: f"{v:.4g}" if isinstance(v, float) else str(v)),
         "",
         "`all levels` is the encoding before the change (every level looked up, then weighted), `open levels` "
         "after it; both alternate in this one process at each schedule point (median of the rounds).",

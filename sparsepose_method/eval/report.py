@@ -17,7 +17,7 @@ import csv
 import json
 import math
 from pathlib import Path
-from typing import Dict, List, Optional, Sequence
+from typing import Callable, Dict, List, Optional, Sequence
 
 METRICS = (("psnr", "PSNR ↑"), ("ssim", "SSIM ↑"), ("lpips", "LPIPS ↓"))
 
@@ -155,9 +155,14 @@ def pose_table(csv_path: Path) -> str:
     with open(csv_path, newline="") as handle:
         rows = list(csv.DictReader(line for line in handle if not line.startswith("#")))  # provenance lines
     columns = [c for c in ("scene", "method", "registered", "rra@5", "rta@5", "rra@15", "rta@15", "maa@30", "ate_percent", "pose_seconds") if c in rows[0]]
+    return markdown_table(rows, columns, _fmt_cell)
+
+
+def markdown_table(rows: Sequence[Dict], columns: Sequence[str], cell: Callable[[object], str] = str) -> str:
+    """A Markdown table of ``rows`` (dicts) with ``columns`` as its header, each value through ``cell``
+    (a missing key is ``""``)."""
     lines = ["| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)]
-    for row in rows:
-        lines.append("| " + " | ".join(_fmt_cell(row.get(c, "")) for c in columns) + " |")
+    lines += ["| " + " | ".join(cell(row.get(c, "")) for c in columns) + " |" for row in rows]
     return "\n".join(lines)
 
 

@@ -19,7 +19,7 @@ from sparsepose_method.data.dataset import SparsePoseDataset
 from sparsepose_method.data.ray_sampler import PixelPool
 from sparsepose_method.data.scene_readers import read_posed_views
 from sparsepose_method.errors import SparsePoseInputError
-from sparsepose_method.eval.progress import image_metrics_at_scale
+from sparsepose_method.eval.progress import image_metrics_at_scale, sampled_psnr
 from sparsepose_method.image_metrics import masked_image_metrics, psnr, ssim
 
 
@@ -110,7 +110,9 @@ def test_masked_pixels_change_neither_the_loss_nor_the_metrics(tmp_path: Path):
             metrics = pipeline.get_average_eval_image_metrics()
         # The budgeted final evaluation (CPU default) renders the held-out views smaller: masks still apply.
         halved = image_metrics_at_scale(pipeline, 0.5)
-        results.append((losses, {key: metrics[key] for key in ("psnr", "ssim")} | {f"{k}_half": halved[k] for k in ("psnr", "ssim")}))
+        # The progress rows' sampled PSNRs, held-out and of the training views, draw unmasked pixels only.
+        sampled = {"psnr_sampled": sampled_psnr(pipeline, 600), "psnr_train_sampled": sampled_psnr(pipeline, 600, views="training")}
+        results.append((losses, {key: metrics[key] for key in ("psnr", "ssim")} | {f"{k}_half": halved[k] for k in ("psnr", "ssim")} | sampled))
     (clean_losses, clean_metrics), (scrambled_losses, scrambled_metrics) = results
     for clean, scrambled in zip(clean_losses, scrambled_losses):
         assert clean.keys() == scrambled.keys() and all(torch.equal(clean[k], scrambled[k]) for k in clean)

@@ -159,7 +159,11 @@ def sampled_squared_errors(
     training-time ray corrections applied (:func:`_training_rays_as_trained`), so the error is the fit of
     the photos the model was trained on.
 
-    Convention: ``num_pixels`` below the number of images still draws one pixel per image.
+    A view with a nerfstudio mask (``item["mask"]`` ``(H, W, 1)``, False = not scored) draws its pixels
+    from the unmasked ones only, as uniformly as an unmasked view draws from all.
+
+    Convention: ``num_pixels`` below the number of images still draws one pixel per image; a view
+    masked whole contributes no pixel (an empty ``(0,)`` tensor).
     """
     model = getattr(pipeline.model, "module", pipeline.model)
     dataset = pipeline.datamanager.eval_dataset if views == "held_out" else pipeline.datamanager.train_dataset
@@ -169,10 +173,18 @@ def sampled_squared_errors(
     was_training = model.training
     model.eval()  # no sampling jitter, no training-only outputs
     for i in range(len(dataset)):
-        image = dataset[i]["image"][..., :3]
+        item = dataset[i]
+        image = item["image"][..., :3]
         height, width = image.shape[:2]
-        ys = generator.integers(0, height, per_image)
-        xs = generator.integers(0, width, per_image)
+        if "mask" in item:
+            scored = torch.nonzero(item["mask"].reshape(height, width).bool()).numpy()
+            if len(scored) == 0:
+                errors.append(torch.zeros(0))
+                continue
+            ys, xs = scored[generator.integers(0, len(scored), per_image)].T
+        else:
+            ys = generator.integers(0, height, per_image)
+            xs = generator.integers(0, width, per_image)
         coords = torch.from_numpy(np.stack([ys, xs], -1) + 0.5).float()
         cams = torch.full((per_image, 1), i, dtype=torch.long)
         bundle = dataset.cameras.to(model.device).generate_rays(camera_indices=cams.to(model.device), coords=coords.to(model.device))

@@ -26,6 +26,14 @@ Image folders follow nerfstudio's conventions: ``images_N/`` holds the photos do
 downscaled alike live in ``masks_N/`` and ``depths_N/``. Which factor is read is
 :func:`choose_downscale_factor`'s rule; the intrinsics are scaled from the size the calibration states
 to the size of the files read.
+
+Map: image folders and sizes (:func:`downscale_factor_of`, :func:`choose_downscale_factor`,
+:func:`image_folders`, :func:`check_image_sizes` with :func:`aspect_mismatches` /
+:func:`minority_sizes`); which format a folder holds (:func:`foreign_layout` for nerfstudio layouts
+refused, :func:`detect_scene_format`); :func:`read_posed_views` dispatching to one reader per format
+(:func:`read_llff`, :func:`read_blender`, :func:`read_nerfstudio_transforms`, :func:`read_colmap` with
+:func:`colmap_camera_lens`, :func:`read_dtu`, :func:`read_middlebury`), with the shared
+:func:`pick_images_dir`, :func:`folder_masks` and :func:`downscaled_path`.
 """
 
 from __future__ import annotations

@@ -222,7 +222,7 @@ class AnnealedHashEncoding(_AnnealedBands):
     def forward(self, positions: torch.Tensor) -> torch.Tensor:
         if isinstance(self.grid, HashGrid):
             # Levels the mask zeroes are not looked up: the same output and gradients, and a training step
-            # 1.15-1.6x faster while the annealing opens (benchmarks/results/speed/throughput.md).
+            # 1.1-1.6x faster while the annealing opens (benchmarks/results/speed/throughput.md).
             features = self.grid(positions, num_levels=self.active_levels())
         else:
             features = self.grid(positions)

@@ -127,7 +127,7 @@ class HashGrid(nn.Module):
         points = positions.reshape(-1, 3).float()
         count = points.shape[0]
         levels = self.num_levels if num_levels is None else max(0, min(int(num_levels), self.num_levels))
-        encoded = points.new_zeros(count, self.num_levels, self.features_per_level)
+        encoded = points.new_zeros(count, 0, self.features_per_level)
         if levels > 0:
             scaled = points[:, None, :] * self.resolutions[:levels, None]  # (P, K, 3)
             lower = torch.floor(scaled)
@@ -137,8 +137,9 @@ class HashGrid(nn.Module):
             weights = (
                 axis_weights[:, :, 0, :, None, None] * axis_weights[:, :, 1, None, :, None] * axis_weights[:, :, 2, None, None, :]
             ).reshape(count, levels, 1, 8)
-            looked_up = torch.matmul(weights, features.to(weights.dtype)).squeeze(-2)  # (P, K, F)
-            encoded = looked_up if levels == self.num_levels else torch.cat([looked_up, encoded[:, levels:]], dim=1)
+            encoded = torch.matmul(weights, features.to(weights.dtype)).squeeze(-2)  # (P, K, F)
+        if levels < self.num_levels:  # the levels not looked up are 0 (allocated only when there are any)
+            encoded = torch.cat([encoded, points.new_zeros(count, self.num_levels - levels, self.features_per_level)], dim=1)
         return encoded.reshape(*batch_shape, self.num_levels * self.features_per_level)
 
 

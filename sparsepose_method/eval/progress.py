@@ -366,13 +366,10 @@ class TrainingProgress:
         self.eval_steps = set(s for s in log_spaced_steps(total_steps, count) if s >= first_step)
         self.last_step = int(total_steps) - 1
 
-    def _timed(self, rays: int, compute):
-        """``compute()``, counting its ``rays`` and seconds into the measured render rate."""
-        start = time.perf_counter()
-        value = compute()
-        self.render_seconds += time.perf_counter() - start
-        self.rendered_rays += rays
-        return value
+    def _count_render(self, rays: int, since: float) -> None:
+        """Count ``rays`` rendered since ``since`` (``time.perf_counter``) into the measured render rate."""
+        self.render_seconds += time.perf_counter() - since
+        self.rendered_rays += int(rays)
 
     def _render_rate(self) -> float:
         """Rays per second the evaluations render: measured once one has run; before, the training's own
@@ -424,14 +421,17 @@ class TrainingProgress:
             for views, column, words in (("held_out", "psnr_sampled", "PSNR on {} sampled held-out pixels"),
                                          ("training", "psnr_train_sampled", "on {} sampled training pixels")):
                 if counts[views] > 0:
-                    dataset = pipeline.datamanager.eval_dataset if views == "held_out" else pipeline.datamanager.train_dataset
-                    per_image = max(1, counts[views] // len(dataset))
-                    metrics[column] = self._timed(per_image * len(dataset), lambda: sampled_psnr(pipeline, counts[views], views=views))
+                    started = time.perf_counter()
+                    errors = torch.cat(sampled_squared_errors(pipeline, counts[views], views=views))
+                    self._count_render(len(errors), started)
+                    metrics[column] = float(psnr_from_mse(errors.mean()))
                     said.append(words.format(counts[views]))
             model = getattr(pipeline.model, "module", pipeline.model)
             if counts["depth"] > 0:
-                error = self._timed(counts["depth"], lambda: depth_error_against_prior(
-                    model, pipeline.datamanager.train_dataset.cameras, self.depth_maps, num_rays=counts["depth"]))
+                started = time.perf_counter()
+                error = depth_error_against_prior(model, pipeline.datamanager.train_dataset.cameras, self.depth_maps,
+                                                  num_rays=counts["depth"])
+                self._count_render(counts["depth"], started)
                 if error is not None:
                     metrics["depth_abs_rel_vs_prior"] = error
             scale = 0.0

@@ -99,7 +99,7 @@ def plan_from_datamanager(datamanager, model_config) -> ScenePlan:
         pose_reliable=meta.get("pose_reliable"),
         focal_reliable=meta.get("focal_reliable"),
         pose_unreliable_reasons=meta.get("pose_unreliable_reasons"),
-        only_rival_focals=bool(meta.get("only_rival_focals", False)),
+        only_training_blind=bool(meta.get("only_training_blind_doubts", False)),
         frustum_points=corners,
     )
     return make_plan(facts, model_config)

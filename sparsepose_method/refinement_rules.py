@@ -9,20 +9,49 @@ front end and ``data/`` need it and imports run frontend -> data (CONTRIBUTING's
 
 from __future__ import annotations
 
-from typing import Optional, Sequence, Tuple
+from typing import Mapping, Optional, Sequence, Tuple
 
 POSE_RESIDUAL_OK_PX = 1.0
 """A front-end model whose mean reprojection error is at most this (pixels) is not refined in training."""
 
-RIVAL_FOCALS_REASON = (
-    "the front end's only doubt is which of two focal lengths fits (its camera prior chose): refinement in "
-    "training only moves the focal and poses locally and cannot choose between the two (measured on fern, "
-    "5 min pose-free: 15.91 dB with pose and focal refinement, 18.44 without)"
+TRAINING_BLIND_RULES = ("rival_focal", "translation_only")
+"""The verdict's rules (:func:`~sparsepose_method.frontend.reliability.verdict_reasons`) whose doubt
+refinement in training cannot resolve: two focal basins that fit about equally (refinement moves the
+focal and poses only locally), and views that barely turn against each other (a focal ``k f`` with the
+scene's lateral extent scaled by ``1/k`` gives every pixel the same colour, so the photometric loss is as
+blind to the focal as the matches are)."""
+
+TRAINING_BLIND_REASON = (
+    "the front end's only doubts are about the focal length in ways refinement in training cannot resolve (two "
+    "focal basins that fit about equally, or views that barely turn: the photometric loss sees the same focal-depth "
+    "trade-off as the matches); refining moves the focal and poses only locally (measured on fern, 5 min pose-free: "
+    "15.91 dB with pose and focal refinement, 18.44 without; again 16.00 and 18.18 on seed 0 of "
+    "benchmarks/results/nvs_ab)"
 )
 
 
+def only_training_blind_doubts(rules: Sequence[str]) -> bool:
+    """Whether a verdict's failed ``rules`` (rule names, e.g. ``["rival_focal", "translation_only"]``) are
+    all in :data:`TRAINING_BLIND_RULES`.
+
+    Convention: no rule (a reliable verdict) gives False: there is no doubt to leave alone.
+    """
+    return bool(rules) and all(rule in TRAINING_BLIND_RULES for rule in rules)
+
+
+def recorded_training_blind(quality: Mapping[str, object]) -> bool:
+    """``quality["only_training_blind_doubts"]`` of a prior's quality record.
+
+    Convention: a record written before that key existed is read from ``only_rival_focals`` (a verdict
+    whose only doubt was two focal basins, one case of it); a record with neither reads False.
+    """
+    if "only_training_blind_doubts" in quality:
+        return bool(quality["only_training_blind_doubts"])
+    return bool(quality.get("only_rival_focals", False))
+
+
 def camera_refinement_rule(
-    pose_source: str, pose_reliable: Optional[bool], only_rival_focals: bool,
+    pose_source: str, pose_reliable: Optional[bool], only_training_blind: bool,
     unreliable_reasons: Sequence[str] = (), pose_residual_px: Optional[float] = None,
 ) -> Tuple[bool, str]:
     """``(refine poses in training, why)``.
@@ -30,19 +59,20 @@ def camera_refinement_rule(
     Args:
         pose_source: ``dataset`` (poses read from files) or ``prior:<backend>`` (estimated).
         pose_reliable: the front end's verdict (``quality.reliable``); None when not assessed.
-        only_rival_focals: the verdict's only doubt is between two focal basins (``quality.only_rival_focals``).
+        only_training_blind: the verdict's only doubts are ones training cannot resolve
+            (:func:`only_training_blind_doubts`; ``quality.only_training_blind_doubts``).
         unreliable_reasons: the verdict's reasons, quoted in the why.
         pose_residual_px: the front end's mean reprojection error (pixels), None when unknown.
 
     Convention: dataset poses are never refined; an unreliable verdict turns refinement on unless its
-    only doubt is the focal basin (refinement moves poses only locally); a reliable or unassessed
+    only doubts are the focal's that training is blind to (:data:`TRAINING_BLIND_RULES`); a reliable or unassessed
     verdict refines only when the residual is unknown or above :data:`POSE_RESIDUAL_OK_PX`.
     """
     if pose_source == "dataset":
         return False, "poses come from the dataset (ground truth or calibrated)"
     if pose_reliable is False:
-        if only_rival_focals:
-            return False, RIVAL_FOCALS_REASON
+        if only_training_blind:
+            return False, TRAINING_BLIND_REASON
         why = "; ".join(unreliable_reasons) or "no reason recorded"
         return True, f"the front end marked its poses unreliable ({why}): refine poses with a small learning rate"
     if pose_residual_px is not None and pose_residual_px <= POSE_RESIDUAL_OK_PX:
@@ -51,18 +81,18 @@ def camera_refinement_rule(
     return True, f"front-end reprojection error {residual}: refine poses with a small learning rate"
 
 
-def focal_refinement_rule(pose_source: str, focal_reliable: Optional[bool], only_rival_focals: bool) -> Tuple[bool, str]:
+def focal_refinement_rule(pose_source: str, focal_reliable: Optional[bool], only_training_blind: bool) -> Tuple[bool, str]:
     """``(learn the focal's scale in training, why)``; arguments as :func:`camera_refinement_rule`
     (``focal_reliable`` is ``quality.focal_reliable``).
 
     Convention: dataset intrinsics are never refined; a focal the matches did not pin is refined unless
-    the only doubt is between two focal basins; a pinned, given or unassessed focal is not.
+    the only doubts are ones training is blind to; a pinned, given or unassessed focal is not.
     """
     if pose_source == "dataset":
         return False, "intrinsics come from the dataset"
     if focal_reliable is False:
-        if only_rival_focals:
-            return False, RIVAL_FOCALS_REASON
+        if only_training_blind:
+            return False, TRAINING_BLIND_REASON
         return True, ("the front end's matches did not pin the focal length: learn its scale in training (measured on "
                       "fern started 20% short: not recovered in 600 iterations; give the focal length if it is known)")
     return False, "the focal length is pinned (or given)" if focal_reliable else "no focal verdict from the front end"

@@ -168,6 +168,9 @@ def test_clear_case_is_reliable():
 
 @pytest.mark.parametrize("scene", ["fern", "horns"])
 def test_a_rival_focal_that_fits_as_well_is_reported_and_the_camera_prior_picks(scene):
+    from sparsepose_method.frontend.reliability import ReliabilitySettings, verdict_reasons
+    from sparsepose_method.refinement_rules import TRAINING_BLIND_RULES
+
     """Self-calibrated from 3 views, the focal starts end in two basins that explain observations within
     a few percent of each other: fern 0.82 / 0.95 x the longer side (about 1% apart; which one explains
     more has flipped between machines), horns 0.85 / 0.97. Neither pick is reported reliable; the 28 mm
@@ -177,7 +180,12 @@ def test_a_rival_focal_that_fits_as_well_is_reported_and_the_camera_prior_picks(
     assert any("fit the matches about equally" in r for r in verdict["reasons"]), verdict["reasons"]
     assert any("give the focal length" in r for r in verdict["remedies"])
     assert verdict["evidence"]["rival_focals_relative"]
-    assert verdict["only_rival_focals"] is (len(verdict["reasons"]) == 1)
+    # Training leaves the cameras alone only where every doubt is one it cannot resolve; fern's views
+    # also barely turn (8.5 deg), a doubt training is as blind to as the matches.
+    rules = [r["rule"] for r in verdict_reasons(verdict["evidence"], ReliabilitySettings())]
+    assert verdict["only_training_blind_doubts"] is all(rule in TRAINING_BLIND_RULES for rule in rules), rules
+    if scene == "fern":
+        assert "translation_only" in rules and verdict["only_training_blind_doubts"], rules
     assert abs(verdict["model"].intrinsics[0, 0, 0] / gt.intrinsics[0, 0, 0] - 1) < 0.05
 
 

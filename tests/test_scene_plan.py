@@ -136,13 +136,14 @@ def test_pose_refinement_turns_on_for_an_unreliable_front_end_result():
     assert plan.value("camera_refinement") is True
     decision = next(d for d in plan.decisions if d.name == "camera_refinement")
     assert "unreliable" in decision.reason and "pin the focal" in decision.reason
-    # A verdict whose only doubt is between two focal basins (the camera prior chose): training does not
-    # refine poses or focal, which cannot choose between the basins; any other doubt still turns them on.
+    # A verdict whose only doubts are the focal's that training is blind to (two focal basins the camera
+    # prior chose between, views that barely turn): training refines neither poses nor focal; any other
+    # doubt still turns them on.
     rival = ["focal lengths far apart fit the matches about equally (0.95 x the longer side explains 1259 observations, 0.82 explains 1243)"]
     only_rival = make_plan(replace(base, pose_reliable=False, focal_reliable=False, pose_unreliable_reasons=rival,
-                                   only_rival_focals=True), config)
+                                   only_training_blind=True), config)
     assert only_rival.value("camera_refinement") is False and only_rival.value("focal_refinement") is False
-    assert all("cannot choose between the two" in d.reason for d in only_rival.decisions
+    assert all("cannot resolve" in d.reason for d in only_rival.decisions
                if d.name in ("camera_refinement", "focal_refinement"))
     with_more = make_plan(replace(base, pose_reliable=False, focal_reliable=False,
                                   pose_unreliable_reasons=rival + ["the matches do not pin the focal length"]), config)
@@ -227,8 +228,8 @@ def test_the_front_end_says_what_the_plan_does_with_its_cameras():
 
     rival = "focal lengths far apart fit the matches about equally (0.95 x the longer side explains 1259 observations)"
     verdicts = [
-        {"reliable": False, "reasons": [rival], "only_rival_focals": True, "focal_reliable": False, "reprojection_error_px": 0.4},
-        {"reliable": False, "reasons": [rival, "views [2] hold fewer than 30 observations"], "only_rival_focals": False,
+        {"reliable": False, "reasons": [rival], "only_training_blind_doubts": True, "focal_reliable": False, "reprojection_error_px": 0.4},
+        {"reliable": False, "reasons": [rival, "views [2] hold fewer than 30 observations"], "only_training_blind_doubts": False,
          "focal_reliable": False, "reprojection_error_px": 0.4},
         {"reliable": False, "reasons": ["views 0 and 1 disagree with the joint model by 7.0 deg"], "focal_reliable": True,
          "reprojection_error_px": 0.4},
@@ -239,7 +240,7 @@ def test_the_front_end_says_what_the_plan_does_with_its_cameras():
     said = []
     for quality in verdicts:
         plan = make_plan(replace(base, pose_reliable=quality["reliable"], pose_unreliable_reasons=quality["reasons"],
-                                 only_rival_focals=quality.get("only_rival_focals", False),
+                                 only_training_blind=quality.get("only_training_blind_doubts", False),
                                  focal_reliable=quality["focal_reliable"], pose_residual_px=quality["reprojection_error_px"]),
                          SparsePoseModelConfig())
         text = describe(quality)
@@ -249,3 +250,21 @@ def test_the_front_end_says_what_the_plan_does_with_its_cameras():
         said.append((plan.value("camera_refinement"), plan.value("focal_refinement")))
     # the three verdicts do reach different decisions, so the agreement above is not one constant
     assert said == [(False, False), (True, True), (True, False)]
+
+
+def test_doubts_training_cannot_resolve():
+    """The rules training is blind to: two focal basins, and views that barely turn (fern's standard
+    views: the verdict doubts both, and refining in training cost 2.2-2.5 dB there); any other failed
+    rule is one refinement may help with."""
+    from sparsepose_method.refinement_rules import only_training_blind_doubts, recorded_training_blind
+
+    assert only_training_blind_doubts(["rival_focal"])
+    assert only_training_blind_doubts(["translation_only"])
+    assert only_training_blind_doubts(["rival_focal", "translation_only"])
+    assert not only_training_blind_doubts(["rival_focal", "observations"])
+    assert not only_training_blind_doubts(["focal_interval"])
+    assert not only_training_blind_doubts([])
+    # quality records of priors written before the key existed: their only_rival_focals is one case of it
+    assert recorded_training_blind({"only_rival_focals": True}) is True
+    assert recorded_training_blind({"only_training_blind_doubts": False, "only_rival_focals": True}) is False
+    assert recorded_training_blind({}) is False

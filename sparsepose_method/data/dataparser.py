@@ -23,6 +23,7 @@ from sparsepose_method.data.scene_readers import (
 )
 from sparsepose_method.data.view_selection import split_views
 from sparsepose_method.errors import SparsePoseInputError
+from sparsepose_method.refinement_rules import recorded_training_blind
 from sparsepose_method.frontend.bounds import near_far_from_points
 from sparsepose_method.frontend.images import scale_intrinsics, working_size
 from sparsepose_method.frontend.scene_prior import ScenePrior, load_prior
@@ -412,7 +413,7 @@ class SparsePoseDataParser(DataParser):
             # Camera-to-world rotations of this split's cameras (OpenGL axes), for focal refinement.
             "train_rotations": c2w_gl[:, :3, :3].astype(np.float32),
             "pose_unreliable_reasons": (list(prior.quality.get("reasons", [])) if prior is not None and inputs.scene_format == "prior" else []),
-            "only_rival_focals": bool(prior.quality.get("only_rival_focals", False)) if prior is not None and inputs.scene_format == "prior" else False,
+            "only_training_blind_doubts": recorded_training_blind(prior.quality) if prior is not None and inputs.scene_format == "prior" else False,
         }
         return DataparserOutputs(
             image_filenames=[views.image_paths[i] for i in split_idx],

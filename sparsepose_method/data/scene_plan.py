@@ -16,9 +16,9 @@ import numpy as np
 import torch
 
 # The refinement rules are shared with the front end's description of its verdict (one account).
-from sparsepose_method.refinement_rules import (  # noqa: F401 - POSE_RESIDUAL_OK_PX, RIVAL_FOCALS_REASON re-exported
+from sparsepose_method.refinement_rules import (  # noqa: F401 - POSE_RESIDUAL_OK_PX, TRAINING_BLIND_REASON re-exported
     POSE_RESIDUAL_OK_PX,
-    RIVAL_FOCALS_REASON,
+    TRAINING_BLIND_REASON,
     camera_refinement_rule,
     focal_refinement_rule,
 )
@@ -65,9 +65,10 @@ class SceneFacts:
     pose_reliable: Optional[bool] = None
     """The front end's verdict on its poses (``quality.reliable``); None when not assessed."""
     pose_unreliable_reasons: List[str] = field(default_factory=list)
-    only_rival_focals: bool = False
-    """The verdict's only doubt: focal lengths far apart fit the matches about equally (the camera prior
-    chose between them; ``quality.only_rival_focals``)."""
+    only_training_blind: bool = False
+    """The verdict's only doubts are ones refinement in training cannot resolve (two focal basins, views
+    that barely turn; ``quality.only_training_blind_doubts``,
+    :data:`~sparsepose_method.refinement_rules.TRAINING_BLIND_RULES`)."""
     focal_reliable: Optional[bool] = None
     """Whether the front end's matches pinned the focal length (``quality.focal_reliable``)."""
     depth_source: Optional[str] = None
@@ -232,7 +233,7 @@ def scene_facts(
     pose_reliable: Optional[bool] = None,
     pose_unreliable_reasons: Optional[Sequence[str]] = None,
     focal_reliable: Optional[bool] = None,
-    only_rival_focals: bool = False,
+    only_training_blind: bool = False,
     frustum_points: Optional[np.ndarray] = None,
     patch_region_fraction: Optional[float] = None,
     patch_region_colours: Optional[Dict[str, float]] = None,
@@ -266,7 +267,7 @@ def scene_facts(
         pose_residual_px=pose_residual_px,
         pose_reliable=pose_reliable,
         pose_unreliable_reasons=list(pose_unreliable_reasons or []),
-        only_rival_focals=bool(only_rival_focals),
+        only_training_blind=bool(only_training_blind),
         focal_reliable=focal_reliable,
         depth_source=(prior_backend or "unknown") if has_depth_prior else None,
     )
@@ -360,10 +361,10 @@ def make_plan(facts: SceneFacts, model_config) -> ScenePlan:
         app, app_reason = True, f"exposure differs between views (median luminance spread {facts.exposure_spread:.3f})"
     decisions.append(_decide("appearance_embedding", cfg.appearance_embedding, app, app_reason))
 
-    cam, cam_reason = camera_refinement_rule(facts.pose_source, facts.pose_reliable, facts.only_rival_focals,
+    cam, cam_reason = camera_refinement_rule(facts.pose_source, facts.pose_reliable, facts.only_training_blind,
                                              facts.pose_unreliable_reasons, facts.pose_residual_px)
     decisions.append(_decide("camera_refinement", cfg.camera_refinement, cam, cam_reason))
-    focal, focal_reason = focal_refinement_rule(facts.pose_source, facts.focal_reliable, facts.only_rival_focals)
+    focal, focal_reason = focal_refinement_rule(facts.pose_source, facts.focal_reliable, facts.only_training_blind)
     decisions.append(_decide("focal_refinement", cfg.focal_refinement, focal, focal_reason))
 
     plan = ScenePlan(facts=facts, decisions=decisions)

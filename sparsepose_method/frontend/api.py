@@ -142,7 +142,7 @@ def _estimate_prior(image_paths, settings, progress) -> ScenePrior:
 # --------------------------------------------------------------------------------------------- cache
 
 
-CACHE_REVISION = 8
+CACHE_REVISION = 9
 """Part of every cache key: raised whenever the front end's result for the same photos and settings
 changes (2: a rival focal that fits as well makes the verdict unreliable; 3: the verdict records
 ``only_rival_focals``; 4: the given backend keeps a dataset's lens distortion; 5: SIFT capped at 2000
@@ -152,7 +152,8 @@ relaxed and global mappers tried where the incremental one leaves views out; 6: 
 against a self-calibrated reconstruction, a radial lens term kept where the matches pin it; 7: the
 verdict's evidence lists where every focal start ended; 8: the EXIF focal is a start and prior of the
 self-calibration, not held, unless --fix-focal, and the verdict doubts a focal under near-pure
-translation), so no earlier result is reused."""
+translation; 9: the verdict records ``only_training_blind_doubts`` in place of ``only_rival_focals``),
+so no earlier result is reused."""
 
 
 def _cache_key(image_paths: Sequence[Path], settings: FrontendSettings) -> str:

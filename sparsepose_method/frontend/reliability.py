@@ -36,6 +36,7 @@ import numpy as np
 
 from sparsepose_method.frontend.exif import FULL_FRAME_DIAGONAL_MM
 from sparsepose_method.frontend.sfm import SparseModel
+from sparsepose_method.refinement_rules import only_training_blind_doubts
 
 CHI2_1DOF_99 = 6.635
 """99% quantile of the chi-square distribution with one degree of freedom (profile-likelihood bound)."""
@@ -636,8 +637,8 @@ def assess_feature_model(
         "model": model, "reliable": not found, "reasons": reasons,
         "remedies": list(dict.fromkeys(r["remedy"] for r in found if r["remedy"])),
         "focal_reliable": not any(r["focal"] for r in found), "evidence": evidence,
-        # The prior already chose between the basins; nothing else was doubted.
-        "only_rival_focals": [r["rule"] for r in found] == ["rival_focal"],
+        # Nothing was doubted that training could resolve (the prior already weighed the focal).
+        "only_training_blind_doubts": only_training_blind_doubts([r["rule"] for r in found]),
     }
     focal_source = join_focal_notes(rival_note, focal_source) or None
     if focal_source is not None:
@@ -686,12 +687,12 @@ def training_refinement(quality: Dict[str, object]) -> str:
     Convention: a quality record without a verdict is read as unassessed (the rules' ``None``); options
     set on the command line still win in training, as the plan's table says.
     """
-    from sparsepose_method.refinement_rules import camera_refinement_rule, focal_refinement_rule
+    from sparsepose_method.refinement_rules import camera_refinement_rule, focal_refinement_rule, recorded_training_blind
 
-    only_rival = bool(quality.get("only_rival_focals", False))
-    poses, poses_why = camera_refinement_rule("prior", quality.get("reliable"), only_rival, list(quality.get("reasons", [])),
+    blind = recorded_training_blind(quality)
+    poses, poses_why = camera_refinement_rule("prior", quality.get("reliable"), blind, list(quality.get("reasons", [])),
                                               quality.get("reprojection_error_px"))
-    focal, focal_why = focal_refinement_rule("prior", quality.get("focal_reliable"), only_rival)
+    focal, focal_why = focal_refinement_rule("prior", quality.get("focal_reliable"), blind)
     state = lambda on: "on" if on else "off"  # noqa: E731
     why = poses_why if poses_why == focal_why else f"poses: {poses_why}; focal: {focal_why}"
     return f"training (scene plan, unless set on the command line): pose refinement {state(poses)}, focal refinement {state(focal)}: {why}"

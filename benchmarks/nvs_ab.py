@@ -1,0 +1,167 @@
+"""Novel-view synthesis of this tree against an earlier revision, paired by scene and seed (issue 38).
+
+    python benchmarks/nvs_ab.py --protocol posefree --scenes fern,horns,lego,dtu_scan24,temple --seeds 0,1 \\
+        [--before-rev b7cf077] [--run sparsepose@300] [--final-eval sampled] [--name paper_posefree]
+
+Checks out ``--before-rev`` into a temporary git worktree and, for each (scene, seed), runs
+``benchmarks/nvs.py`` of that revision and of this tree **at the same time**, each with one BLAS/torch
+thread, so that both budgets see the same machine (two runs side by side on two cores, as the
+committed 5-minute rows were made). A pair already finished under ``--out`` is not run again, so the
+command resumes where it stopped; a pair whose one half is missing runs that half alone (the table
+says so).
+
+The table gives, per pair, the steps each revision trained, its held-out PSNR on the same sampled
+pixels (``psnr_sampled``; the full images too where ``--final-eval full``), this tree's training-view
+PSNR (``psnr_train_sampled``; the earlier revision did not measure it), and after - before; then the
+mean difference per scene and over all pairs. Writes ``<out>/<name>.csv`` and ``.md``; each run's
+``final.json`` and ``progress.csv`` stay under ``<out>/<label>/seed<S>/``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import datetime as dt
+import json
+import os
+import shlex
+import statistics
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+from typing import Dict, List, Optional
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "benchmarks"))
+
+from frontend_poses import cpu_model  # noqa: E402
+from sparsepose_method.eval.report import markdown_table  # noqa: E402
+
+LABELS = ("before", "after")
+SUMMARY = ["scene", "pairs", "mean", "min", "max"]
+
+
+def result_path(out: Path, label: str, seed: int, protocol: str, scene: str, run: str) -> Path:
+    method, seconds = run.split("@")
+    return out / label / f"seed{seed}" / protocol / scene / f"{method}_{float(seconds):g}s" / "final.json"
+
+
+def read_final(path: Path) -> Optional[Dict]:
+    """The run's final row, or None where it has not finished well."""
+    if not path.exists():
+        return None
+    final = json.loads(path.read_text())["final"]
+    return final if final.get("status") == "ok" else None
+
+
+def nvs_command(tree: Path, args, scene: str, seed: int, label: str) -> List[str]:
+    return [sys.executable, str(tree / "benchmarks" / "nvs.py"), "--protocol", args.protocol, "--scenes", scene,
+            "--runs", args.run, "--final-eval", args.final_eval, "--seed", str(seed),
+            "--out", str(args.out / label / f"seed{seed}")]
+
+
+def run_pair(trees: Dict[str, Path], args, scene: str, seed: int) -> str:
+    """Both revisions' runs of (scene, seed), side by side; which halves ran ("both", "after only", ...)."""
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+    todo = [label for label in LABELS
+            if read_final(result_path(args.out, label, seed, args.protocol, scene, args.run)) is None]
+    processes = []
+    for label in todo:
+        log = args.out / label / f"seed{seed}" / f"{scene}.log"
+        log.parent.mkdir(parents=True, exist_ok=True)
+        with open(log, "w") as handle:
+            processes.append((label, subprocess.Popen(nvs_command(trees[label], args, scene, seed, label),
+                                                      cwd=trees[label], env=env, stdout=handle, stderr=subprocess.STDOUT)))
+    for label, process in processes:
+        if process.wait() != 0:
+            print(f"{scene} seed {seed} {label}: nvs.py exited {process.returncode}; see its log", flush=True)
+    return "both" if len(todo) == 2 else (f"{todo[0]} only" if todo else "earlier")
+
+
+def number(final: Optional[Dict], key: str) -> Optional[float]:
+    value = None if final is None else final.get(key)
+    return None if value in (None, "") else float(value)
+
+
+def cell(value: Optional[float], digits: int = 2) -> str:
+    return "not run" if value is None else f"{value:.{digits}f}"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--protocol", choices=["gt", "posefree"], required=True)
+    parser.add_argument("--scenes", default="fern,horns,lego,dtu_scan24,temple")
+    parser.add_argument("--seeds", default="0,1")
+    parser.add_argument("--before-rev", default="b7cf077")
+    parser.add_argument("--run", default="sparsepose@300", help="METHOD@SECONDS, the same for both revisions")
+    parser.add_argument("--final-eval", choices=["full", "sampled"], default="sampled")
+    parser.add_argument("--name", default=None, help="table name (default <protocol>)")
+    parser.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "nvs_ab")
+    parser.add_argument("--table-only", action="store_true", help="run nothing; tabulate what has finished")
+    args = parser.parse_args()
+    args.out = args.out.resolve()
+    name = args.name or args.protocol
+    scenes = [s for s in args.scenes.split(",") if s]
+    seeds = [int(s) for s in args.seeds.split(",") if s]
+    started = dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds")
+    how: Dict[tuple, str] = {}
+    if not args.table_only:
+        with tempfile.TemporaryDirectory() as tmp:
+            before = Path(tmp) / "before"
+            # nvs.py finds the scenes at <repo>/../shared: the worktree's parent gets the same link.
+            os.symlink((ROOT.parent / "shared").resolve(), Path(tmp) / "shared")
+            subprocess.run(["git", "worktree", "add", "--detach", str(before), args.before_rev], cwd=ROOT, check=True,
+                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+            try:
+                for scene in scenes:
+                    for seed in seeds:
+                        how[(scene, seed)] = run_pair({"before": before, "after": ROOT}, args, scene, seed)
+                        print(f"{scene} seed {seed}: {how[(scene, seed)]}", flush=True)
+            finally:
+                subprocess.run(["git", "worktree", "remove", "--force", str(before)], cwd=ROOT, check=False)
+
+    header = ["scene", "seed", "steps before", "steps after", "held-out before", "held-out after", "after - before",
+              "training views after", "ran"]
+    if args.final_eval == "full":
+        header[4:6] = ["held-out sampled before", "held-out sampled after", "full-image PSNR before", "full-image PSNR after"]
+    rows, differences = [], {}
+    for scene in scenes:
+        for seed in seeds:
+            finals = {label: read_final(result_path(args.out, label, seed, args.protocol, scene, args.run)) for label in LABELS}
+            held = {label: number(finals[label], "psnr_sampled") for label in LABELS}
+            diff = None if None in held.values() else held["after"] - held["before"]
+            if diff is not None:
+                differences.setdefault(scene, []).append(diff)
+            row = [scene, str(seed), cell(number(finals["before"], "iterations"), 0), cell(number(finals["after"], "iterations"), 0),
+                   cell(held["before"]), cell(held["after"])]
+            if args.final_eval == "full":
+                row += [cell(number(finals["before"], "psnr")), cell(number(finals["after"], "psnr"))]
+            row += ["not run" if diff is None else f"{diff:+.2f}", cell(number(finals["after"], "psnr_train_sampled")),
+                    how.get((scene, seed), "earlier")]
+            rows.append(row)
+    all_diffs = [d for ds in differences.values() for d in ds]
+    summary = [[scene, str(len(ds)), f"{statistics.mean(ds):+.2f}", f"{min(ds):+.2f}", f"{max(ds):+.2f}"]
+               for scene, ds in differences.items()]
+    if all_diffs:
+        summary.append(["all", str(len(all_diffs)), f"{statistics.mean(all_diffs):+.2f}", f"{min(all_diffs):+.2f}",
+                        f"{max(all_diffs):+.2f}"])
+    command = "python benchmarks/nvs_ab.py" + "".join(f" {shlex.quote(a)}" for a in sys.argv[1:])
+    lines = [f"# {args.run}, {args.protocol}: this tree against {args.before_rev}, paired by seed", "", "```",
+             f"command: {command}", f"machine: {cpu_model()}", f"tabulated: {started}", "```", "",
+             "Each pair ran side by side, one thread each (`ran`: both; `earlier`: finished by an earlier call of the "
+             "command). Held-out: PSNR on the same sampled held-out pixels (`psnr_sampled`).", "",
+             markdown_table([dict(zip(header, r)) for r in rows], header), "", "Mean of after - before (held-out PSNR, dB) per scene, over its seeds:", "",
+             markdown_table([dict(zip(SUMMARY, r)) for r in summary], SUMMARY)]
+    args.out.mkdir(parents=True, exist_ok=True)
+    with open(args.out / f"{name}.csv", "w", newline="") as handle:
+        writer = csv.writer(handle)
+        writer.writerow(header)
+        writer.writerows(rows)
+    (args.out / f"{name}.md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()

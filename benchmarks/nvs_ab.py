@@ -7,8 +7,8 @@ Checks out ``--before-rev`` into a temporary git worktree and, for each (scene, 
 ``benchmarks/nvs.py`` of that revision and of this tree **at the same time**, each with one BLAS/torch
 thread, so that both budgets see the same machine (two runs side by side on two cores, as the
 committed 5-minute rows were made). A pair already finished under ``--out`` is not run again, so the
-command resumes where it stopped; a pair whose one half is missing runs that half alone (the table
-says so).
+command resumes where it stopped; a pair whose one half is missing runs that half alone (the command's
+output says so).
 
 The table gives, per pair, the steps each revision trained, its held-out PSNR on the same sampled
 pixels (``psnr_sampled``; the full images too where ``--final-eval full``), this tree's training-view
@@ -69,7 +69,7 @@ def run_pair(trees: Dict[str, Path], args, scene: str, seed: int) -> str:
             if read_final(result_path(args.out, label, seed, args.protocol, scene, args.run)) is None]
     processes = []
     for label in todo:
-        log = args.out / label / f"seed{seed}" / f"{scene}.log"
+        log = args.out / "runs" / label / f"seed{seed}" / f"{scene}.log"  # ignored by git: it holds this machine's paths
         log.parent.mkdir(parents=True, exist_ok=True)
         with open(log, "w") as handle:
             processes.append((label, subprocess.Popen(nvs_command(trees[label], args, scene, seed, label),
@@ -78,6 +78,15 @@ def run_pair(trees: Dict[str, Path], args, scene: str, seed: int) -> str:
         if process.wait() != 0:
             print(f"{scene} seed {seed} {label}: nvs.py exited {process.returncode}; see its log", flush=True)
     return "both" if len(todo) == 2 else (f"{todo[0]} only" if todo else "earlier")
+
+
+def drop_machine_paths(folder: Path) -> None:
+    """nvs.py records its ``--out``, an absolute path here, in each run's tables: make it relative to the
+    repository (committed results hold no path of this machine)."""
+    prefix = f"{ROOT}/"
+    for path in folder.rglob("*"):
+        if path.suffix in (".json", ".md", ".csv") and "runs" not in path.parts and prefix in path.read_text():
+            path.write_text(path.read_text().replace(prefix, ""))
 
 
 def number(final: Optional[Dict], key: str) -> Optional[float]:
@@ -106,7 +115,6 @@ def main() -> None:
     scenes = [s for s in args.scenes.split(",") if s]
     seeds = [int(s) for s in args.seeds.split(",") if s]
     started = dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds")
-    how: Dict[tuple, str] = {}
     if not args.table_only:
         with tempfile.TemporaryDirectory() as tmp:
             before = Path(tmp) / "before"
@@ -117,13 +125,16 @@ def main() -> None:
             try:
                 for scene in scenes:
                     for seed in seeds:
-                        how[(scene, seed)] = run_pair({"before": before, "after": ROOT}, args, scene, seed)
-                        print(f"{scene} seed {seed}: {how[(scene, seed)]}", flush=True)
+                        ran = run_pair({"before": before, "after": ROOT}, args, scene, seed)
+                        print(f"{scene} seed {seed}: {ran}", flush=True)
             finally:
                 subprocess.run(["git", "worktree", "remove", "--force", str(before)], cwd=ROOT, check=False)
 
+    for label in LABELS:
+        if (args.out / label).exists():
+            drop_machine_paths(args.out / label)
     header = ["scene", "seed", "steps before", "steps after", "held-out before", "held-out after", "after - before",
-              "training views after", "ran"]
+              "training views after"]
     if args.final_eval == "full":
         header[4:6] = ["held-out sampled before", "held-out sampled after", "full-image PSNR before", "full-image PSNR after"]
     rows, differences = [], {}
@@ -138,8 +149,7 @@ def main() -> None:
                    cell(held["before"]), cell(held["after"])]
             if args.final_eval == "full":
                 row += [cell(number(finals["before"], "psnr")), cell(number(finals["after"], "psnr"))]
-            row += ["not run" if diff is None else f"{diff:+.2f}", cell(number(finals["after"], "psnr_train_sampled")),
-                    how.get((scene, seed), "earlier")]
+            row += ["not run" if diff is None else f"{diff:+.2f}", cell(number(finals["after"], "psnr_train_sampled"))]
             rows.append(row)
     all_diffs = [d for ds in differences.values() for d in ds]
     summary = [[scene, str(len(ds)), f"{statistics.mean(ds):+.2f}", f"{min(ds):+.2f}", f"{max(ds):+.2f}"]
@@ -147,11 +157,12 @@ def main() -> None:
     if all_diffs:
         summary.append(["all", str(len(all_diffs)), f"{statistics.mean(all_diffs):+.2f}", f"{min(all_diffs):+.2f}",
                         f"{max(all_diffs):+.2f}"])
-    command = "python benchmarks/nvs_ab.py" + "".join(f" {shlex.quote(a)}" for a in sys.argv[1:])
+    # The command that makes the table: a --table-only call only collects what it ran.
+    command = "python benchmarks/nvs_ab.py" + "".join(f" {shlex.quote(a)}" for a in sys.argv[1:] if a != "--table-only")
     lines = [f"# {args.run}, {args.protocol}: this tree against {args.before_rev}, paired by seed", "", "```",
              f"command: {command}", f"machine: {cpu_model()}", f"tabulated: {started}", "```", "",
-             "Each pair ran side by side, one thread each (`ran`: both; `earlier`: finished by an earlier call of the "
-             "command). Held-out: PSNR on the same sampled held-out pixels (`psnr_sampled`).", "",
+             "Each pair ran side by side, one thread each (a pair with one half left from an earlier call runs that "
+             "half alone: this call's output says which). Held-out: PSNR on the same sampled held-out pixels (`psnr_sampled`).", "",
              markdown_table([dict(zip(header, r)) for r in rows], header), "", "Mean of after - before (held-out PSNR, dB) per scene, over its seeds:", "",
              markdown_table([dict(zip(SUMMARY, r)) for r in summary], SUMMARY)]
     args.out.mkdir(parents=True, exist_ok=True)

@@ -30,6 +30,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
 from frontend_poses import cpu_model  # noqa: E402
+from revisions import revision_worktree  # noqa: E402
 
 RESULTS = ROOT / "benchmarks" / "results"
 TARGET_3_VIEWS = 4.0
@@ -59,19 +60,13 @@ def main() -> None:
     started = dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds")
     data = args.data.resolve()
     times: Dict[str, Dict[str, List[float]]] = {}
-    with tempfile.TemporaryDirectory() as tmp:
-        before = Path(tmp) / "before"
-        subprocess.run(["git", "worktree", "add", "--detach", str(before), args.before_rev], cwd=ROOT, check=True,
-                       stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-        try:
-            for k in range(args.rounds):
-                for label, tree in (("before", before), ("after", ROOT)):
-                    rows = run_timing(tree, data, args.views, args.repeats, Path(tmp) / f"{label}-{k}" / "frontend_timing")
-                    for row in rows:
-                        times.setdefault(row["case"], {"before": [], "after": []})[label].append(float(row["pose_seconds"]))
-                    print(f"round {k + 1} {label}: " + ", ".join(f"{r['case']} {r['pose_seconds']} s" for r in rows), flush=True)
-        finally:
-            subprocess.run(["git", "worktree", "remove", "--force", str(before)], cwd=ROOT, check=False)
+    with tempfile.TemporaryDirectory() as tmp, revision_worktree(args.before_rev) as before:
+        for k in range(args.rounds):
+            for label, tree in (("before", before), ("after", ROOT)):
+                rows = run_timing(tree, data, args.views, args.repeats, Path(tmp) / f"{label}-{k}" / "frontend_timing")
+                for row in rows:
+                    times.setdefault(row["case"], {"before": [], "after": []})[label].append(float(row["pose_seconds"]))
+                print(f"round {k + 1} {label}: " + ", ".join(f"{r['case']} {r['pose_seconds']} s" for r in rows), flush=True)
     command = "python benchmarks/frontend_timing_ab.py" + "".join(f" {shlex.quote(a)}" for a in sys.argv[1:])
     header = ["case"] + [f"{label}, round {k + 1}" for k in range(args.rounds) for label in ("before", "after")] + [
         "after / before", f"after <= {TARGET_3_VIEWS:g} s (3 views, median of rounds)"]

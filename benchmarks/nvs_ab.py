@@ -28,7 +28,6 @@ import shlex
 import statistics
 import subprocess
 import sys
-import tempfile
 from pathlib import Path
 from typing import Dict, List, Optional
 
@@ -37,6 +36,7 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
 from frontend_poses import cpu_model  # noqa: E402
+from revisions import revision_worktree  # noqa: E402
 from sparsepose_method.eval.report import markdown_table  # noqa: E402
 
 LABELS = ("before", "after")
@@ -85,8 +85,10 @@ def drop_machine_paths(folder: Path) -> None:
     repository (committed results hold no path of this machine)."""
     prefix = f"{ROOT}/"
     for path in folder.rglob("*"):
-        if path.suffix in (".json", ".md", ".csv") and "runs" not in path.parts and prefix in path.read_text():
-            path.write_text(path.read_text().replace(prefix, ""))
+        if path.suffix in (".json", ".md", ".csv") and "runs" not in path.parts:
+            text = path.read_text()
+            if prefix in text:
+                path.write_text(text.replace(prefix, ""))
 
 
 def number(final: Optional[Dict], key: str) -> Optional[float]:
@@ -116,19 +118,11 @@ def main() -> None:
     seeds = [int(s) for s in args.seeds.split(",") if s]
     started = dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds")
     if not args.table_only:
-        with tempfile.TemporaryDirectory() as tmp:
-            before = Path(tmp) / "before"
-            # nvs.py finds the scenes at <repo>/../shared: the worktree's parent gets the same link.
-            os.symlink((ROOT.parent / "shared").resolve(), Path(tmp) / "shared")
-            subprocess.run(["git", "worktree", "add", "--detach", str(before), args.before_rev], cwd=ROOT, check=True,
-                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-            try:
-                for scene in scenes:
-                    for seed in seeds:
-                        ran = run_pair({"before": before, "after": ROOT}, args, scene, seed)
-                        print(f"{scene} seed {seed}: {ran}", flush=True)
-            finally:
-                subprocess.run(["git", "worktree", "remove", "--force", str(before)], cwd=ROOT, check=False)
+        with revision_worktree(args.before_rev) as before:
+            for scene in scenes:
+                for seed in seeds:
+                    ran = run_pair({"before": before, "after": ROOT}, args, scene, seed)
+                    print(f"{scene} seed {seed}: {ran}", flush=True)
 
     for label in LABELS:
         if (args.out / label).exists():

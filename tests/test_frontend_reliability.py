@@ -168,13 +168,13 @@ def test_clear_case_is_reliable():
 
 @pytest.mark.parametrize("scene", ["fern", "horns"])
 def test_a_rival_focal_that_fits_as_well_is_reported_and_the_camera_prior_picks(scene):
-    from sparsepose_method.frontend.reliability import ReliabilitySettings, verdict_reasons
-    from sparsepose_method.refinement_rules import TRAINING_BLIND_RULES
-
     """Self-calibrated from 3 views, the focal starts end in two basins that explain observations within
     a few percent of each other: fern 0.82 / 0.95 x the longer side (about 1% apart; which one explains
     more has flipped between machines), horns 0.85 / 0.97. Neither pick is reported reliable; the 28 mm
     camera prior chooses between the basins, and here it chooses the right one."""
+    from sparsepose_method.frontend.reliability import ReliabilitySettings, verdict_reasons
+    from sparsepose_method.refinement_rules import TRAINING_BLIND_RULES
+
     gt, verdict = _verdict(scene)
     assert not verdict["reliable"] and not verdict["focal_reliable"]
     assert any("fit the matches about equally" in r for r in verdict["reasons"]), verdict["reasons"]

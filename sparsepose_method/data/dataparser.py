@@ -23,10 +23,10 @@ from sparsepose_method.data.scene_readers import (
 )
 from sparsepose_method.data.view_selection import split_views
 from sparsepose_method.errors import SparsePoseInputError
-from sparsepose_method.refinement_rules import recorded_training_blind
 from sparsepose_method.frontend.bounds import near_far_from_points
 from sparsepose_method.frontend.images import scale_intrinsics, working_size
 from sparsepose_method.frontend.scene_prior import ScenePrior, load_prior
+from sparsepose_method.refinement_rules import recorded_training_blind
 
 
 @dataclass

@@ -16,12 +16,7 @@ import numpy as np
 import torch
 
 # The refinement rules are shared with the front end's description of its verdict (one account).
-from sparsepose_method.refinement_rules import (  # noqa: F401 - POSE_RESIDUAL_OK_PX, TRAINING_BLIND_REASON re-exported
-    POSE_RESIDUAL_OK_PX,
-    TRAINING_BLIND_REASON,
-    camera_refinement_rule,
-    focal_refinement_rule,
-)
+from sparsepose_method.refinement_rules import camera_refinement_rule, focal_refinement_rule
 
 # Decision thresholds (documented in the reasons the plan prints).
 FORWARD_FACING_MAX_ANGLE_DEG = 30.0

@@ -2,7 +2,7 @@
 
     python benchmarks/nvs.py --protocol posefree|gt --scenes fern,horns,lego,dtu_scan24,temple \\
         [--runs sparsepose@300,nerfacto@300,depth-nerfacto@300,sparsepose@1200] [--refine-steps 100] [--force]
-        [--known-focal] [--features sift|aliked|disk] [--out FOLDER]
+        [--known-focal | --fix-exif-focal] [--features sift|aliked|disk] [--out FOLDER]
 
 Each run is one method with one training-time budget (``--pipeline.time-budget-s``: the iteration count
 comes from the measured time per step, so every schedule spans the budget; the baselines get the same
@@ -98,6 +98,7 @@ def settings_for(scene_name: str, protocol: str, seconds: float, args, out: Path
         refine_test_steps=args.refine_steps if posefree else 0,
         seed=args.seed,
         frontend_focal=reference_focal(scene) if posefree and args.known_focal else None,
+        frontend_fix_focal=posefree and args.fix_exif_focal,
         frontend_features=args.features,
     )
 
@@ -183,6 +184,9 @@ def main() -> None:
     parser.add_argument("--known-focal", action="store_true",
                         help="posefree: give the front end the reference focal of the training views, held fixed "
                              "(poses with known intrinsics; use another --out)")
+    parser.add_argument("--fix-exif-focal", action="store_true",
+                        help="posefree: the front end holds the photos' EXIF focal (--fix-focal) instead of taking it as a "
+                             "prior of the self-calibration (use another --out)")
     parser.add_argument("--features", choices=["sift", "aliked", "disk"], default="sift",
                         help="posefree: the front end's local features (use another --out for aliked / disk)")
     parser.add_argument("--force", action="store_true", help="rerun runs that already have results")

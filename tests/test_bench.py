@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import dataclasses
 from pathlib import Path
 
 import pytest
@@ -298,3 +299,17 @@ def test_the_pose_free_front_end_options_reach_every_methods_dataparser(fern_dir
         assert (settings.sfm.focal, settings.sfm.fix_focal, settings.features) == (407.5, True, "aliked")
     default = bench.configure("sparsepose", bench.BenchSettings(data=fern_dir, out=tmp_path)).pipeline.datamanager.dataparser
     assert (default.focal, default.fix_focal, default.features) == (None, False, "sift")
+
+
+def test_the_pose_free_exif_focal_can_be_held(fern_dir: Path, tmp_path: Path):
+    """nvs.py's --fix-exif-focal: the front end holds the photos' EXIF focal (``--fix-focal`` alone, as
+    before issue 37) instead of taking it as a prior; a given focal wins over it."""
+    held = bench.BenchSettings(data=fern_dir / "images_8", out=tmp_path, scene_format="images", test_poses_from=fern_dir,
+                               frontend_fix_focal=True)
+    parser = bench.configure("sparsepose", held).pipeline.datamanager.dataparser
+    assert (parser.focal, parser.fix_focal) == (None, True)
+    assert parser.setup()._frontend_settings().exif_focal == "fix"
+    both = dataclasses.replace(held, frontend_focal=407.5)
+    parser = bench.configure("sparsepose", both).pipeline.datamanager.dataparser
+    assert (parser.focal, parser.fix_focal) == (407.5, True)
+    assert parser.setup()._frontend_settings().exif_focal != "fix"

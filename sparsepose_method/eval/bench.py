@@ -262,6 +262,9 @@ class BenchSettings:
     frontend_focal: Optional[float] = None
     """Pose-free protocol: the front end is given this focal length (pixels of the photos) and holds it
     (``--focal F --fix-focal``): poses with known intrinsics. None: EXIF or self-calibration."""
+    frontend_fix_focal: bool = False
+    """Pose-free protocol: the front end holds the photos' EXIF focal (``--fix-focal`` alone) instead of
+    taking it as a prior of the self-calibration; no effect where ``frontend_focal`` is given."""
     frontend_features: str = "sift"
     """Pose-free protocol: the front end's local features (``sift``, ``aliked`` or ``disk``)."""
     model_overrides: Dict[str, object] = field(default_factory=dict)
@@ -305,6 +308,8 @@ def configure(method: str, settings: BenchSettings):
     )
     if settings.frontend_focal is not None:
         options.update(focal=settings.frontend_focal, fix_focal=True)
+    elif settings.frontend_fix_focal:
+        options.update(fix_focal=True)
     options.update(features=settings.frontend_features)
     datamanager.dataparser = BaselineDataParserConfig(**options, depth_npy_dir=depth_dir)
     if hasattr(datamanager, "data"):

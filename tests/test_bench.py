@@ -313,13 +313,3 @@ def test_the_pose_free_exif_focal_can_be_held(fern_dir: Path, tmp_path: Path):
     parser = bench.configure("sparsepose", both).pipeline.datamanager.dataparser
     assert (parser.focal, parser.fix_focal) == (407.5, True)
     assert parser.setup()._frontend_settings().exif_focal != "fix"
-
-
-def test_lu_weight_default_is_a_fifth_of_the_papers():
-    """Issue 38: in a short budget L_U is on for the whole run, and at the paper's 0.1 its term
-    outweighed the colour loss 5-115x; the default is 0.02 (benchmarks/results/lu_weight), and the
-    benchmarks keep the earlier weight as ``sparsepose-paper-lu`` for comparisons."""
-    default = bench.METHODS["sparsepose"]().pipeline.model.pearson_loss_mult
-    paper = bench.METHODS["sparsepose-paper-lu"]().pipeline.model.pearson_loss_mult
-    assert (default, paper) == (pytest.approx(0.02), pytest.approx(0.1))
-    assert bench.METHODS["sparsepose-weak-lu"]().pipeline.model.pearson_loss_mult == pytest.approx(default)

@@ -215,10 +215,8 @@ METHODS: Dict[str, Callable] = {
     # frequency annealing half done at the end (stretched, L_U also stays on and L_M never starts).
     "sparsepose-slow-lr": _sparsepose(pipeline_overrides={"schedule_min_steps": 0}, lr_decay_share=0.25),
     "sparsepose-slow-annealing": _sparsepose(pipeline_overrides={"schedule_min_steps": 0}, annealing_fraction=2.0),
-    # Issue 38: the weighted L_U term was 7-40x the colour loss late in the phone captures' runs; a fifth of its weight
-    # (the default since 2026-12-24), and the weight it had before.
+    # Issue 38: the weighted L_U term was 7-40x the colour loss late in the phone captures' runs; a fifth of its weight.
     "sparsepose-weak-lu": _sparsepose(pearson_loss_mult=0.02),
-    "sparsepose-paper-lu": _sparsepose(pearson_loss_mult=0.1),
     "nerfacto": _nerfstudio("nerfacto"),
     "depth-nerfacto": _nerfstudio("depth-nerfacto"),
 }

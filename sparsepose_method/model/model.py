@@ -162,12 +162,10 @@ class SparsePoseModelConfig(ModelConfig):
     low_frequency_regularization: Optional[bool] = None
     """Patch sampling from textureless regions + Pearson depth loss L_U in the first half of training;
     None = on when the scene has a depth prior and textureless regions (scene plan)."""
-    pearson_loss_mult: float = 0.02
-    """Weight of L_U. A fifth of 0.1: in a short budget L_U is on for the whole run (its half of the
-    1500-step schedule floor), and at 0.1 its term was 5-115x the colour loss at the end; at 0.02 the
-    training views fitted as well or better on five scenes and held-out PSNR rose on horns (+0.61 dB), the beer can
-    (+2.39) and the fox (+0.28), level on fern (-0.07 over 4 seeds) and DTU (-0.08), 650 steps, paired by
-    seed (benchmarks/results/lu_weight/notes.md). ``sparsepose-paper-lu`` in the benchmarks keeps 0.1."""
+    pearson_loss_mult: float = 0.1
+    """Weight of L_U. A fifth of it (``sparsepose-weak-lu``) fitted the training views better, but its
+    held-out PSNR swung either way with the step count and seed (the beer can -3.0 dB in a 5-minute run,
+    +2.3 dB at 650 fixed steps): benchmarks/results/lu_weight/notes.md."""
     low_frequency_end_fraction: float = 0.5
     """L_U and patch sampling are on while step <= this fraction of training."""
     confidence_depth_loss: Optional[bool] = None

@@ -10,7 +10,7 @@ variants) and, for each (scene, seed), runs ``benchmarks/nvs.py`` of that revisi
 **at the same time**, each with one BLAS/torch thread, so that both budgets see the same machine (two
 runs side by side on two cores, as the committed 5-minute rows were made). Each side can have its own
 run (``--before-run`` / ``--after-run``, default ``--run``) and extra ``nvs.py`` arguments
-(``--before-args`` / ``--after-args``, e.g. ``--fix-exif-focal``); ``--max-iterations`` caps both (with a
+(``--before-args`` / ``--after-args``, e.g. ``--before-args=--fix-exif-focal``); ``--max-iterations`` caps both (with a
 budget that cannot run out, the same steps on both sides whatever the machine's load). A pair already
 finished under ``--out`` is not run again, so the command resumes where it stopped; a pair whose one
 half is missing runs that half alone (the command's output says so).

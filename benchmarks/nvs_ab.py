@@ -178,7 +178,8 @@ def main() -> None:
              else f"{args.protocol}: {sides['after']} (after) against {sides['before']} of {before_name} (before)")
     lines = [f"# {title}, paired by seed" + ("" if args.max_iterations is None else f", {args.max_iterations} steps at most"),
              "", "```",
-             f"command: {command}", f"machine: {cpu_model()}", f"tabulated: {started}", "```", "",
+             f"command: {command}", f"machine: {cpu_model()}", *([] if args.table_only else [f"started: {started}"]),
+             f"tabulated: {dt.datetime.now(dt.timezone.utc).isoformat(timespec='seconds')}", "```", "",
              "Each pair ran side by side, one thread each (a pair with one half left from an earlier call runs that "
              "half alone: this call's output says which). Held-out: PSNR on the same sampled held-out pixels (`psnr_sampled`).", "",
              markdown_table([dict(zip(header, r)) for r in rows], header), "", "Mean of after - before (held-out PSNR, dB) per scene, over its seeds:", "",

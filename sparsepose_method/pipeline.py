@@ -21,7 +21,12 @@ from torch.nn.parallel import DistributedDataParallel as DDP
 from sparsepose_method.nerfstudio_compat import make_checkpoint_saving_atomic
 from sparsepose_method.eval.progress import FinalEval, TrainingProgress, log_spaced_steps
 from sparsepose_method.data.scene_plan import ScenePlan, apply_plan, frustum_corners, make_plan, scene_facts
-from sparsepose_method.training_budget import SCHEDULE_MIN_STEPS, TrainingTimeBudget, resolve_budget
+from sparsepose_method.training_budget import (
+    SCHEDULE_MIN_STEPS,
+    UNMEASURED_SCHEDULE_STEPS,
+    TrainingTimeBudget,
+    resolve_budget,
+)
 
 PLAN_FILE = "plan.json"
 
@@ -219,9 +224,10 @@ class SparsePosePipeline(VanillaPipeline):
                                     schedule_stretch=self.config.schedule_stretch,
                                     schedule_min_steps=self.config.schedule_min_steps)
         model = getattr(self.model, "module", self.model)
-        if trainer._start_step > 0 and getattr(model, "total_steps", 0) > 0:
+        if trainer._start_step > 0 and getattr(model, "total_steps", 0) not in (0, UNMEASURED_SCHEDULE_STEPS):
             # A resumed budgeted run keeps the T it measured (in the checkpoint) instead of measuring
-            # again; a checkpoint from before run_total_steps existed scheduled over T itself.
+            # again (one saved before T was measured measures it); a checkpoint from before
+            # run_total_steps existed scheduled over T itself.
             run_steps = int(model.run_total_steps.item())
             budget.resume(run_steps if run_steps > 0 else model.total_steps)
         return budget

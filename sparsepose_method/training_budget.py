@@ -1,10 +1,11 @@
 """Wall-time training budgets: how many iterations fit, measured on the run itself.
 
 A budget replaces a fixed iteration count: training runs a few steps, measures the time per step,
-and sets the total T that fills the budget (set again twice from the pace since). Everything scheduled
-then spans the budget's T, or at least :data:`SCHEDULE_MIN_STEPS` where the pipeline asks for it (a
-short budget then trains as the first part of a longer run): the learning-rate decays, and in
-sparsepose the frequency annealing, the L_U first half and the L_M ramp.
+and sets the total T that fills the budget (set again twice from the pace since). Until then the
+schedules hold their start values; everything scheduled then spans the budget's T, or at least
+:data:`SCHEDULE_MIN_STEPS` where the pipeline asks for it (a short budget then trains as the first
+part of a longer run): the learning-rate decays, and in sparsepose the frequency annealing, the L_U
+first half and the L_M ramp.
 
 - :func:`resolve_budget` decides between a budget and a fixed count from the options (pure);
 - :func:`iterations_for_budget` is the arithmetic (pure);
@@ -51,6 +52,17 @@ quarter of a 4x longer schedule, the phone captures gained over seeds (fox +2.9 
 wooden bird +1.5 on 2 of 2, beer can +2.8 on 2 of 3) and the five paper scenes +0.2 on average on
 one seed (-0.4 to +0.7). 1500 is about the steps of the 20-minute runs, whose schedules it leaves as
 they were; a GPU's 5000 iterations are not budgeted by default."""
+
+
+UNMEASURED_SCHEDULE_STEPS = 2**31 - 1
+"""What the schedules span until the budget has measured T: so long that they hold their start values
+(the learning rates at their initial values, the frequency annealing at its first bands) and then only
+move forward. Laid over the iteration cap instead, a budget capped at 650 steps (``--max-num-iterations
+650`` with a budget, as the benchmarks' fixed-step studies run) opened about 0.9 band in its first 25
+steps and closed it again when T was set, so a capped study did not train the run a budget trains. An
+uncapped budget (ns-train's CPU cap of 30000) already held them to within 0.2% of the annealing. On the
+beer can the change moved 650-step held-out PSNR by -2.5 and +3.5 dB (two seeds): that is the scene's
+spread from a perturbation of the first steps, not a gain (``benchmarks/results/provisional_schedule``)."""
 
 
 def schedule_length(run_steps: int, stretch: float = 1.0, min_steps: int = 0) -> int:
@@ -177,7 +189,10 @@ def apply_total_steps(trainer, total_steps: int, schedule_steps: Optional[int] =
     trainer.config.max_num_iterations = int(total_steps)
     if "max_iter" in writer.GLOBAL_BUFFER:
         writer.GLOBAL_BUFFER["max_iter"] = int(total_steps)
-    schedule_steps = int(total_steps if schedule_steps is None else schedule_steps)
+    _set_schedule_steps(trainer, int(total_steps if schedule_steps is None else schedule_steps), int(total_steps))
+
+
+def _set_schedule_steps(trainer, schedule_steps: int, run_steps: int) -> None:
     # nerfstudio's schedulers read max_steps from their config object at every step, and the trainer's
     # Optimizers holds those same objects.
     for group in trainer.optimizers.config.values():
@@ -186,12 +201,13 @@ def apply_total_steps(trainer, total_steps: int, schedule_steps: Optional[int] =
             scheduler.max_steps = schedule_steps
     model = getattr(trainer.pipeline.model, "module", trainer.pipeline.model)
     if hasattr(model, "set_total_steps"):
-        model.set_total_steps(schedule_steps, run_steps=int(total_steps))
+        model.set_total_steps(schedule_steps, run_steps=run_steps)
 
 
 class TrainingTimeBudget:
     """Times ``trainer``'s iterations, sets T after the measuring steps (and again at
-    :data:`CORRECT_AT_FRACTIONS` of T), stops after step T - 1.
+    :data:`CORRECT_AT_FRACTIONS` of T), stops after step T - 1. Until T is set, the schedules hold their
+    start values (:data:`UNMEASURED_SCHEDULE_STEPS`), whatever the iteration cap.
 
     Args:
         trainer: a set-up nerfstudio ``Trainer``; its ``train_iteration`` is wrapped (wrap it before
@@ -229,6 +245,8 @@ class TrainingTimeBudget:
         self._mark_seconds = 0.0
         self._mark_steps = 0
         self._start_step = int(getattr(trainer, "_start_step", 0))
+        if self._start_step == 0:  # a resumed run has its T from the checkpoint (see resume)
+            _set_schedule_steps(trainer, UNMEASURED_SCHEDULE_STEPS, run_steps=0)
         self._wrapped = trainer.train_iteration
         trainer.train_iteration = self._train_iteration
 

@@ -207,6 +207,35 @@ def test_resumed_budget_keeps_its_t(monkeypatch):
     assert _run(trainer, 1000) == 120 and budget.total_steps == 120  # no new measurement
 
 
+def test_until_t_is_measured_the_schedules_hold_whatever_the_cap(monkeypatch):
+    """A budget capped at 650 steps and an uncapped one train the same schedules from step 0: before,
+    the capped one laid them over its cap for the measuring steps (its annealing opened, then closed
+    again when T was set) and a capped study was not the run a budget trains."""
+    from nerfstudio.engine.schedulers import ExponentialDecayScheduler
+
+    seen = {}
+    for cap in (650, 1_000_000):
+        clock = _FakeClock()
+        monkeypatch.setattr(training_budget.time, "perf_counter", clock)
+        trainer, scheduler, model = _fake_trainer(clock, seconds_per_step=0.5)
+        scheduler.max_steps = cap  # as nerfstudio's config and the benchmark's configure set it
+        trainer.config.max_num_iterations = cap
+        budget = TrainingTimeBudget(trainer, budget_s=300.0, max_iterations=cap, schedule_min_steps=1500)
+        lr = ExponentialDecayScheduler(scheduler).get_scheduler(
+            torch.optim.SGD([torch.zeros(1, requires_grad=True)], lr=1e-2), lr_init=1e-2)
+        schedules = []
+        for step in range(MEASURED + 5):
+            schedules.append((model.total, scheduler.max_steps, lr.lr_lambdas[0](step)))
+            trainer.train_iteration(step)
+        seen[cap] = schedules
+        assert budget.total_steps == 600 and trainer.config.max_num_iterations == 600  # both below the cap
+    assert seen[650] == seen[1_000_000]
+    held = [s for s in seen[650] if s[0] == training_budget.UNMEASURED_SCHEDULE_STEPS]
+    assert len(held) == MEASURED  # steps 0 .. 24: learning rate at its start, nothing scheduled moves
+    assert all(lr_factor == pytest.approx(1.0, abs=1e-6) for _, _, lr_factor in held)
+    assert seen[650][-1][:2] == (1500, 1500)  # then the floor's schedules, in both
+
+
 def test_schedule_length_is_the_stretched_run_or_the_floor_never_shorter_than_the_run():
     assert schedule_length(190) == 190
     assert schedule_length(190, stretch=4.0) == 760
@@ -316,3 +345,30 @@ def test_tiny_budgeted_run_spans_its_schedules(tmp_path, fern_dir, capsys):
     assert rows[-1]["step"] == total - 1
     out = capsys.readouterr().out
     assert "training time budget 8 s" in out and f"{total} iterations" in out
+
+
+@pytest.mark.slow
+def test_a_run_resumed_from_before_its_t_was_measured_measures_it(tmp_path, fern_dir):
+    """A checkpoint of a budgeted run saved before T was measured holds the schedules' held value, not a
+    T: the resumed run measures T (taking the held value for T, it would never stop)."""
+    from conftest import set_up_trainer, tiny_trainer_config, train
+
+    first = tiny_trainer_config(fern_dir, tmp_path / "first", steps=10, depth_prior="none")
+    first.pipeline.time_budget_s = 600.0  # capped at 10 steps: stops before the pace is measured
+    first.pipeline.progress_eval_points = 0
+    trainer = train(first)
+    assert trainer.pipeline.time_budget.total_steps is None
+    assert int(trainer.pipeline.model.schedule_total_steps) == training_budget.UNMEASURED_SCHEDULE_STEPS
+
+    resumed = tiny_trainer_config(fern_dir, tmp_path / "resumed", steps=400, depth_prior="none")
+    resumed.load_dir = first.get_base_dir() / "nerfstudio_models"
+    resumed.pipeline.time_budget_s = 2.0
+    resumed.pipeline.schedule_min_steps = 0
+    resumed.pipeline.progress_eval_points = 0
+    resumed.save_config()
+    trainer = set_up_trainer(resumed)
+    budget, model = trainer.pipeline.time_budget, trainer.pipeline.model
+    assert trainer._start_step > 0 and budget.total_steps is None  # to be measured (before: resumed at 2^31 - 1)
+    trainer.train()
+    assert budget.seconds_per_step is not None  # measured on the resumed run
+    assert int(model.schedule_total_steps) == budget.total_steps < 400

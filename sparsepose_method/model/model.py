@@ -163,9 +163,10 @@ class SparsePoseModelConfig(ModelConfig):
     """Patch sampling from textureless regions + Pearson depth loss L_U in the first half of training;
     None = on when the scene has a depth prior and textureless regions (scene plan)."""
     pearson_loss_mult: float = 0.1
-    """Weight of L_U. A fifth of it (``sparsepose-weak-lu``) fitted the training views better, but its
-    held-out PSNR went either way with how the run was set (the beer can -3.0 / -3.6 dB in 5-minute
-    budgets, +2.3 / +2.5 dB at 650 fixed steps): benchmarks/results/lu_weight/notes.md."""
+    """Weight of L_U. A fifth of it (``sparsepose-weak-lu``) fitted the training views better; on held-out
+    views nothing separated the two (the beer can -3.0 / -3.6 dB in 5-minute budgets, +2.3 / +2.5 dB at
+    650 fixed steps, inside that scene's 5 dB spread between trajectories of one setting):
+    benchmarks/results/lu_weight/notes.md, benchmarks/results/provisional_schedule/notes.md."""
     low_frequency_end_fraction: float = 0.5
     """L_U and patch sampling are on while step <= this fraction of training."""
     confidence_depth_loss: Optional[bool] = None

@@ -166,26 +166,47 @@ def test_clear_case_is_reliable():
     assert abs(prior.intrinsics[0, 0, 0] / gt.intrinsics[0, 0, 0] - 1) < 0.05
 
 
-@pytest.mark.parametrize("scene", ["fern", "horns"])
-def test_a_rival_focal_that_fits_as_well_is_reported_and_the_camera_prior_picks(scene):
-    """Self-calibrated from 3 views, the focal starts end in two basins that explain observations within
-    a few percent of each other: fern 0.82 / 0.95 x the longer side (about 1% apart; which one explains
-    more has flipped between machines), horns 0.85 / 0.97. Neither pick is reported reliable; the 28 mm
-    camera prior chooses between the basins, and here it chooses the right one."""
+def test_a_rival_focal_that_fits_as_well_is_reported_and_the_camera_prior_picks():
+    """horns, self-calibrated from 3 views: the focal starts end in basins that explain observations
+    within a few percent of each other (0.85 / 0.91 / 0.97 x the longer side). The pick is not reported
+    reliable; the 28 mm camera prior chooses between the basins, and here it chooses the right one."""
     from sparsepose_method.frontend.reliability import ReliabilitySettings, verdict_reasons
     from sparsepose_method.refinement_rules import TRAINING_BLIND_RULES
 
-    gt, verdict = _verdict(scene)
+    gt, verdict = _verdict("horns")
     assert not verdict["reliable"] and not verdict["focal_reliable"]
     assert any("fit the matches about equally" in r for r in verdict["reasons"]), verdict["reasons"]
     assert any("give the focal length" in r for r in verdict["remedies"])
     assert verdict["evidence"]["rival_focals_relative"]
-    # Training leaves the cameras alone only where every doubt is one it cannot resolve; fern's views
-    # also barely turn (8.5 deg), a doubt training is as blind to as the matches.
+    # Training leaves the cameras alone only where every doubt is one it cannot resolve.
     rules = [r["rule"] for r in verdict_reasons(verdict["evidence"], ReliabilitySettings())]
+    assert "rival_focal" in rules and "rival_focal" in TRAINING_BLIND_RULES
     assert verdict["only_training_blind_doubts"] is all(rule in TRAINING_BLIND_RULES for rule in rules), rules
-    if scene == "fern":
-        assert "translation_only" in rules and verdict["only_training_blind_doubts"], rules
+    assert abs(verdict["model"].intrinsics[0, 0, 0] / gt.intrinsics[0, 0, 0] - 1) < 0.05
+
+
+def test_fern_barely_turning_is_doubted_and_its_second_basin_is_a_rival_only_if_it_fits_as_well():
+    """fern's views turn by a median 7.7-8.5 deg: the focal is doubted whatever the matches say, a doubt
+    training is as blind to, so training leaves the cameras alone. Its two focal basins (0.82 / 0.95-0.98
+    x the longer side) explain 96.9-99% as many observations as each other, on either side of the rival
+    rule's 97%: which side differs between machines (an AVX-512 AMD EPYC gives 1258 / 1219, 96.9%). So
+    the rival doubt is checked against the rule on this machine's evidence, not assumed."""
+    from sparsepose_method.frontend.reliability import ReliabilitySettings, chosen_start, rival_focals, verdict_reasons
+    from sparsepose_method.refinement_rules import TRAINING_BLIND_RULES
+
+    gt, verdict = _verdict("fern")
+    assert not verdict["reliable"] and not verdict["focal_reliable"]
+    assert any("give the focal length" in r for r in verdict["remedies"])
+    evidence, settings = verdict["evidence"], ReliabilitySettings()
+    rules = [r["rule"] for r in verdict_reasons(evidence, settings)]
+    assert "translation_only" in rules and verdict["only_training_blind_doubts"], rules
+    assert verdict["only_training_blind_doubts"] is all(rule in TRAINING_BLIND_RULES for rule in rules), rules
+    starts = evidence["focal_starts"]
+    chosen = chosen_start(starts, evidence["chosen_start_focal_relative"])
+    has_rival = bool(rival_focals(starts, chosen, settings.rival_focal_ratio, settings.rival_explained_fraction))
+    assert ("rival_focal" in rules) is has_rival
+    assert any("fit the matches about equally" in r for r in verdict["reasons"]) is has_rival, verdict["reasons"]
+    assert max(n for _, n, _ in starts) * 0.95 < sorted(n for _, n, _ in starts)[-2]  # two basins, within 5%
     assert abs(verdict["model"].intrinsics[0, 0, 0] / gt.intrinsics[0, 0, 0] - 1) < 0.05
 
 

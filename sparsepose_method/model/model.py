@@ -165,8 +165,8 @@ class SparsePoseModelConfig(ModelConfig):
     pearson_loss_mult: float = 0.1
     """Weight of L_U. A fifth of it (``sparsepose-weak-lu``) fitted the training views better; on held-out
     views nothing separated the two (the beer can -3.0 / -3.6 dB in 5-minute budgets, +2.3 / +2.5 dB at
-    650 fixed steps, inside that scene's 5 dB spread between trajectories of one setting):
-    benchmarks/results/lu_weight/notes.md, benchmarks/results/provisional_schedule/notes.md."""
+    650 fixed steps, inside that scene's spread of 5 dB between trajectories of one seed and 8 dB
+    between seeds): benchmarks/results/lu_weight/notes.md, benchmarks/results/provisional_schedule/notes.md."""
     low_frequency_end_fraction: float = 0.5
     """L_U and patch sampling are on while step <= this fraction of training."""
     confidence_depth_loss: Optional[bool] = None

@@ -59,9 +59,10 @@ UNMEASURED_SCHEDULE_STEPS = 2**31 - 1
 (the learning rates at their initial values, the frequency annealing at its first bands) and then only
 move forward. Laid over the iteration cap instead, a budget capped at 650 steps (``--max-num-iterations
 650`` with a budget, as the benchmarks' fixed-step studies run) opened about 0.9 band in its first 25
-steps and closed it again when T was set, so a capped study did not train the run a budget trains. An
-uncapped budget (ns-train's CPU cap of 30000) already held them to within 0.2% of the annealing. On the
-beer can the change moved 650-step held-out PSNR by -2.5 and +3.5 dB (two seeds): that is the scene's
+steps and closed it again when T was set, so a capped study did not train the run a budget trains;
+with them held, a run capped at N steps ends bitwise as the budget that stopped at N. An uncapped
+budget (ns-train's CPU cap of 30000) already held them to within 0.2% of the annealing. On the beer
+can the change moved 650-step held-out PSNR by -2.5 and +3.5 dB (two seeds): that is the scene's
 spread from a perturbation of the first steps, not a gain (``benchmarks/results/provisional_schedule``)."""
 
 

@@ -108,6 +108,11 @@ def number(final: Optional[Dict], key: str) -> Optional[float]:
     return None if value in (None, "") else float(value)
 
 
+def utc_now() -> str:
+    """The time now, UTC, to the second (ISO 8601), for the table's header."""
+    return dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds")
+
+
 def cell(value: Optional[float], digits: int = 2) -> str:
     return "not run" if value is None else f"{value:.{digits}f}"
 
@@ -133,7 +138,7 @@ def main() -> None:
     name = args.name or args.protocol
     scenes = [s for s in args.scenes.split(",") if s]
     seeds = [int(s) for s in args.seeds.split(",") if s]
-    started = dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds")
+    started = utc_now()
     if not args.table_only:
         with contextlib.nullcontext(ROOT) if args.before_rev == "." else revision_worktree(args.before_rev) as before:
             for scene in scenes:
@@ -179,7 +184,7 @@ def main() -> None:
     lines = [f"# {title}, paired by seed" + ("" if args.max_iterations is None else f", {args.max_iterations} steps at most"),
              "", "```",
              f"command: {command}", f"machine: {cpu_model()}", *([] if args.table_only else [f"started: {started}"]),
-             f"tabulated: {dt.datetime.now(dt.timezone.utc).isoformat(timespec='seconds')}", "```", "",
+             f"tabulated: {utc_now()}", "```", "",
              "Each pair ran side by side, one thread each (a pair with one half left from an earlier call runs that "
              "half alone: this call's output says which). Held-out: PSNR on the same sampled held-out pixels (`psnr_sampled`).", "",
              markdown_table([dict(zip(header, r)) for r in rows], header), "", "Mean of after - before (held-out PSNR, dB) per scene, over its seeds:", "",

@@ -169,6 +169,11 @@ class SparsePoseModelConfig(ModelConfig):
     between seeds): benchmarks/results/lu_weight/notes.md, benchmarks/results/provisional_schedule/notes.md."""
     low_frequency_end_fraction: float = 0.5
     """L_U and patch sampling are on while step <= this fraction of training."""
+    depth_loss_span: Literal["schedule", "run"] = "schedule"
+    """Steps the depth losses' two phases (L_U and patches, then the L_M ramp) are laid over: ``schedule``,
+    T of the schedules (in a budget at least ``schedule_min_steps``, so that a 5-minute CPU run of 400-700
+    steps never reaches L_M); ``run``, the steps the run trains, once a budget has measured them (the
+    paper's two phases inside every run; the annealing and learning rates keep the schedules' T)."""
     confidence_depth_loss: Optional[bool] = None
     """Confidence-weighted depth loss L_M in the second half, weight rising linearly from 0; None = on when
     the scene has a depth prior (scene plan)."""
@@ -314,6 +319,15 @@ class SparsePoseModel(Model):
         """T of the schedules (0 = no schedule: every schedule at its end value)."""
         return int(self.schedule_total_steps.item())
 
+    @property
+    def depth_loss_steps(self) -> int:
+        """T over which L_U's phase and L_M's ramp are laid (``depth_loss_span``): the schedules' T, or
+        the run's own steps where ``run`` and a budget has measured them (until then the schedules')."""
+        run_steps = int(self.run_total_steps.item())
+        if self.config.depth_loss_span == "run" and run_steps > 0:
+            return run_steps
+        return self.total_steps
+
     def set_total_steps(self, total_steps: int, run_steps: Optional[int] = None) -> None:
         """Set T of the schedules (a time budget measures it once training has started) and the steps
         the run trains (``run_steps``, default T); an explicit ``schedule_steps`` wins over T."""
@@ -327,7 +341,7 @@ class SparsePoseModel(Model):
         """Whether patch sampling and L_U are on at ``step`` (default: the current training step)."""
         step = int(self.train_step.item()) if step is None else step
         return self.option("low_frequency_regularization") and low_frequency_phase(
-            step, self.total_steps, self.config.low_frequency_end_fraction
+            step, self.depth_loss_steps, self.config.low_frequency_end_fraction
         )
 
     def unseen_smoothness_active(self) -> bool:
@@ -340,7 +354,7 @@ class SparsePoseModel(Model):
             return 0.0
         step = int(self.train_step.item()) if step is None else step
         return confidence_loss_weight(
-            step, self.total_steps, self.config.confidence_loss_max_mult, self.config.low_frequency_end_fraction
+            step, self.depth_loss_steps, self.config.confidence_loss_max_mult, self.config.low_frequency_end_fraction
         )
 
     def _apply_schedules(self, step: int) -> None:

@@ -59,9 +59,9 @@ class SparsePosePipelineConfig(VanillaPipelineConfig):
     end come on top. On a CPU the default is a budget (see README, "CPU defaults"); None: exactly
     --max-num-iterations."""
     schedule_stretch: float = 1.0
-    """With a time budget: the schedules (learning rates, frequency annealing, the L_U/L_M halves) span
-    this many times the iterations the budget allows, and training stops after those iterations, as
-    the first part of a longer run would."""
+    """With a time budget: the schedules (learning rates, frequency annealing; the L_U/L_M halves too
+    where ``model.depth_loss_span`` is ``schedule``) span this many times the iterations the budget
+    allows, and training stops after those iterations, as the first part of a longer run would."""
     schedule_min_steps: int = SCHEDULE_MIN_STEPS
     """With a time budget: the schedules span at least this many steps; a budget that allows fewer stops
     partway through them (see ``training_budget.SCHEDULE_MIN_STEPS`` for why; 0: every schedule ends

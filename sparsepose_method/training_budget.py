@@ -4,8 +4,8 @@ A budget replaces a fixed iteration count: training runs a few steps, measures t
 and sets the total T that fills the budget (set again twice from the pace since). Until then the
 schedules hold their start values; everything scheduled then spans the budget's T, or at least
 :data:`SCHEDULE_MIN_STEPS` where the pipeline asks for it (a short budget then trains as the first
-part of a longer run): the learning-rate decays, and in sparsepose the frequency annealing, the L_U
-first half and the L_M ramp.
+part of a longer run): the learning-rate decays, and in sparsepose the frequency annealing (its depth
+losses' halves follow the run's own T by default: ``SparsePoseModelConfig.depth_loss_span``).
 
 - :func:`resolve_budget` decides between a budget and a fixed count from the options (pure);
 - :func:`iterations_for_budget` is the arithmetic (pure);
@@ -51,7 +51,9 @@ fox's RGB loss at its end was above what it had been at a third of the run). Tra
 quarter of a 4x longer schedule, the phone captures gained over seeds (fox +2.9 dB on 3 of 3 seeds,
 wooden bird +1.5 on 2 of 2, beer can +2.8 on 2 of 3) and the five paper scenes +0.2 on average on
 one seed (-0.4 to +0.7). 1500 is about the steps of the 20-minute runs, whose schedules it leaves as
-they were; a GPU's 5000 iterations are not budgeted by default."""
+they were; a GPU's 5000 iterations are not budgeted by default. Since issue 38 the depth losses' two halves
+follow the run's own T instead (``SparsePoseModelConfig.depth_loss_span``): laid over the floor, a
+5-minute run never reached L_M."""
 
 
 UNMEASURED_SCHEDULE_STEPS = 2**31 - 1

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from typing import Optional
 
 import pytest
 import torch
@@ -99,23 +100,25 @@ def test_encodings_apply_their_band_weights():
     assert "band_weights" in grid.state_dict()
 
 
-def _planned_model(depth_loss_span: str):
+def _planned_model(depth_loss_span: Optional[str]):
+    """A small model with L_U and L_M on; ``depth_loss_span`` None keeps the config's default."""
     from nerfstudio.data.scene_box import SceneBox
 
     from sparsepose_method.model.model import SparsePoseModelConfig
 
+    spans = {} if depth_loss_span is None else {"depth_loss_span": depth_loss_span}
     config = SparsePoseModelConfig(
-        depth_loss_span=depth_loss_span, low_frequency_regularization=True, confidence_depth_loss=True,
-        num_levels=4, log2_hashmap_size=10, max_res=64,
+        low_frequency_regularization=True, confidence_depth_loss=True, num_levels=4, log2_hashmap_size=10,
+        max_res=64, **spans,
     )
     return config.setup(scene_box=SceneBox(aabb=torch.tensor([[-1.0] * 3, [1.0] * 3])), num_train_data=3, metadata={})
 
 
-@pytest.mark.parametrize("depth_loss_span", ["schedule", "run"])
-def test_the_depth_losses_phases_span_the_schedules_or_the_run(depth_loss_span):
+@pytest.mark.parametrize("depth_loss_span", ["schedule", None])
+def test_the_depth_losses_phases_span_the_schedules_or_by_default_the_run(depth_loss_span):
     """A budget of 600 steps under the 1500-step floor: over the schedules L_U stays on to the end and L_M
-    never starts; over the run L_U ends at step 300 and L_M ramps to 0.1 at T. Until a budget has
-    measured T (no run length yet) both follow the schedules."""
+    never starts; over the run (the default) L_U ends at step 300 and L_M ramps to 0.1 at T. Until a
+    budget has measured T (no run length yet) both follow the schedules."""
     model = _planned_model(depth_loss_span)
     model.set_total_steps(10**6, run_steps=0)
     assert model.depth_loss_steps == 10**6 and model.low_frequency_phase_active(599) and model.confidence_loss_weight(599) == 0.0

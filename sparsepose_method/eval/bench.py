@@ -217,9 +217,11 @@ METHODS: Dict[str, Callable] = {
     "sparsepose-slow-annealing": _sparsepose(pipeline_overrides={"schedule_min_steps": 0}, annealing_fraction=2.0),
     # Issue 38: the weighted L_U term was 7-40x the colour loss late in the phone captures' runs; a fifth of its weight.
     "sparsepose-weak-lu": _sparsepose(pearson_loss_mult=0.02),
-    # Issue 38: L_U's half and L_M's ramp over the steps the run trains, not the 1500-step floor (where
-    # a 5-minute run never reaches L_M).
+    # Issue 38: L_U's half and L_M's ramp over the steps the run trains (the default since the study of
+    # benchmarks/results/depth_loss_phases, whose commands name it), or over the schedules' 1500-step
+    # floor, where a 5-minute run never reaches L_M (the default before).
     "sparsepose-run-depth-phases": _sparsepose(depth_loss_span="run"),
+    "sparsepose-floor-depth-phases": _sparsepose(depth_loss_span="schedule"),
     "nerfacto": _nerfstudio("nerfacto"),
     "depth-nerfacto": _nerfstudio("depth-nerfacto"),
 }

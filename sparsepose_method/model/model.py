@@ -169,11 +169,15 @@ class SparsePoseModelConfig(ModelConfig):
     between seeds): benchmarks/results/lu_weight/notes.md, benchmarks/results/provisional_schedule/notes.md."""
     low_frequency_end_fraction: float = 0.5
     """L_U and patch sampling are on while step <= this fraction of training."""
-    depth_loss_span: Literal["schedule", "run"] = "schedule"
-    """Steps the depth losses' two phases (L_U and patches, then the L_M ramp) are laid over: ``schedule``,
-    T of the schedules (in a budget at least ``schedule_min_steps``, so that a 5-minute CPU run of 400-700
-    steps never reaches L_M); ``run``, the steps the run trains, once a budget has measured them (the
-    paper's two phases inside every run; the annealing and learning rates keep the schedules' T)."""
+    depth_loss_span: Literal["schedule", "run"] = "run"
+    """Steps the depth losses' two phases (L_U and its patches, then the L_M ramp) are laid over: ``run``,
+    the steps the run trains once a budget has measured them (the paper's two phases inside every run,
+    while the annealing and learning rates keep the schedules' T, at least ``schedule_min_steps``);
+    ``schedule``, the schedules' T, so that a 5-minute CPU run of 400-1000 steps under the 1500-step
+    floor keeps L_U to its end and never reaches L_M. Measured with ``run`` against ``schedule`` on the
+    beer can, six seeds: held-out +0.7 to +8.4 dB (29.1-30.1 against 21.6-28.8), training views +1.1
+    to +2.6; against b7cf077 pose-free, 5 minutes: horns +0.5, fern +0.3, DTU +0.08 / -0.04, the
+    temple +0.04 (benchmarks/results/depth_loss_phases/notes.md)."""
     confidence_depth_loss: Optional[bool] = None
     """Confidence-weighted depth loss L_M in the second half, weight rising linearly from 0; None = on when
     the scene has a depth prior (scene plan)."""

@@ -176,8 +176,8 @@ class SparsePoseModelConfig(ModelConfig):
     ``schedule``, the schedules' T, so that a 5-minute CPU run of 400-1000 steps under the 1500-step
     floor keeps L_U to its end and never reaches L_M. Measured with ``run`` against ``schedule`` on the
     beer can, six seeds: held-out +0.7 to +8.4 dB (29.1-30.1 against 21.6-28.8), training views +1.1
-    to +2.6; against b7cf077 pose-free, 5 minutes: horns +0.5, fern +0.3, DTU +0.08 / -0.04, the
-    temple +0.04 (benchmarks/results/depth_loss_phases/notes.md)."""
+    to +2.6; against b7cf077 pose-free, 5 minutes, seeds 0 / 1: horns +0.55 / +0.49, fern +0.29 / +0.04,
+    DTU +0.08 / -0.04, the temple +0.04 / +0.47 (benchmarks/results/depth_loss_phases/notes.md)."""
     confidence_depth_loss: Optional[bool] = None
     """Confidence-weighted depth loss L_M in the second half, weight rising linearly from 0; None = on when
     the scene has a depth prior (scene plan)."""

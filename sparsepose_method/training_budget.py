@@ -51,9 +51,9 @@ fox's RGB loss at its end was above what it had been at a third of the run). Tra
 quarter of a 4x longer schedule, the phone captures gained over seeds (fox +2.9 dB on 3 of 3 seeds,
 wooden bird +1.5 on 2 of 2, beer can +2.8 on 2 of 3) and the five paper scenes +0.2 on average on
 one seed (-0.4 to +0.7). 1500 is about the steps of the 20-minute runs, whose schedules it leaves as
-they were; a GPU's 5000 iterations are not budgeted by default. Since issue 38 the depth losses' two halves
-follow the run's own T instead (``SparsePoseModelConfig.depth_loss_span``): laid over the floor, a
-5-minute run never reached L_M."""
+they were; a GPU's 5000 iterations are not budgeted by default. Since issue 38 the depth losses'
+two halves follow the run's own T instead (``SparsePoseModelConfig.depth_loss_span``): laid over the
+floor, a 5-minute run never reached L_M."""
 
 
 UNMEASURED_SCHEDULE_STEPS = 2**31 - 1

@@ -209,8 +209,10 @@ METHODS: Dict[str, Callable] = {
     # Every schedule ending with the budget however few steps it allows (before SCHEDULE_MIN_STEPS).
     "sparsepose-no-schedule-floor": _sparsepose(pipeline_overrides={"schedule_min_steps": 0}),
     # Schedules (learning rates, annealing, L_U/L_M) spanning 4x the budget's steps: a 5-minute run
-    # trains as the first quarter of a 20-minute one (the study behind SCHEDULE_MIN_STEPS).
-    "sparsepose-stretched": _sparsepose(pipeline_overrides={"schedule_stretch": 4.0, "schedule_min_steps": 0}),
+    # trains as the first quarter of a 20-minute one (the study behind SCHEDULE_MIN_STEPS; its depth
+    # losses' halves stretched too, as they were then).
+    "sparsepose-stretched": _sparsepose(pipeline_overrides={"schedule_stretch": 4.0, "schedule_min_steps": 0},
+                                        depth_loss_span="schedule"),
     # Its parts, each alone: the learning rates ending where a quarter of their decay puts them, and the
     # frequency annealing half done at the end (stretched, L_U also stays on and L_M never starts).
     "sparsepose-slow-lr": _sparsepose(pipeline_overrides={"schedule_min_steps": 0}, lr_decay_share=0.25),

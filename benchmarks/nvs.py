@@ -148,7 +148,7 @@ def write_scene_outputs(protocol: str, scene: str) -> None:
     finals, commands = [], []
     for path in sorted(scene_dir.glob("*/final.json"), key=lambda p: (p.parent.name.split("_")[0] != "sparsepose", p.parent.name)):
         data = json.loads(path.read_text())
-        final = dict(data["final"], method=data["final"]["label"], run_dir=str(path.parent))
+        final = dict(data["final"], method=data["final"]["label"], run_dir=str(path.parent), command=data["command"])
         finals.append(final)
         commands.append(data["command"])
     if not finals:

@@ -94,6 +94,18 @@ def test_report_tables_from_benchmark_outputs(tmp_path: Path):
     assert "Command: `sparsepose-bench x`" in report and "Machine: cpu" in report and "Date: 2026-12-12" in report
 
 
+def test_a_tables_time_ratios_divide_by_the_first_run_of_the_same_command(tmp_path: Path):
+    """A scene folder gathering several commands' runs never divides one command's time by another's."""
+    ok = lambda m, seconds, command: {"method": m, "status": "ok", "train_seconds": seconds, "command": command}  # noqa: E731
+    finals = [ok("a", 100.0, "first"), ok("b", 150.0, "first"), ok("c", 300.0, "second"), ok("d", 600.0, "second"),
+              {"method": "e", "status": "failed: RuntimeError: x", "command": "second"}]
+    settings = bench.BenchSettings(data=tmp_path, out=tmp_path)
+    bench.write_outputs(settings, finals, command="first; second")
+    assert [f.get("time_ratio_vs_first") for f in finals] == [1.0, 1.5, 1.0, 2.0, None]
+    rows = list(csv.DictReader(open(tmp_path / "final.csv")))
+    assert [r["time_ratio_vs_first"] for r in rows] == ["1", "1.5", "1", "2", ""]
+
+
 def test_report_ablation_from_a_seed_study(tmp_path: Path):
     """benchmarks/seeds.py's JSON: each variant's mean over the seeds that ran, failures left out."""
     import json

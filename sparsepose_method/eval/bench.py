@@ -460,8 +460,14 @@ def write_outputs(settings: BenchSettings, finals: List[Dict], command: str) -> 
         writer_.writerow(PROGRESS_COLUMNS)
         for row in rows:
             writer_.writerow(["" if row.get(c) is None else row.get(c) for c in PROGRESS_COLUMNS])
-    baseline = next((f for f in finals if f.get("status") == "ok"), None)
+    # A table can gather runs of several commands (nvs.py's scene folders); a time ratio is only
+    # meaningful against a run that shared the machine's state, so each divides by its own command's first.
+    baselines: Dict[Optional[str], Dict] = {}
     for final in finals:
+        if final.get("status") == "ok":
+            baselines.setdefault(final.get("command"), final)
+    for final in finals:
+        baseline = baselines.get(final.get("command"))
         if baseline is not None and final.get("status") == "ok" and baseline.get("train_seconds"):
             final["time_ratio_vs_first"] = final["train_seconds"] / baseline["train_seconds"]
     final_csv = out / "final.csv"

@@ -224,6 +224,8 @@ METHODS: Dict[str, Callable] = {
     # floor, where a 5-minute run never reaches L_M (the default before).
     "sparsepose-run-depth-phases": _sparsepose(depth_loss_span="run"),
     "sparsepose-floor-depth-phases": _sparsepose(depth_loss_span="schedule"),
+    # L_U stopping at half the run with L_M never starting: which of the two the run-phases' gain is.
+    "sparsepose-lu-half-without-lm": _sparsepose(depth_loss_span="run", confidence_loss_max_mult=0.0),
     "nerfacto": _nerfstudio("nerfacto"),
     "depth-nerfacto": _nerfstudio("depth-nerfacto"),
 }

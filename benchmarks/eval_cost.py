@@ -84,9 +84,17 @@ def main() -> None:
     parser.add_argument("--final-eval", choices=["budgeted", "full", "sampled"], default="budgeted")
     parser.add_argument("--out", type=Path, default=REPO / "benchmarks" / "results" / "eval_cost")
     args = parser.parse_args()
+    if not args.data.is_dir():
+        parser.error(f"--data {args.data}: no such folder; give a dataset folder (the default is the shared wooden bird, "
+                     f"{os.path.relpath(parser.get_default('data'), Path.cwd())})")
     args.out.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory() as work:
         row = run(args.data.resolve(), args.budget, args.final_eval, Path(work))
+        if row["exit_code"] != 0:
+            # A failed run is not a row of the table: say why and keep the table as it was.
+            log_tail = (Path(work) / "log.txt").read_text(errors="replace").splitlines()[-20:]
+            sys.exit("ns-train exited with code {}; nothing was added to {}. Its last lines:\n{}".format(
+                row["exit_code"], args.out / "eval_cost.csv", "\n".join(log_tail)))
     table = args.out / "eval_cost.csv"
     new = not table.exists()
     with open(table, "a", newline="") as handle:
@@ -100,7 +108,7 @@ def main() -> None:
     lines = [
         "# ns-train's wait on a CPU: set-up, then training and every evaluation, against the budget",
         "",
-        f"command: `python benchmarks/eval_cost.py --data {args.data.name} --budget {args.budget:g} --final-eval {args.final_eval}` (one row per run)",
+        f"command: `python benchmarks/eval_cost.py --data {os.path.relpath(args.data.resolve(), REPO)} --budget {args.budget:g} --final-eval {args.final_eval}` (one row per run)",
         f"machine: {machine_description()} (threads as ns-train sets them: OMP_NUM_THREADS={os.environ.get('OMP_NUM_THREADS', 'unset')})",
         "",
         markdown_table(rows, shown),

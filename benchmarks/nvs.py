@@ -145,16 +145,14 @@ def run_one(scene: str, protocol: str, method: str, seconds: float, args, comman
 def write_scene_outputs(protocol: str, scene: str) -> None:
     """The scene's combined tables and plots from every finished run in its folder."""
     scene_dir = RESULTS / protocol / scene
-    finals, commands = [], []
+    finals = []
     for path in sorted(scene_dir.glob("*/final.json"), key=lambda p: (p.parent.name.split("_")[0] != "sparsepose", p.parent.name)):
         data = json.loads(path.read_text())
-        final = dict(data["final"], method=data["final"]["label"], run_dir=str(path.parent), command=data["command"])
-        finals.append(final)
-        commands.append(data["command"])
+        finals.append(dict(data["final"], method=data["final"]["label"], run_dir=str(path.parent), command=data["command"]))
     if not finals:
         return
     settings = bench.BenchSettings(data=SCENES[scene].data, out=scene_dir, train_views=SCENES[scene].train_views)
-    command = "; ".join(dict.fromkeys(commands))
+    command = "; ".join(dict.fromkeys(final["command"] for final in finals))
     bench.write_outputs(settings, finals, command=f"{command}  # {protocol}, {SCENES[scene].note}")
     # write_outputs records the run folders as absolute paths; keep committed files free of them.
     data = json.loads((scene_dir / "final.json").read_text())

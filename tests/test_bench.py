@@ -102,7 +102,7 @@ def test_a_tables_time_ratios_divide_by_the_first_run_of_the_same_command(tmp_pa
     settings = bench.BenchSettings(data=tmp_path, out=tmp_path)
     bench.write_outputs(settings, finals, command="first; second")
     assert [f.get("time_ratio_vs_first") for f in finals] == [1.0, 1.5, 1.0, 2.0, None]
-    rows = list(csv.DictReader(open(tmp_path / "final.csv")))
+    rows = list(csv.DictReader((tmp_path / "final.csv").read_text().splitlines()))
     assert [r["time_ratio_vs_first"] for r in rows] == ["1", "1.5", "1", "2", ""]
 
 

@@ -177,7 +177,9 @@ class SparsePoseModelConfig(ModelConfig):
     floor keeps L_U to its end and never reaches L_M. Measured with ``run`` against ``schedule`` on the
     beer can, six seeds: held-out +0.7 to +8.4 dB (29.1-30.1 against 21.6-28.8), training views +1.1
     to +2.6; against b7cf077 pose-free, 5 minutes, seeds 0 / 1: horns +0.55 / +0.49, fern +0.29 / +0.04,
-    DTU +0.08 / -0.04, the temple +0.04 / +0.47 (benchmarks/results/depth_loss_phases/notes.md)."""
+    the temple +0.04 / +0.47, DTU level over four seeds (mean -0.03 dB), lego -0.06 / -0.05 (-0.03 / -0.07
+    with the reference cameras; its held-out PSNR falls as its steps grow)
+    (benchmarks/results/depth_loss_phases/notes.md)."""
     confidence_depth_loss: Optional[bool] = None
     """Confidence-weighted depth loss L_M in the second half, weight rising linearly from 0; None = on when
     the scene has a depth prior (scene plan)."""

@@ -179,7 +179,7 @@ def main() -> None:
     command = "python benchmarks/nvs_ab.py" + "".join(f" {shlex.quote(a)}" for a in sys.argv[1:] if a != "--table-only")
     sides = {label: " ".join([side_run(args, label), getattr(args, f"{label}_args")]).strip() for label in LABELS}
     before_name = "this tree" if args.before_rev == "." else args.before_rev
-    title = (f"{args.run}, {args.protocol}: this tree against {args.before_rev}" if sides["before"] == sides["after"]
+    title = (f"{sides['after']}, {args.protocol}: this tree against {args.before_rev}" if sides["before"] == sides["after"]
              else f"{args.protocol}: {sides['after']} (after) against {sides['before']} of {before_name} (before)")
     lines = [f"# {title}, paired by seed" + ("" if args.max_iterations is None else f", {args.max_iterations} steps at most"),
              "", "```",

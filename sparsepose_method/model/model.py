@@ -178,7 +178,8 @@ class SparsePoseModelConfig(ModelConfig):
     beer can, six seeds: held-out +0.7 to +8.4 dB (29.1-30.1 against 21.6-28.8), training views +1.1
     to +2.6; against b7cf077 pose-free, 5 minutes, seeds 0 / 1: horns +0.55 / +0.49, fern +0.29 / +0.04,
     the temple +0.04 / +0.47, DTU level over four seeds (mean -0.03 dB), lego -0.06 / -0.05 (-0.03 / -0.07
-    with the reference cameras; its held-out PSNR falls as its steps grow)
+    with the reference cameras; capped at b7cf077's steps it is +0.01 / +0.08: this tree trains more
+    steps in 5 minutes, and lego's held-out PSNR falls once the last hash levels open)
     (benchmarks/results/depth_loss_phases/notes.md)."""
     confidence_depth_loss: Optional[bool] = None
     """Confidence-weighted depth loss L_M in the second half, weight rising linearly from 0; None = on when
